@@ -20,7 +20,7 @@ import numpy as np
 from scipy.signal import cont2discrete
 
 from rtht.config import load_scenario
-from rtht.excitation import ExcitationTable
+from rtht.excitation import sample
 from rtht.log.schema import CDR_HEADER, CYCLE_STRUCT, SIM_STRUCT
 from rtht.log.writer import LogWriter
 from rtht.model import continuous_state_space
@@ -46,8 +46,8 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     a_m, b_mat, idx = continuous_state_space(test.substructure)
     ad, bd, *_ = cont2discrete((a_m, b_mat, np.eye(2), np.zeros((2, 3))), dt, method="zoh")
     c = test.controller
-    exc = ExcitationTable(test.excitation.r1, test.excitation.r2, dt, n)
-    r1, r1d, r2 = (np.asarray(v) for v in (exc.r1, exc.r1_dot, exc.r2))
+    t = np.arange(n + 1) * dt  # the baseline holds whole-test tables
+    (r1, r1d), (r2, _) = sample(test.excitation.r1, t), sample(test.excitation.r2, t)
     s = np.zeros(8)
     w = np.zeros(4)
     z = np.zeros(2)

@@ -108,7 +108,7 @@ class Cycle:
             flags |= Flag.LATE
         k = seq - self.seq0
         exc = self.excitation
-        r1 = exc.r1[min(max(k, 0), exc.n_cycles)]
+        r1 = exc.r1[exc.index(k)]
         cmd = self.commands
         cmd.u, cmd.u_r2, cmd.r1, cmd.r1_dot = u, u_r2, r1, 0.0
         hal.write(cmd)
@@ -147,10 +147,11 @@ class Cycle:
         if self.with_truth:
             self.recorder.sim(seq, hal.truth())
         x_num, v_num = model.x, model.v
-        r1 = exc.r1[k]
-        model.advance(r1, exc.r1_dot[k], f_meas)
-        u = ctrl.command(x_num, x_meas, r1, exc.r1[k + 1], model.x, model.v) + h
-        u_r2 = exc.r2[k + 1] + self.hold_u_r2
+        i = k - exc.k0  # the excitation block holds samples k0 .. k0 + last
+        r1 = exc.r1[i]
+        model.advance(r1, exc.r1_dot[i], f_meas)
+        u = ctrl.command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
+        u_r2 = exc.r2[i + 1] + self.hold_u_r2
         gk, gkr = ctrl.k, ctrl.kr
         x_num += h  # logged and checked in rig coordinates, like every position
         trip = self.interlocks.check(
@@ -164,7 +165,7 @@ class Cycle:
         if lateness > self.dt:
             flags |= Flag.LATE
         cmd = self.commands
-        cmd.u, cmd.u_r2, cmd.r1, cmd.r1_dot = u, u_r2, r1, exc.r1_dot[k]
+        cmd.u, cmd.u_r2, cmd.r1, cmd.r1_dot = u, u_r2, r1, exc.r1_dot[i]
         hal.write(cmd)
         compute = (perf_counter_ns() - t_wake_ns) * 1e-9
         self._u_prev, self._u_r2_prev = u, u_r2
@@ -176,7 +177,7 @@ class Cycle:
             int(self.state),
             flags,
             r1,
-            exc.r2[k],
+            exc.r2[i],
             x_num,
             v_num,
             ctrl.r_prime,
@@ -189,4 +190,6 @@ class Cycle:
             gkr,
             ctrl.y_e,
         )
+        if i + 2 > exc.last:  # the next cycle needs samples k+1, k+2: after the write
+            exc.fill(k + 1)
         return trip

@@ -1,7 +1,8 @@
-"""Excitation signals, sampled once at configure time onto the loop's time grid.
+"""Excitation signals, sampled onto the loop's time grid in blocks ahead of the cycle.
 
-The loop only indexes precomputed arrays, so no sample can be lost or computed late, and a
-recorded ground motion costs the same per cycle as a sine.
+The cycle only indexes precomputed arrays, so no sample can be lost or computed late, and a
+recorded ground motion costs the same per cycle as a sine. Blocks keep memory and build time
+independent of the test's duration.
 """
 
 from __future__ import annotations
@@ -23,8 +24,11 @@ from rtht.config import (
 )
 
 
-def sample(sig: Signal, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return the signal and its time derivative at times t (s)."""
+def sample(
+    sig: Signal, t: np.ndarray, history: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the signal and its time derivative at times t (s). ``history``: the (time,
+    value) rows of a CSV signal already read (the table reads a file once, not per block)."""
     if isinstance(sig, NoExcitation):
         z = np.zeros_like(t)
         return z, z.copy()
@@ -46,7 +50,7 @@ def sample(sig: Signal, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         freq = np.where(t < sig.sweep_time, sig.f0_hz + rate * t, sig.f1_hz)
         return sig.amplitude * np.sin(theta), sig.amplitude * 2.0 * np.pi * freq * np.cos(theta)
     if isinstance(sig, TimeHistory):
-        th, xh = read_time_history(sig)
+        th, xh = history if history is not None else read_time_history(sig)
         x = np.interp(t, th, xh, left=xh[0], right=xh[-1])
         return x, np.gradient(x, t) if len(t) > 1 else np.zeros_like(t)
     raise TypeError(f"unknown excitation {sig!r}")  # pragma: no cover
@@ -84,12 +88,52 @@ def read_time_history(sig: TimeHistory) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], data[:, 1] * sig.scale
 
 
-class ExcitationTable:
-    """r1, r1' and r2 on the grid t_k = k dt, k = 0..n (one sample past the end for demands)."""
+BLOCK = 1024  # samples per block: a refill costs tens of microseconds, once a second at 1 kHz
 
-    def __init__(self, r1: Signal, r2: Signal, dt: float, n_cycles: int) -> None:
-        t = np.arange(n_cycles + 1) * dt
-        r1v, r1d = sample(r1, t)
-        r2v, _ = sample(r2, t)
-        self.r1, self.r1_dot, self.r2 = (array("d", v.tolist()) for v in (r1v, r1d, r2v))
-        self.n_cycles = n_cycles
+
+class ExcitationTable:
+    """r1, r1' and r2 on the grid t_k = k dt, k = 0..n (one sample past the end for demands),
+    held one block at a time: memory and build time do not grow with the test's duration (a
+    day at 20 kHz would be 41 GB as whole-test tables).
+
+    ``r1[i]`` etc. hold sample ``k0 + i`` for ``i`` in ``0..last``. The cycle indexes them with
+    ``i = k - k0`` and calls :meth:`fill` after its write when the next cycle would run past
+    ``last``, so the refill never delays a command. Each block is sampled with one sample of
+    margin on either side (cut off), so a numerical derivative (CSV) is the same as over the
+    whole grid.
+    """
+
+    def __init__(self, r1: Signal, r2: Signal, dt: float, n_cycles: int, block: int = BLOCK):
+        self.n_cycles, self.dt, self.block = n_cycles, dt, block
+        self._signals = (r1, r2)
+        self._history = tuple(
+            read_time_history(s) if isinstance(s, TimeHistory) else None for s in (r1, r2)
+        )
+        self.r1, self.r1_dot, self.r2 = (array("d", bytes(8 * (block + 1))) for _ in range(3))
+        self._views = tuple(np.frombuffer(a, np.float64) for a in (self.r1, self.r1_dot, self.r2))
+        self.k0 = self.last = 0
+        self.fill(0)
+
+    def fill(self, k: int) -> None:
+        """Hold samples k .. k + block (those within 0..n) from now on."""
+        n = self.n_cycles
+        k = min(max(k, 0), n)
+        hi = min(k + self.block, n)
+        lo_pad, hi_pad = max(k - 1, 0), min(hi + 1, n)
+        t = np.arange(lo_pad, hi_pad + 1) * self.dt
+        cut = slice(k - lo_pad, k - lo_pad + hi - k + 1)
+        (r1, r2), (h1, h2) = self._signals, self._history
+        v1, d1 = sample(r1, t, h1)
+        v2, _ = sample(r2, t, h2)
+        m = hi - k + 1
+        for view, values in zip(self._views, (v1, d1, v2), strict=True):
+            view[:m] = values[cut]
+        self.k0, self.last = k, m - 1
+
+    def index(self, k: int) -> int:
+        """The position of sample k (clamped to 0..n) in the arrays, refilling if needed
+        (ramps and hold cycles, outside the running phase's straight-line path)."""
+        k = min(max(k, 0), self.n_cycles)
+        if not 0 <= k - self.k0 <= self.last:
+            self.fill(k)
+        return k - self.k0

@@ -354,9 +354,37 @@ def test_csv_unknown_column_name_is_a_config_error(tmp_path):
 def test_excitation_table_holds_one_sample_past_the_end():
     sig = Sine(kind="sine", amplitude=1.0, frequency_hz=1.0)
     table = ExcitationTable(sig, Sine(kind="sine", amplitude=2.0, frequency_hz=1.0), 1e-3, 250)
-    assert len(table.r1) == len(table.r1_dot) == len(table.r2) == 251
-    assert table.r1[250] == pytest.approx(1.0) and table.r2[250] == pytest.approx(2.0)
-    assert table.r1_dot[0] == pytest.approx(2 * math.pi)
+    i = table.index(250)
+    assert table.r1[i] == pytest.approx(1.0) and table.r2[i] == pytest.approx(2.0)
+    assert table.r1_dot[table.index(0)] == pytest.approx(2 * math.pi)
+    assert table.index(10**6) == table.index(250)  # clamped to the last sample
+
+
+@pytest.mark.parametrize("kind", ["sweep", "csv"])
+def test_excitation_blocks_equal_the_whole_grid(tmp_path, kind):
+    """Block by block (as the cycle walks it) the table holds exactly the samples of the whole
+    grid, derivative included; its memory is one block whatever the duration."""
+    if kind == "sweep":
+        sig = Sweep(kind="sweep", amplitude=0.01, f0_hz=0.1, f1_hz=5.0, sweep_time=3.0)
+    else:
+        csv_path = tmp_path / "gm.csv"
+        tt = np.linspace(0.0, 4.0, 57)
+        csv_path.write_text("".join(f"{a},{np.sin(3 * a) * a}\n" for a in tt))
+        sig = TimeHistory(kind="csv", path=str(csv_path))
+    n, dt = 3500, 1e-3
+    table = ExcitationTable(sig, sig, dt, n, block=100)
+    t = np.arange(n + 1) * dt
+    want_x, want_dx = sample(sig, t)
+    got_x, got_dx = np.empty(n + 1), np.empty(n + 1)
+    for k in range(n + 1):
+        i = table.index(k)
+        got_x[k], got_dx[k] = table.r1[i], table.r1_dot[i]
+        assert table.r2[i] == got_x[k]
+    np.testing.assert_array_equal(got_x, want_x)
+    # np.gradient picks its uniform or non-uniform formula from the spacing of the grid it is
+    # given, so a CSV derivative over a block differs from the whole grid's in the last bits.
+    np.testing.assert_allclose(got_dx, want_dx, rtol=1e-12, atol=1e-15)
+    assert len(table.r1) == 101 and len(ExcitationTable(sig, sig, dt, 10**8).r1) == 1025
 
 
 def test_parse_yaml_errors_are_one_line():

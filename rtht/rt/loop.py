@@ -566,7 +566,8 @@ class RampPlan:
         self.max_step = seqc.ramp_rate * velocity * cycle.dt
         self.hold = (hold_u, hold_u_r2)
         # the test's starting command: the model at rest, the excitation's first sample
-        self.target = (hold_u + cycle.model.x, hold_u_r2 + cycle.excitation.r2[0])
+        exc = cycle.excitation
+        self.target = (hold_u + cycle.model.x, hold_u_r2 + exc.r2[exc.index(0)])
         stroke = cycle.interlocks.limits.stroke
         if max(abs(self.target[0]), abs(self.target[1])) > stroke:
             raise ConfigError(
