@@ -382,8 +382,8 @@ def test_excitation_blocks_equal_the_whole_grid(tmp_path, kind):
         assert table.r2[i] == got_x[k]
     np.testing.assert_array_equal(got_x, want_x)
     # np.gradient picks its uniform or non-uniform formula from the spacing of the grid it is
-    # given, so a CSV derivative over a block differs from the whole grid's in the last bits.
-    np.testing.assert_allclose(got_dx, want_dx, rtol=1e-12, atol=1e-15)
+    # given (its non-uniform one weighs f[i] by the rounding of dt): equal to about 1e-13.
+    np.testing.assert_allclose(got_dx, want_dx, rtol=0, atol=1e-12)
     assert len(table.r1) == 101 and len(ExcitationTable(sig, sig, dt, 10**8).r1) == 1025
 
 
