@@ -8,6 +8,8 @@ unit is not SI spells it (``rate_hz``).
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -305,7 +307,7 @@ class LimitsConfig(Model):
     velocity: PositiveFloat = 1.0
     force: PositiveFloat = 1000.0
     tracking_error: PositiveFloat | None = None
-    gain_bound: PositiveFloat = 100.0
+    gain_bound: PositiveFloat = 50.0  # |K|, |K_r|; the paper's gains stay within a few units
     stale_cycles: int = Field(default=5, ge=1)
 
 
@@ -324,8 +326,11 @@ class DaemonConfig(Model):
     ramp_rate: float = Field(default=0.5, gt=0.0, le=0.95)  # fraction of limits.velocity
     hold_after: NonNegFloat = 0.1  # cycles logged at hold after a ramp, so the log ends there
     heartbeat_timeout: PositiveFloat = 0.5  # loop heartbeat older than this: no WATCHDOG=1
-    max_clients: int = Field(default=16, ge=1, le=1024)
+    max_clients: int = Field(default=16, ge=1, le=1024)  # then the idlest one makes room
     max_line: int = Field(default=65536, ge=1024, le=1 << 20)
+    line_timeout: PositiveFloat = 5.0  # a request line must be complete this long after it began
+    idle_timeout: PositiveFloat = 60.0  # a connection with nothing asked this long is closed
+    start_timeout: Annotated[float, Field(gt=0.0, le=600.0)] = 10.0  # load, log and build
 
 
 class CanSignalMap(Model):
@@ -469,7 +474,11 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping, turning every failure into a one-line :class:`ConfigError`."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; only a regular file is read
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise ConfigError(f"{p}: not a regular file")
             raw = fh.read(MAX_YAML_BYTES + 1)
         if len(raw) > MAX_YAML_BYTES:
             raise ConfigError(f"{p}: too large for a config file (over {MAX_YAML_BYTES} bytes)")

@@ -93,20 +93,22 @@ def test_huge_line_half_line_and_many_clients_leave_the_daemon_serving(daemon):
     replies = raw(daemon.sock, b"x" * (200 * 1024))  # longer than daemon.max_line
     assert len(replies) == 1 and "longer" in replies[0]["error"]
     raw(daemon.sock, b'{"cmd": "sta', read=False)  # half a line, then gone
+    before = daemon.status()["counters"]["evicted"]
     held = []
-    for _ in range(40):  # more than daemon.max_clients (16), all kept open
+    for _ in range(40):  # more than daemon.max_clients (16), all kept open and idle
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.connect(daemon.sock)
         held.append(s)
     try:
-        s = held[-1]
+        s = held[0]  # the idlest makes room for the newer ones
         s.settimeout(30)
-        assert "too many clients" in json.loads(s.recv(4096).split(b"\n")[0])["error"]
+        assert "make room" in json.loads(s.recv(4096).split(b"\n")[0])["error"]
+        st = daemon.status()  # one more connection: it is served, an idle one goes
+        assert st["ok"] and st["state"] == "hold"
+        assert st["counters"]["evicted"] - before >= 40 + 1 - 16
     finally:
         for s in held:
             s.close()
-    st = daemon.wait(lambda r: r["ok"], "serving again")  # once it has seen them close
-    assert st["counters"]["refused"] >= 24 and st["state"] == "hold"
 
 
 def test_bad_input_during_a_test_does_not_disturb_it(daemon):

@@ -289,7 +289,11 @@ def test_mailbox_status_and_two_tests_on_one_loop_process(tmp_path):
         h2 = host.start_test(sc.test, tmp_path / "two.mcap", meta, duration=0.5)
         st2 = host.wait_test(h2)
         assert st2.test_id == 2 and st2.cycle == 500 and host.status().pid == pid
-        assert host.command(Command.ESTOP) == (Result.OK, "e-stop")
+        n = host.estop()  # its own word: never queued behind the mailbox
+        give_up = time.monotonic() + 60.0
+        while not host.estop_done(n):
+            assert time.monotonic() < give_up, "the loop never acted on the e-stop"
+            time.sleep(0.001)
         assert host.status().state == State.ESTOP
         with pytest.raises(HostError, match="e-stopped"):
             host.start_test(sc.test, tmp_path / "three.mcap", meta)

@@ -1,9 +1,12 @@
 """``rtht serve``: the supervisor. It owns the loop and logger processes, sequences tests,
 serves the control socket and talks to systemd.
 
-One thread, one ``selectors`` loop that wakes at least every ``TICK_S``: socket I/O is
-non-blocking with capped lines, buffers and clients, so no client can stall the watch of the
-loop (liveness, heartbeat, logger, test end) or the watchdog. Protocol: docs/daemon.md.
+One thread, one ``selectors`` loop that wakes at least every ``TICK_S``, and nothing on it
+waits: socket I/O is non-blocking with capped lines, buffers and clients; commands to the loop
+are posted to its mailbox and their answers polled each tick (e-stop has a word of its own and
+never queues); a test file is read by a worker thread; the log disk is checked by the logger
+process. So no client, file or busy loop can stall the watch of the loop (liveness,
+heartbeat, logger, test end) or the watchdog. Protocol and guarantees: docs/daemon.md.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import grp
 import json
+import math
 import os
 import pwd
 import selectors
@@ -18,7 +22,11 @@ import signal
 import socket
 import struct
 import sys
+import threading
 import time
+import traceback
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +40,8 @@ from rtht.config import (
     load_test,
     validate,
 )
+from rtht.cycle import cycle_count
+from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
 from rtht.rt.mailbox import Command, Phase, Result
@@ -40,8 +50,16 @@ from rtht.safety import State
 
 TICK_S = 0.02
 MAX_OUT = 1 << 20  # reply bytes queued for a client that does not read: then it is dropped
+LINES_PER_TURN = 32  # requests served from one client before the others get their turn
+ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, say it did not
+LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
+SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
+LINGER_S = 2.0  # a closed connection's input is discarded this long before it is closed
+LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
 _PEERCRED = struct.Struct("3i")
+
+Reply = dict[str, Any]
 
 
 class DaemonError(Exception):
@@ -52,23 +70,64 @@ def log(msg: str) -> None:
     print(f"rtht serve: {msg}", file=sys.stderr, flush=True)
 
 
-@dataclass
+@dataclass(eq=False)  # identity: clients live in sets
 class Client:
     sock: socket.socket
     uid: int
+    last_active: float
     inbuf: bytearray = field(default_factory=bytearray)
     outbuf: bytearray = field(default_factory=bytearray)
-    closing: bool = False  # close once the reply is sent
+    # One slot per request, in order; a slot is filled now or later (START, e-stop), and
+    # replies leave in request order, so a pipelining client reads them in the order it asked.
+    slots: deque[list[Reply | None]] = field(default_factory=deque)
+    line_started: float | None = None  # when the first byte of the unfinished line came
+    closing: bool = False  # serve no more requests; what it sends is read and discarded
+    eof: bool = False  # the peer will send nothing more
+    linger_until: float | None = None  # replies sent and FIN sent: closed at EOF or then
+    events: int = 0  # what the selector watches for it now
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self.slots)
+
+
+@dataclass
+class Answer:
+    """Where a deferred reply goes: a client's slot, or nowhere (an internal request)."""
+
+    client: Client | None = None
+    slot: list[Reply | None] | None = None
+
+
+@dataclass
+class LoopRequest:
+    """A STOP/ABORT/SHUTDOWN for the loop's mailbox, posted when the slot is free."""
+
+    code: Command
+    cause: str
+    done: Callable[[Result | None, str], None]
 
 
 @dataclass
 class Pending:
-    """A START waiting for its logger: answered when the loop accepts or refuses it."""
+    """A START on its way: test file loading, then its logger starting, then posted to the
+    loop and waiting for the loop's answer. Only the loop's answer starts a test."""
 
-    client: Client | None
-    test: TestConfig
+    answer: Answer
     duration: float | None
-    handle: TestHandle
+    deadline: float  # monotonic: load and logger must be done by then
+    loader: threading.Thread | None = None
+    loaded: TestConfig | str | None = None  # the test, or why it cannot be loaded
+    test: TestConfig | None = None
+    handle: TestHandle | None = None
+    seq: int | None = None  # mailbox seq once posted
+
+
+@dataclass
+class EstopWait:
+    answer: Answer
+    n: int
+    deadline: float
 
 
 class Daemon:
@@ -81,16 +140,24 @@ class Daemon:
         self.notify = notifier or Notifier()
         self.sel = selectors.DefaultSelector()
         self.clients: dict[int, Client] = {}
+        self.backlog: set[Client] = set()  # clients with whole lines not yet served
         self.host: LoopHost | None = None
         self.handle: TestHandle | None = None  # the running test's logger
         self.recovery: TestHandle | None = None
         self.pending: Pending | None = None
+        self.requests: deque[LoopRequest] = deque()
+        self.inflight: tuple[int, LoopRequest] | None = None
+        self.estops: list[EstopWait] = []
+        self.cancelled: list[tuple[TestHandle, Answer, str, float]] = []  # refused STARTs
+        self.restart: Answer | None = None  # a reset restarting the loop process
+        self.stuck_loader: threading.Thread | None = None
         self.test_name: str | None = None
         self.log_path: str | None = None
         self.fault: str | None = None  # latched until reset
         self.fault_state: State | None = None
-        self.tests = self.refused = self.bad_requests = 0
+        self.tests = self.refused = self.bad_requests = self.evicted = 0
         self.stopping = False
+        self.loop_lost_at: float | None = None
         self.exit_code = 0
         self._last_status = ""
         self._next_ping = 0.0
@@ -98,6 +165,10 @@ class Daemon:
         self._last_st = None
         self.current_test: TestConfig | None = None
         self.recovery_log: str | None = None
+        self.logger_lost = False  # the running test's logger has died (handled once)
+        self._reset_message = ""
+        self._signal: int | None = None
+        self._watch_errors = 0
         self._allowed_gid = self._group_gid()
 
     # --- start-up -----------------------------------------------------------------------
@@ -138,7 +209,7 @@ class Daemon:
                 raise DaemonError(
                     f"{self.path}: cannot give it group {self.cfg.group}: {exc.strerror}"
                 ) from None
-        sock.listen(16)
+        sock.listen(64)
         sock.setblocking(False)
         return sock
 
@@ -156,13 +227,18 @@ class Daemon:
             self.sel.register(listener, selectors.EVENT_READ, "listen")
             self.sel.register(rfd, selectors.EVENT_READ, "signal")
             while not self._done():
-                for key, mask in self.sel.select(TICK_S):
+                for key, mask in self.sel.select(0 if self.backlog else TICK_S):
                     self._io(key, mask, listener)
+                if self._signal is not None and not self.stopping:
+                    self.stopping = True
+                    self._stop_test(signal.Signals(self._signal).name)
+                self._serve_backlog()
                 self.watch()
         finally:
             self.notify.stopping()
             signal.set_wakeup_fd(-1)
             for c in list(self.clients.values()):
+                self._flush(c)
                 self._drop(c)
             listener.close()
             with contextlib.suppress(OSError):
@@ -174,8 +250,14 @@ class Daemon:
         log(f"exit {self.exit_code}")
         return self.exit_code
 
+    def _new_host(self) -> LoopHost:
+        host = LoopHost(self.rig)
+        host.status_timeout = 0.005  # the daemon never waits on a loop stopped mid-write
+        self.host, self._last_st = host, None
+        return host
+
     def _start_loop(self) -> None:
-        self.host, self._last_st = LoopHost(self.rig), None
+        self._new_host()
         try:
             self.host.start()
         except HostError as exc:
@@ -184,12 +266,15 @@ class Daemon:
             raise DaemonError(str(exc)) from None
 
     def _on_signal(self, signum: int, frame: Any) -> None:
-        if not self.stopping:
-            self.stopping = True
-            self._stop_test("SIGTERM" if signum == signal.SIGTERM else "SIGINT")
+        self._signal = signum  # acted on in the main loop: a handler must not re-enter it
 
     def _done(self) -> bool:
-        return self.stopping and self.handle is None and self.pending is None
+        if self.loop_lost_at is not None:  # serve status while the logger ends the log
+            logger_busy = self.handle is not None and self.handle.logger.is_alive()
+            return not logger_busy or time.monotonic() > self.loop_lost_at + LOOP_LOST_WAIT_S
+        busy = self.handle or self.pending or self.inflight or self.requests or self.estops
+        busy = busy or self.cancelled
+        return self.stopping and not busy and self.restart is None
 
     # --- socket I/O ---------------------------------------------------------------------
 
@@ -219,20 +304,35 @@ class Daemon:
             pid, uid, gid = _PEERCRED.unpack(
                 sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEERCRED.size)
             )
-            client = Client(sock, uid)
+            now = time.monotonic()
+            client = Client(sock, uid, now)
             if not self._permitted(uid, gid):
                 self.refused += 1
                 log(f"refused connection from pid {pid} uid {uid} gid {gid}: not permitted")
                 self._send_now(client, {"ok": False, "error": "permission denied"})
                 sock.close()
                 continue
-            if len(self.clients) >= self.cfg.max_clients:
+            if len(self.clients) >= self.cfg.max_clients and not self._evict_idlest():
                 self.refused += 1
                 self._send_now(client, {"ok": False, "error": "too many clients"})
                 sock.close()
                 continue
             self.clients[sock.fileno()] = client
-            self.sel.register(sock, selectors.EVENT_READ, client)
+            self._interest(client)
+            self._read(client)  # most clients send at once: serve before the next accept
+
+    def _evict_idlest(self) -> bool:
+        """Make room for a new connection: close the client that has waited longest since it
+        last asked anything and has no reply outstanding. Idle connections can never lock an
+        operator out of stop or e-stop."""
+        idle = [c for c in self.clients.values() if not c.waiting]
+        if not idle:
+            return False
+        victim = min(idle, key=lambda c: c.last_active)
+        self.evicted += 1
+        self._send_now(victim, {"ok": False, "error": "closed to make room for a new client"})
+        self._drop(victim)
+        return True
 
     def _permitted(self, uid: int, gid: int) -> bool:
         if uid in (0, os.getuid()):
@@ -255,40 +355,95 @@ class Daemon:
             return
         except OSError:
             data = b""
-        if not data:  # disconnect; half a line is discarded
-            self._drop(client)
+        if not data:  # disconnect (half a line is discarded), or half-closed awaiting replies
+            client.eof = True
+            if client.waiting or client.outbuf:
+                client.closing = True
+                client.inbuf.clear()
+                self._interest(client)
+            else:
+                self._drop(client)
             return
+        if client.closing:  # discarded: a closing client's memory stays bounded
+            return
+        if not client.inbuf:
+            client.line_started = time.monotonic()
         client.inbuf += data
+        self._serve_lines(client)
+
+    def _serve_lines(self, client: Client) -> None:
+        """Serve up to LINES_PER_TURN whole lines; the rest waits for the next turn."""
         limit = self.cfg.max_line
-        while not client.closing:
+        self.backlog.discard(client)
+        for _ in range(LINES_PER_TURN):
+            if client.closing:
+                return
             nl = client.inbuf.find(b"\n")
             if nl < 0:
-                if len(client.inbuf) > limit:
-                    self.bad_requests += 1
-                    self._reply(client, {"ok": False, "error": f"request longer than {limit} B"})
-                    client.closing = True
-                    client.inbuf.clear()
-                break
+                if len(client.inbuf) > limit:  # memory per client stays within the cap
+                    self._refuse_line(client, f"request longer than {limit} B")
+                elif not client.inbuf:
+                    client.line_started = None
+                return
             line = bytes(client.inbuf[:nl])
             del client.inbuf[: nl + 1]
+            client.line_started = time.monotonic() if client.inbuf else None
+            client.last_active = time.monotonic()
             if len(line) > limit:
                 self.bad_requests += 1
                 self._reply(client, {"ok": False, "error": f"request longer than {limit} B"})
                 continue
-            reply = self.handle_line(line, client)
+            answer = Answer(client, self._slot(client))
+            reply = self.handle_line(line, answer)
             if reply is not None:
-                self._reply(client, reply)
+                self._fill(answer, reply)
+        if client.inbuf.find(b"\n") >= 0:
+            self.backlog.add(client)
 
-    def _reply(self, client: Client, reply: dict[str, Any]) -> None:
+    def _serve_backlog(self) -> None:
+        for client in list(self.backlog):
+            if client.sock.fileno() in self.clients:
+                self._serve_lines(client)
+            else:
+                self.backlog.discard(client)
+
+    def _refuse_line(self, client: Client, error: str) -> None:
+        """Answer, then close: nothing more is read from this connection (replies still
+        outstanding on it are abandoned; what they asked for goes on)."""
+        self.bad_requests += 1
+        client.closing = True
+        client.inbuf.clear()
+        client.slots.clear()
+        self.backlog.discard(client)
+        self._reply(client, {"ok": False, "error": error})
+
+    def _slot(self, client: Client) -> list[Reply | None]:
+        slot: list[Reply | None] = [None]
+        client.slots.append(slot)
+        return slot
+
+    def _reply(self, client: Client, reply: Reply) -> None:
+        self._fill(Answer(client, self._slot(client)), reply)
+
+    def _fill(self, answer: Answer, reply: Reply) -> None:
+        """Put a reply in its slot; send every reply whose turn has come."""
+        client = answer.client
+        if client is None or answer.slot is None:
+            return
+        answer.slot[0] = reply
         if client.sock.fileno() not in self.clients:
             return
-        client.outbuf += json.dumps(reply, allow_nan=False, default=str).encode() + b"\n"
+        while client.slots and client.slots[0][0] is not None:
+            ready = client.slots.popleft()[0]
+            client.outbuf += json.dumps(ready, allow_nan=False, default=str).encode() + b"\n"
         if len(client.outbuf) > MAX_OUT:
             self._drop(client)  # it does not read its replies
             return
         self._flush(client)
 
     def _flush(self, client: Client) -> None:
+        if client.sock.fileno() not in self.clients:
+            return
         try:
             n = client.sock.send(client.outbuf)
             del client.outbuf[:n]
@@ -297,15 +452,35 @@ class Daemon:
         except OSError:
             self._drop(client)
             return
+        if client.closing and not client.outbuf and not client.slots:
+            if client.eof:
+                self._drop(client)
+                return
+            if client.linger_until is None:
+                # FIN after the replies, then read and discard until the peer closes: closing
+                # with its unread bytes pending would reset the connection and lose the reply
+                with contextlib.suppress(OSError):
+                    client.sock.shutdown(socket.SHUT_WR)
+                client.linger_until = time.monotonic() + LINGER_S
+        self._interest(client)
+
+    def _interest(self, client: Client) -> None:
+        """Watch for reading until the peer's EOF, for writing while replies are queued."""
+        ev = 0 if client.eof else selectors.EVENT_READ
         if client.outbuf:
-            self.sel.modify(client.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, client)
-        elif client.closing:
-            self._drop(client)
+            ev |= selectors.EVENT_WRITE
+        if ev == client.events:
+            return
+        if client.events == 0:
+            self.sel.register(client.sock, ev, client)
+        elif ev == 0:
+            self.sel.unregister(client.sock)
         else:
-            self.sel.modify(client.sock, selectors.EVENT_READ, client)
+            self.sel.modify(client.sock, ev, client)
+        client.events = ev
 
     @staticmethod
-    def _send_now(client: Client, reply: dict[str, Any]) -> None:
+    def _send_now(client: Client, reply: Reply) -> None:
         with contextlib.suppress(OSError):
             client.sock.send(json.dumps(reply).encode() + b"\n")
 
@@ -313,16 +488,36 @@ class Daemon:
         fd = client.sock.fileno()
         if fd in self.clients:
             del self.clients[fd]
-            with contextlib.suppress(KeyError, ValueError):
-                self.sel.unregister(client.sock)
+            if client.events:
+                with contextlib.suppress(KeyError, ValueError):
+                    self.sel.unregister(client.sock)
+                client.events = 0
+        self.backlog.discard(client)
         client.sock.close()
-        if self.pending is not None and self.pending.client is client:
-            self.pending.client = None
+        client.slots.clear()
+
+    def _expire_clients(self) -> None:
+        """Close a connection whose request line has been coming for longer than
+        ``line_timeout`` (one byte at a time holds no slot for ever), or that has asked
+        nothing for ``idle_timeout``."""
+        now = time.monotonic()
+        line_t, idle_t = self.cfg.line_timeout, self.cfg.idle_timeout
+        for client in list(self.clients.values()):
+            if client.linger_until is not None and now > client.linger_until:
+                self._drop(client)
+                continue
+            if client.closing or client.waiting:
+                continue
+            if client.line_started is not None and now - client.line_started > line_t:
+                self._refuse_line(client, f"request line not completed within {line_t:g} s")
+            elif client.line_started is None and now - client.last_active > idle_t:
+                self._drop(client)
 
     # --- requests -----------------------------------------------------------------------
 
-    def handle_line(self, line: bytes, client: Client | None = None) -> dict[str, Any] | None:
-        """One request -> one reply (None: the reply comes later, e.g. START)."""
+    def handle_line(self, line: bytes, answer: Answer | None = None) -> Reply | None:
+        """One request -> one reply (None: the reply comes later, through ``answer``)."""
+        answer = answer or Answer()
         try:
             req = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError):
@@ -336,105 +531,283 @@ class Daemon:
             self.bad_requests += 1
             return {"ok": False, "error": f"unknown cmd; expected one of {', '.join(COMMANDS)}"}
         try:
-            return getattr(self, f"cmd_{cmd}")(req, client)
+            return getattr(self, f"cmd_{cmd}")(req, answer)
         except (HostError, ConfigError) as exc:
             return {"ok": False, "error": str(exc).splitlines()[0] if str(exc) else "failed"}
+        except Exception as exc:  # noqa: BLE001 - no request may end the daemon
+            log(f"internal error on {cmd}: {traceback.format_exc()}")
+            return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"[:300]}
 
-    def cmd_status(self, req: dict, client: Client | None) -> dict[str, Any]:
+    def cmd_status(self, req: dict, answer: Answer) -> Reply:
         return {"ok": True, **self.status()}
 
-    def cmd_start(self, req: dict, client: Client | None) -> dict[str, Any] | None:
+    def cmd_start(self, req: dict, answer: Answer) -> Reply | None:
         if self.stopping:
             return {"ok": False, "error": "the daemon is shutting down"}
+        if self.pending is not None:
+            return {"ok": False, "error": "another test is being started"}
+        if self.restart is not None or self.host is None:
+            return {"ok": False, "error": "the loop process is restarting (reset)"}
         state = self.state()
-        if state != State.HOLD.label or self.pending is not None:
+        if state != State.HOLD.label:
             why = f": {self.fault}; reset first" if self.fault else ""
             return {"ok": False, "error": f"cannot start in state {state}{why}"}
+        if self.stuck_loader is not None and self.stuck_loader.is_alive():
+            return {"ok": False, "error": "a test file is still being read (hung filesystem?)"}
         spec, duration = req.get("test"), req.get("duration")
         if duration is not None:
             try:
                 duration = check_duration(duration)
             except ConfigError as exc:
                 return {"ok": False, "error": str(exc)}
-        if isinstance(spec, str) and spec and "\0" not in spec:
-            test = load_test(spec)
-        elif isinstance(spec, dict):
-            test = validate(TestConfig, spec, "inline test")
-            check_inputs(test, "inline test")
-        else:
+        if not (isinstance(spec, str) and spec and "\0" not in spec) and not isinstance(
+            spec, dict
+        ):
             return {"ok": False, "error": "start needs 'test': a file path or a test mapping"}
-        out = new_log_path(self.rig.log_dir, test.name)
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            return {"ok": False, "error": f"log_dir {self.rig.log_dir}: {exc.strerror}"}
-        meta = config_metadata(test, self.rig, "daemon")
-        handle = self.host.launch_logger(out, meta)
-        self.pending = Pending(client, test, duration, handle)
+        p = Pending(answer, duration, time.monotonic() + self.cfg.start_timeout)
+        p.loader = threading.Thread(target=self._load, args=(p, spec), daemon=True)
+        p.loader.start()
+        self.pending = p
         return None
 
-    def _begin_pending(self) -> None:
+    @staticmethod
+    def _load(p: Pending, spec: str | dict) -> None:
+        """Worker thread: read and validate the test (a FIFO or a hung mount blocks here, not
+        the daemon)."""
+        try:
+            if isinstance(spec, str):
+                p.loaded = load_test(spec)
+            else:
+                test = validate(TestConfig, spec, "inline test")
+                check_inputs(test, "inline test")
+                p.loaded = test
+        except ConfigError as exc:
+            p.loaded = str(exc).splitlines()[0]
+        except Exception as exc:  # noqa: BLE001 - reported to the operator, never raised
+            p.loaded = f"cannot load the test: {type(exc).__name__}: {exc}"[:300]
+
+    def _advance_start(self) -> None:
+        """Move the pending START one step on; every failure is a refusal with its cause."""
         p = self.pending
         try:
-            if not self.host.logger_ready(p.handle):
+            if p.test is None:
+                if p.loader.is_alive():
+                    if time.monotonic() > p.deadline:
+                        self.stuck_loader = p.loader
+                        raise HostError(
+                            f"the test file did not load within {self.cfg.start_timeout:g} s"
+                        )
+                    return
+                if not isinstance(p.loaded, TestConfig):
+                    raise HostError(str(p.loaded))
+                p.test = p.loaded
+                self._launch_logger(p)
+            if p.seq is None:
+                if not self.host.logger_ready(p.handle):
+                    if time.monotonic() > p.deadline + LOGGER_START_S:
+                        p.handle.logger.kill()
+                        raise HostError("logger process did not open the log in time")
+                    return
+                if self.inflight is not None or self.host.busy():
+                    return  # the mailbox slot is taken: next tick
+                p.seq = self.host.post_start(
+                    p.handle, p.test, p.duration, self._sequence(), self.cfg.start_timeout
+                )
                 return
-            seqd = {
-                "ramp_in": self.cfg.ramp_in,
-                "ramp_out": self.cfg.ramp_out,
-                "fault_ramp": self.cfg.fault_ramp,
-                "ramp_rate": self.cfg.ramp_rate,
-                "hold_after": self.cfg.hold_after,
-            }
-            self.host.begin_test(p.handle, p.test, p.duration, seqd)
+            if not self.host.start_answered(p.handle, p.seq):
+                return
         except HostError as exc:
             self.pending = None
-            with contextlib.suppress(OSError):
-                p.handle.out.unlink()  # the cancelled logger removes it; be sure
-            if p.client is not None:
-                self._reply(p.client, {"ok": False, "error": str(exc)})
+            self._refuse_start(p, str(exc))
             return
         self.pending = None
         self.handle = p.handle
         self.tests += 1
         self.current_test, self.recovery_log = p.test, None
-        if self.stopping:  # SIGTERM arrived while the logger started
-            self._stop_test("shutting down")
         self.test_name, self.log_path = p.test.name, str(p.handle.out)
         log(f"test {p.test.name} started, log {p.handle.out}")
-        if p.client is not None:
-            self._reply(p.client, {"ok": True, "test": p.test.name, "log": self.log_path})
+        self._fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
+        if self.stopping:  # SIGTERM arrived while the test was being started
+            self._stop_test("shutting down")
 
-    def cmd_stop(self, req: dict, client: Client | None) -> dict[str, Any]:
-        return self._loop_command(Command.STOP)
+    def _sequence(self) -> dict[str, float]:
+        c = self.cfg
+        return {
+            "ramp_in": c.ramp_in,
+            "ramp_out": c.ramp_out,
+            "fault_ramp": c.fault_ramp,
+            "ramp_rate": c.ramp_rate,
+            "hold_after": c.hold_after,
+        }
 
-    def cmd_abort(self, req: dict, client: Client | None) -> dict[str, Any]:
-        return self._loop_command(Command.ABORT)
+    def _launch_logger(self, p: Pending) -> None:
+        out = new_log_path(self.rig.log_dir, p.test.name)
+        meta = config_metadata(p.test, self.rig, "daemon")
+        need = log_bytes_bound(self._expected_cycles(p), self.rig.backend == "sim")
+        p.handle = self.host.launch_logger(out, meta, need_bytes=need)
 
-    def cmd_estop(self, req: dict, client: Client | None) -> dict[str, Any]:
-        reply = self._loop_command(Command.ESTOP)
+    def _expected_cycles(self, p: Pending) -> int:
+        """Cycles the test's log may hold: its running cycles, its ramps at the longest a
+        ramp across the whole stroke can take, and the holds after them."""
+        dt = 1.0 / self.rig.loop.rate_hz
+        duration = p.duration if p.duration is not None else p.test.duration
+        lim, c = self.rig.limits, self.cfg
+        longest_ramp = 2.0 * lim.stroke / (c.ramp_rate * lim.velocity)
+        extra = max(c.ramp_in, longest_ramp) + max(c.ramp_out, c.fault_ramp, longest_ramp)
+        return cycle_count(duration, dt) + math.ceil((extra + 2 * c.hold_after) / dt) + 2
+
+    def _cancel_unposted_start(self, why: str) -> bool:
+        """Refuse a START not yet posted to the loop (it can then never run). False when it
+        is posted: only the loop may answer it now."""
+        p = self.pending
+        if p is None or p.seq is not None:
+            return False
+        self.pending = None
+        self._refuse_start(p, f"start withdrawn: {why}")
+        return True
+
+    def _refuse_start(self, p: Pending, error: str) -> None:
+        """Answer a START that will not run once its logger has removed the empty file."""
+        if p.handle is None:
+            self._fill(p.answer, {"ok": False, "error": error})
+            return
+        self.host.cancel(p.handle)
+        self.cancelled.append((p.handle, p.answer, error, time.monotonic() + LOGGER_START_S))
+
+    def _check_cancelled(self) -> None:
+        for item in list(self.cancelled):
+            handle, answer, error, deadline = item
+            if handle.logger.is_alive() and time.monotonic() < deadline:
+                continue
+            if handle.logger.is_alive():
+                handle.logger.kill()
+            handle.logger.join(0.1)
+            handle.poll()
+            if handle.records is None:  # it did not remove its file: a cancelled log is none
+                with contextlib.suppress(OSError):
+                    handle.out.unlink()
+            self.cancelled.remove(item)
+            self._fill(answer, {"ok": False, "error": error})
+
+    def cmd_stop(self, req: dict, answer: Answer) -> Reply | None:
+        return self._to_loop(Command.STOP, "operator", answer)
+
+    def cmd_abort(self, req: dict, answer: Answer) -> Reply | None:
+        return self._to_loop(Command.ABORT, "operator", answer)
+
+    def _to_loop(self, code: Command, cause: str, answer: Answer) -> Reply | None:
+        """Queue a STOP/ABORT for the mailbox; a START still on its way is withdrawn first, so
+        an operator's stop can never be overtaken by a test starting."""
+        if self.host is None:
+            return {"ok": False, "error": "no loop process (restarting)"}
+        self._cancel_unposted_start(f"{code.name.lower()} by {cause}")
+        if self.pending is not None and self.pending.seq is not None:
+            self.host.mailbox.withdraw(self.pending.seq)
+
+        def done(result: Result | None, text: str) -> None:
+            if result is None or result != Result.OK:
+                self._fill(answer, {"ok": False, "error": text or "refused"})
+            else:
+                state = self.state()
+                self._fill(answer, {"ok": True, "message": text or code.name.lower(),
+                                    "state": state})  # fmt: skip
+
+        self.requests.append(LoopRequest(code, cause, done))
+        self._pump()
+        return None
+
+    def _pump(self) -> None:
+        """Post the next queued loop request when the mailbox slot is free; answer the one in
+        flight once the loop has. Never waits."""
+        host = self.host
+        if host is None:
+            return
+        if self.inflight is not None:
+            seq, req = self.inflight
+            try:
+                answer = host.result(seq)
+            except TimeoutError:
+                return
+            if answer is None:
+                if host.process is None or not host.process.is_alive():
+                    self.inflight = None
+                    req.done(None, "loop process is not running")
+                return
+            self.inflight = None
+            req.done(*answer)
+        posted_start = self.pending is not None and self.pending.seq is not None
+        if self.requests and not posted_start:
+            req = self.requests.popleft()
+            try:
+                self.inflight = (host.post(req.code, req.cause.encode()), req)
+            except HostError as exc:
+                if "previous command" in str(exc):
+                    self.requests.appendleft(req)  # the slot frees within a cycle
+                    return
+                req.done(None, str(exc))
+
+    def cmd_estop(self, req: dict, answer: Answer) -> Reply | None:
         self.fault, self.fault_state = "command.estop: e-stop by operator", State.ESTOP
         log("e-stop")
-        return reply
+        if self.host is None:
+            return {"ok": False, "error": "no loop process: the rig is not commanded"}
+        self._cancel_unposted_start("e-stop")
+        n = self.host.estop()  # its own word: never behind a queued or in-flight command
+        self.estops.append(EstopWait(answer, n, time.monotonic() + ESTOP_CONFIRM_S))
+        self._check_estops()
+        return None
 
-    def _loop_command(self, code: Command) -> dict[str, Any]:
-        result, text = self.host.command(code)
-        if result != Result.OK:
-            return {"ok": False, "error": text or result.name.lower()}
-        return {"ok": True, "message": text or code.name.lower(), "state": self.state()}
+    def _check_estops(self) -> None:
+        for w in list(self.estops):
+            if self.host is not None and self.host.estop_done(w.n):
+                self.estops.remove(w)
+                self._fill(w.answer, {"ok": True, "message": "e-stop", "state": "estop"})
+            elif time.monotonic() > w.deadline:
+                self.estops.remove(w)
+                age = self._heartbeat_age()
+                self._fill(w.answer, {
+                    "ok": False,
+                    "error": f"e-stop requested but not confirmed by the loop within "
+                    f"{ESTOP_CONFIRM_S:g} s (heartbeat {age:.1f} s old): use the hardware "
+                    "e-stop",
+                })  # fmt: skip
 
-    def cmd_reset(self, req: dict, client: Client | None) -> dict[str, Any]:
+    def cmd_reset(self, req: dict, answer: Answer) -> Reply | None:
         if self.handle is not None or self.pending is not None:
             return {"ok": False, "error": "a test is running: stop it first"}
+        if self.restart is not None:
+            return {"ok": False, "error": "a reset is already restarting the loop process"}
         st = self._st()
+        cleared = self.fault
         if st.state == State.ESTOP or self.fault_state == State.ESTOP:
             log("reset after e-stop: restarting the loop process")
-            self.host.shutdown()
-            self.host = None
-            self._start_loop()
-        cleared, self.fault, self.fault_state = self.fault, None, None
+            self.host.shutdown(SHUTDOWN_WAIT_S)
+            self.requests.clear()
+            self.inflight = None
+            self._new_host().spawn()
+            self.restart = answer
+            self.fault, self.fault_state = None, None
+            self._reset_message = f"reset ({cleared or 'no fault'})"
+            return None
+        self.fault, self.fault_state = None, None
         return {"ok": True, "message": f"reset ({cleared or 'no fault'})", "state": self.state()}
 
-    def cmd_shutdown(self, req: dict, client: Client | None) -> dict[str, Any]:
+    def _check_restart(self) -> None:
+        try:
+            st = self.host.ready()
+        except HostError as exc:
+            log(f"loop process failed to restart: {exc}")
+            self._fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
+            self.restart = None
+            self._loop_lost(f"fault.loop: loop process did not restart: {exc}")
+            return
+        if st is not None:
+            self._last_st = st
+            self._fill(self.restart, {"ok": True, "message": self._reset_message,
+                                      "state": self.state()})  # fmt: skip
+            self.restart = None
+
+    def cmd_shutdown(self, req: dict, answer: Answer) -> Reply:
         self.stopping = True
         self._stop_test("shutdown request")
         return {"ok": True, "message": "shutting down"}
@@ -442,53 +815,102 @@ class Daemon:
     def _stop_test(self, why: str) -> None:
         log(f"{why}: stopping")
         self.notify.stopping()
-        if self.handle is not None and self.host is not None:
-            with contextlib.suppress(HostError):
-                self.host.command(Command.STOP)
+        if not self._cancel_unposted_start(why) and (self.handle or self.pending):
+            self._to_loop(Command.STOP, why, Answer())
 
     # --- watching the loop --------------------------------------------------------------
 
     def watch(self) -> None:
-        """Every tick: loop alive, logger alive, test ended, systemd status and watchdog."""
-        host = self.host
-        if self.pending is not None:
-            self._begin_pending()
-        if host is None or host.process is None or not host.process.is_alive():
-            log("loop process died: the rig is no longer commanded")
-            self.exit_code = 1
-            self.stopping = True
-            self.handle = self.pending = None
+        """Every tick: loop alive, logger alive, test ended, systemd status and watchdog. A
+        status block held mid-write skips the tick; a bug is logged, never fatal (the loop
+        would be left unsupervised)."""
+        try:
+            self._watch()
+        except TimeoutError:
+            pass
+        except Exception:  # noqa: BLE001
+            self._watch_errors += 1
+            if self._watch_errors <= 10:
+                log(f"internal error while watching the loop: {traceback.format_exc()}")
+
+    def _watch(self) -> None:
+        if self.restart is not None:
+            self._check_restart()
             return
+        host = self.host
+        if host is None or self.loop_lost_at is not None:
+            return
+        if host.process is None or not host.process.is_alive():
+            code = host.process.exitcode if host.process is not None else None
+            self._loop_lost(f"fault.loop: loop process died (exit code {code})")
+            return
+        self._check_estops()
+        self._check_cancelled()
+        self._expire_clients()
+        self._pump()
+        if self.pending is not None:
+            self._advance_start()
         st = self._st()
         if self.handle is not None:
+            self.handle.poll()
             if st.phase != Phase.TESTING and st.test_id == self.handle.test_id:
                 self._test_ended(st)
-            elif not self.handle.logger.is_alive() and self.recovery is None:
+            elif not self.handle.logger.is_alive() and not self.logger_lost:
                 self._logger_died()
         now = time.monotonic()
         interval = self.notify.watchdog_interval
-        if interval is not None and now >= self._next_ping:
-            fresh = time.perf_counter_ns() - st.heartbeat_ns < self.cfg.heartbeat_timeout * 1e9
-            if fresh:
-                self.notify.watchdog()
-                self._next_ping = now + interval
+        fresh = self._heartbeat_age(st) < self.cfg.heartbeat_timeout
+        if interval is not None and now >= self._next_ping and fresh:
+            self.notify.watchdog()
+            self._next_ping = now + interval
         text = self.state_text(st)
         if text != self._last_status:
             self._last_status = text
             self.notify.status(text)
 
+    def _loop_lost(self, fault: str) -> None:
+        """The loop process is gone: the rig is no longer commanded. Keep answering status
+        (with the cause) while the logger ends the log, then exit 1 (systemd restarts)."""
+        log(f"{fault}: the rig is no longer commanded")
+        self.fault, self.fault_state = fault, State.FAULT_STOP
+        self.exit_code = 1
+        self.stopping = True
+        self.loop_lost_at = time.monotonic()
+        if self.pending is not None:
+            self._fill(self.pending.answer, {"ok": False, "error": fault})
+            if self.pending.handle is not None:
+                self.pending.handle.logger.kill()
+        self.pending = None
+        for w in self.estops:
+            self._fill(w.answer, {"ok": False, "error": f"{fault}: use the hardware e-stop"})
+        self.estops.clear()
+        if self.inflight is not None:
+            self.inflight[1].done(None, fault)
+        for r in self.requests:
+            r.done(None, fault)
+        self.inflight, self.requests = None, deque()
+        self.notify.status(f"fault-stop: {fault}"[:200])
+
     def _logger_died(self) -> None:
-        """A test that cannot be recorded must not go on: abort it (fault ramp to hold) and
-        record the rest in a recovery log beside the first."""
-        code = self.handle.logger.exitcode
-        log(f"logger process died (exit code {code}): aborting the test")
-        self.fault = f"fault.logger: logger process died (exit code {code})"
+        """A test that cannot be recorded must not go on: abort it (fault ramp to hold).
+        A logger that names its cause (a full disk) is believed, and no recovery log is
+        tried on that disk; otherwise a recovery logger drains the rest beside the first."""
+        h = self.handle
+        self.logger_lost = True
+        h.logger.join(0.1)
+        h.poll()
+        code = h.logger.exitcode
+        if h.fault_code is not None:
+            self.fault, cause = h.error, h.error.split(": ", 1)[-1]
+        else:
+            self.fault = f"fault.logger: logger process died (exit code {code})"
+            cause = f"logger process died (exit code {code})"
+            out = h.out.with_name(h.out.stem + "-recovered.mcap")
+            meta = config_metadata(self.current_test, self.rig, "daemon-recovery")
+            self.recovery = self.host.launch_logger(out, meta, resume_id=h.test_id)
+        log(f"{self.fault}: aborting the test")
         self.fault_state = State.FAULT_STOP
-        out = self.handle.out.with_name(self.handle.out.stem + "-recovered.mcap")
-        meta = config_metadata(self.current_test, self.rig, "daemon-recovery")
-        self.recovery = self.host.launch_logger(out, meta, resume_id=self.handle.test_id)
-        with contextlib.suppress(HostError):
-            self.host.command(Command.ABORT)
+        self._to_loop(Command.ABORT, cause, Answer())
 
     def _test_ended(self, st) -> None:
         logger = (self.recovery or self.handle).logger
@@ -501,8 +923,12 @@ class Daemon:
             log("logger did not finish the log in 30 s: killed")
             logger.kill()
         logger.join(1)
-        self.recovery_log = str(self.recovery.out) if self.recovery else None
+        rec = self.recovery
+        if rec is not None:
+            rec.poll()  # a recovery log is advertised only when it holds records
+            self.recovery_log = str(rec.out) if rec.records else None
         self.handle = self.recovery = None
+        self.logger_lost = False
         state = State(st.state)
         if state in (State.FAULT_STOP, State.ESTOP) and self.fault is None:
             self.fault = st.fault or f"test ended in {state.label} ({st.reason})"
@@ -522,9 +948,17 @@ class Daemon:
                 raise HostError("loop status unreadable") from None
         return self._last_st
 
+    def _heartbeat_age(self, st=None) -> float:
+        if self.host is None or (st is None and self._last_st is None):
+            return math.inf
+        st = st or self._last_st
+        return self.host.heartbeat_age(st)
+
     def state(self, st=None) -> str:
-        if self.host is None:
+        if self.host is None or self.restart is not None:
             return State.IDLE.label
+        if self.loop_lost_at is not None:
+            return State.FAULT_STOP.label
         st = st or self._st()
         if st.phase == Phase.TESTING or self.handle is not None:
             return State(st.state).label
@@ -545,11 +979,13 @@ class Daemon:
         return state
 
     def status(self) -> dict[str, Any]:
-        st = self._st() if self.host is not None else None
+        live = self.host is not None and self.restart is None
+        st = self._st() if live else None
         counters: dict[str, Any] = {
             "tests": self.tests,
             "clients": len(self.clients),
             "refused": self.refused,
+            "evicted": self.evicted,
             "bad_requests": self.bad_requests,
         }
         if st is not None:
@@ -564,19 +1000,22 @@ class Daemon:
         fault = self.fault
         if fault is None and st is not None and st.phase == Phase.TESTING and st.fault:
             fault = st.fault  # tripped, ramping to hold now
+        age = self._heartbeat_age(st) if st is not None else None
         return {
             "state": self.state(st),
             "test": self.test_name,
             "log": self.log_path,
-            "recovery_log": self.recovery_log
-            or (str(self.recovery.out) if self.recovery else None),
+            "recovery_log": self.recovery_log,
             "fault": fault,
             "reason": st.reason if st is not None else "",
             "counters": counters,
             "testing": self.handle is not None or self.pending is not None,
+            "starting": self.pending is not None,
             "logger_pid": self.handle.logger.pid if self.handle is not None else None,
             "rt": st.rt if st is not None else 0,
             "loop_pid": st.pid if st is not None else None,
+            "loop_alive": bool(live and self.loop_lost_at is None),
+            "heartbeat_age": round(age, 4) if age is not None and math.isfinite(age) else None,
         }
 
 

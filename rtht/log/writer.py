@@ -33,7 +33,12 @@ from .schema import (
     format_event_message,
 )
 
-__all__ = ["LogWriter"]
+__all__ = ["LogWriter", "log_bytes_bound"]
+
+# Per message: its record header (opcode, length, channel, sequence, two times: 31 B) and its
+# entry in the chunk's message index (16 B).
+_MESSAGE_OVERHEAD = 31 + 16
+_LOG_MARGIN = 16 << 20  # schemas, metadata, events, the summary and the last chunk's slack
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
@@ -50,6 +55,18 @@ def _library() -> str:
         return f"rtht {version('rtht')}"
     except PackageNotFoundError:
         return "rtht unknown"
+
+
+def log_bytes_bound(cycles: int, with_sim: bool) -> int:
+    """Bytes a log of ``cycles`` records may take: the records uncompressed (sensor noise
+    compresses poorly, so zstd's gain is not counted on) plus a fixed margin. The daemon
+    refuses a test whose bound exceeds the free space of the log disk."""
+    from .schema import CYCLE_STRUCT, SIM_STRUCT
+
+    per = CYCLE_STRUCT.size + _MESSAGE_OVERHEAD
+    if with_sim:
+        per += SIM_STRUCT.size + _MESSAGE_OVERHEAD
+    return cycles * per + _LOG_MARGIN
 
 
 class LogWriter:

@@ -11,18 +11,22 @@ from __future__ import annotations
 import contextlib
 import json
 import multiprocessing as mp
+import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 from rtht.config import RigConfig, TestConfig
 
 from .logger import LoggerSpec, logger_main
 from .loop import LoopSpec, loop_main
-from .mailbox import Command, Mailbox, Phase, Result, Status, StatusBlock
+from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
 from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, cycle_ring
 from .sched import choose_cpus
 from .shm import Layout, SharedBlock, remove_stale
+
+START_TIMEOUT_S = 10.0  # a START the loop has not begun by then is refused by the loop itself
 
 RING_CAPACITY = 1 << 16  # cycle slots: 65 s at 1 kHz, 13 s at 5 kHz of logger stall
 EVENT_CAPACITY = 256
@@ -34,9 +38,28 @@ class HostError(Exception):
 
 @dataclass
 class TestHandle:
+    """A test's logger process and what it has told the supervisor (its pipe)."""
+
     test_id: int
     out: Path
     logger: mp.process.BaseProcess
+    reports: Connection
+    error: str | None = None  # why the logger could not start, or why it stopped writing
+    fault_code: str | None = None  # e.g. fault.log_disk: the log cannot be written
+    records: int | None = None  # cycle records in the file, once the logger closed it
+    test_file: Path | None = field(default=None, repr=False)
+
+    def poll(self) -> None:
+        """Read what the logger reported so far (never blocks)."""
+        with contextlib.suppress(EOFError, OSError):
+            while self.reports.poll():
+                kind, *rest = self.reports.recv()
+                if kind == "error":
+                    self.error = rest[0]
+                elif kind == "fault":
+                    self.fault_code, self.error = rest
+                elif kind == "closed":
+                    self.records = rest[0]
 
 
 class LoopHost:
@@ -60,14 +83,23 @@ class LoopHost:
         self.loop_cpu, self.other_cpus = choose_cpus(rig.loop.cpu)
         self.env = env or {}
         self.process: mp.process.BaseProcess | None = None
+        self.status_timeout = 1.0
         self._test_id = 0
 
     # --- loop process -----------------------------------------------------------------------
 
     def start(self, timeout: float = 60.0) -> Status:
         """Start the loop process and wait until its HAL is configured (phase READY)."""
-        import os
+        self.spawn()
+        deadline = time.monotonic() + timeout
+        while (st := self.ready()) is None:
+            if time.monotonic() > deadline:
+                raise HostError("loop process did not become ready")
+            time.sleep(0.01)
+        return st
 
+    def spawn(self) -> None:
+        """Start the loop process; poll :meth:`ready` (the daemon never waits on it)."""
         spec = LoopSpec(str(self.block.path), self.rig.model_dump_json(), os.getpid())
         self.process = self.ctx.Process(target=loop_main, args=(spec,), name="rtht-loop")
         saved = {k: os.environ.get(k) for k in self.env}
@@ -80,35 +112,66 @@ class LoopHost:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        deadline = time.monotonic() + timeout
-        while True:
-            st = self.status()
-            if st.phase == Phase.READY:
-                return st
-            if st.phase == Phase.FAILED:
-                self.process.join(5)
-                raise HostError(st.reply or "loop process failed to start")
-            if not self.process.is_alive():
-                raise HostError(f"loop process exited with code {self.process.exitcode}")
-            if time.monotonic() > deadline:
-                raise HostError("loop process did not become ready")
-            time.sleep(0.01)
+
+    def ready(self) -> Status | None:
+        """The status once the HAL is configured (phase READY), None while it starts;
+        HostError if it failed."""
+        st = self.status()
+        if st.phase == Phase.READY:
+            return st
+        if st.phase == Phase.FAILED:
+            self.process.join(5)
+            raise HostError(st.reply or "loop process failed to start")
+        if not self.process.is_alive():
+            raise HostError(f"loop process exited with code {self.process.exitcode}")
+        return None
 
     def status(self) -> Status:
-        """A consistent snapshot of the loop's status; never disturbs the loop."""
-        return self.status_block.read()
+        """A consistent snapshot of the loop's status; never disturbs the loop. TimeoutError
+        after ``status_timeout`` s if the loop stopped inside a status write."""
+        return self.status_block.read(self.status_timeout)
+
+    def post(self, code: Command, arg: bytes = b"") -> int:
+        """Post a command without waiting; poll :meth:`result`. HostError if the previous one
+        is not acknowledged yet (never overwritten) or the argument does not fit."""
+        if self.process is None or not self.process.is_alive():
+            raise HostError("loop process is not running")
+        if self.busy():
+            raise HostError("the loop has not acknowledged the previous command")
+        if len(arg) > MAILBOX_DATA:
+            raise HostError(f"command argument of {len(arg)} bytes exceeds {MAILBOX_DATA}")
+        return self.mailbox.post(code, arg)
+
+    def busy(self) -> bool:
+        return self.status().cmd_ack != self.mailbox.seq()
+
+    def result(self, seq: int) -> tuple[Result, str] | None:
+        """The loop's answer to command ``seq``, or None while it has not answered."""
+        st = self.status()
+        if st.cmd_ack != seq:
+            return None
+        return Result(st.cmd_result), st.reply
 
     def command(self, code: Command, arg: bytes = b"", timeout: float = 5.0) -> tuple[Result, str]:
-        """Post a command and wait for the loop's acknowledgement."""
+        """Post a command and wait for the loop's acknowledgement (``rtht sim --realtime``,
+        tests; the daemon never waits: it posts and polls)."""
         deadline = time.monotonic() + timeout
-        while self.status().cmd_ack != self.mailbox.seq():  # previous one still pending
+        while self.busy():  # previous one still pending
             self._wait_alive(deadline)
-        seq = self.mailbox.post(code, arg)
-        while True:
-            st = self.status()
-            if st.cmd_ack == seq:
-                return Result(st.cmd_result), st.reply
+        seq = self.post(code, arg)
+        while (answer := self.result(seq)) is None:
             self._wait_alive(deadline)
+        return answer
+
+    def estop(self) -> int:
+        """Request an e-stop at once, whatever the mailbox holds; see :meth:`estop_done`."""
+        return self.mailbox.estop()
+
+    def estop_done(self, n: int) -> bool:
+        return self.status().estop_ack >= n
+
+    def heartbeat_age(self, st: Status) -> float:
+        return max(0.0, (time.perf_counter_ns() - st.heartbeat_ns) * 1e-9)
 
     def _wait_alive(self, deadline: float) -> None:
         if self.process is None or not self.process.is_alive():
@@ -143,9 +206,12 @@ class LoopHost:
         self.begin_test(handle, test, duration, sequence)
         return handle
 
-    def launch_logger(self, out: Path, metadata: dict[str, str], resume_id: int = 0) -> TestHandle:
+    def launch_logger(
+        self, out: Path, metadata: dict[str, str], resume_id: int = 0, need_bytes: int = 0
+    ) -> TestHandle:
         """Spawn the logger for the next test (or, with ``resume_id``, a recovery logger that
-        drains the rest of that running test into ``out``); poll :meth:`logger_ready`."""
+        drains the rest of that running test into ``out``); poll :meth:`logger_ready`. The
+        logger refuses to start when its disk has less than ``need_bytes`` free."""
         if not resume_id:
             self._test_id += 1
         test_id = resume_id or self._test_id
@@ -158,18 +224,86 @@ class LoopHost:
             test_id,
             tuple(sorted(self.other_cpus)),
             resume=bool(resume_id),
+            need_bytes=need_bytes,
         )
-        logger = self.ctx.Process(target=logger_main, args=(spec,), name="rtht-logger")
+        rx, tx = self.ctx.Pipe(duplex=False)
+        logger = self.ctx.Process(target=logger_main, args=(spec, tx), name="rtht-logger")
         logger.start()
-        return TestHandle(test_id, out, logger)
+        tx.close()  # the child holds its end: EOF here once it exits
+        return TestHandle(test_id, out, logger, rx)
 
     def logger_ready(self, handle: TestHandle) -> bool:
-        """True once the logger has its file open; HostError if it died first."""
+        """True once the logger has its file open; HostError (with the logger's reason) if it
+        exited first."""
+        handle.poll()
         if self.ring_header[READY] == handle.test_id and handle.logger.is_alive():
             return True
         if not handle.logger.is_alive():
-            raise HostError(f"logger process did not start (exit code {handle.logger.exitcode})")
+            handle.logger.join(1)
+            handle.poll()
+            code = handle.logger.exitcode
+            raise HostError(handle.error or f"logger process did not start (exit code {code})")
         return False
+
+    def post_start(
+        self,
+        handle: TestHandle,
+        test: TestConfig,
+        duration: float | None = None,
+        sequence: dict[str, float] | None = None,
+        timeout: float = START_TIMEOUT_S,
+    ) -> int:
+        """Post START for the test whose logger is ready; returns its mailbox seq. The test
+        travels in a file beside the shared block (any size ``rtht check`` accepts; the
+        mailbox carries its path), and the loop refuses a START it cannot begin within
+        ``timeout``. Answer with :meth:`start_answered`."""
+        path = Path(f"{self.block.path}.test-{handle.test_id}.json")
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(test.model_dump_json())
+        handle.test_file = path
+        arg = json.dumps(
+            {
+                "test_file": str(path),
+                "duration": duration,
+                "test_id": handle.test_id,
+                "sequence": sequence,
+                "start_by_ns": time.monotonic_ns() + int(timeout * 1e9),
+            }
+        ).encode()
+        try:
+            return self.post(Command.START, arg)
+        except HostError:
+            self.cancel(handle)
+            raise
+
+    def start_answered(self, handle: TestHandle, seq: int) -> bool:
+        """False while the loop has not answered START ``seq``; True once it runs the test;
+        HostError (the logger cancelled, its empty file removed) if the loop refused it."""
+        answer = self.result(seq)
+        if answer is None:
+            if self.process is None or not self.process.is_alive():
+                self.cancel(handle)
+                raise HostError("loop process is not running")
+            return False
+        self._remove_test_file(handle)
+        result, reply = answer
+        if result != Result.OK:
+            self.cancel(handle)
+            raise HostError(f"test refused: {reply}")
+        return True
+
+    def cancel(self, handle: TestHandle) -> None:
+        """The test will not run: its logger removes the empty file and exits."""
+        self._remove_test_file(handle)
+        self.ring_header[CANCEL] = handle.test_id
+
+    @staticmethod
+    def _remove_test_file(handle: TestHandle) -> None:
+        if handle.test_file is not None:
+            with contextlib.suppress(OSError):
+                handle.test_file.unlink()
+            handle.test_file = None
 
     def begin_test(
         self,
@@ -177,21 +311,17 @@ class LoopHost:
         test: TestConfig,
         duration: float | None = None,
         sequence: dict[str, float] | None = None,
+        timeout: float = 60.0,
     ) -> None:
-        """START the test whose logger is ready; HostError (logger cancelled) if refused."""
-        arg = json.dumps(
-            {
-                "test": test.model_dump(mode="json"),
-                "duration": duration,
-                "test_id": handle.test_id,
-                "sequence": sequence,
-            }
-        ).encode()
-        result, reply = self.command(Command.START, arg)
-        if result != Result.OK:
-            self.ring_header[CANCEL] = handle.test_id
+        """START the test whose logger is ready and wait for the answer (the loop's own
+        deadline bounds it); HostError (logger cancelled) if refused."""
+        seq = self.post_start(handle, test, duration, sequence, timeout)
+        try:
+            while not self.start_answered(handle, seq):
+                time.sleep(0.0005)
+        except HostError:
             handle.logger.join(10)
-            raise HostError(f"test refused: {reply}")
+            raise
 
     def wait_test(self, handle: TestHandle, poll: float = 0.05, on_status=None) -> Status:
         """Wait until the test ends and its log is closed. If the logger dies, the test is
@@ -204,7 +334,7 @@ class LoopHost:
             if st.phase != Phase.TESTING:
                 break
             if not handle.logger.is_alive() and not aborted:
-                self.command(Command.ABORT)
+                self.command(Command.ABORT, b"logger process died")
                 aborted = True
             if self.process is None or not self.process.is_alive():
                 raise HostError("loop process died during the test")

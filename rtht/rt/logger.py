@@ -4,16 +4,26 @@ It runs at normal priority on the CPUs the loop does not use, writes with
 :class:`rtht.log.writer.LogWriter` (zstd chunks) and flushes at least every ``flush_s`` wall
 seconds, so a crash of any process loses at most that much. It ends when the loop marks the
 test done (and everything before the mark is drained), or when the loop's heartbeat stops.
+
+It tells the supervisor over a one-way pipe why it could not start (``("error", text)``: no
+room on the disk for the test's expected log, a directory it cannot create), why it stopped
+writing mid-test (``("fault", code, text)``: ``fault.log_disk`` when the disk is full, so
+the supervisor can name the cause and ramp the test to hold), and how many cycle records the
+closed file holds (``("closed", n)``: a recovery log with none is never advertised).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import shutil
 import signal
 import struct
 import time
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
 
 from rtht.log.schema import LEVEL_ERROR, SIM_STRUCT
 from rtht.log.writer import LogWriter
@@ -36,7 +46,7 @@ from .shm import SharedBlock
 FLUSH_S = 0.5
 IDLE_SLEEP_S = 0.002
 BATCH = 4096
-HEARTBEAT_TIMEOUT_NS = 2_000_000_000  # a heartbeat this old: is the loop process still there?
+LIVENESS_CHECK_NS = 50_000_000  # a heartbeat this old: is the loop process still there?
 STALLED_LOOP_TIMEOUT_NS = 60_000_000_000  # alive but silent this long: give up, close the log
 _SEQ = struct.Struct("<Q")
 SIM_END = CYCLE_SIZE + SIM_STRUCT.size
@@ -53,6 +63,7 @@ class LoggerSpec:
     cpus: tuple[int, ...] | None = None
     flush_s: float = FLUSH_S
     resume: bool = False  # a recovery logger: the records pending are this test's, keep them
+    need_bytes: int = 0  # refuse to start with less free space than this on the log's disk
 
 
 def _alive(pid: int) -> bool:
@@ -67,7 +78,14 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def logger_main(spec: LoggerSpec) -> None:
+EXIT_NO_ROOM, EXIT_WRITE = 3, 4
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
+def logger_main(spec: LoggerSpec, reports: Connection | None = None) -> None:
     """Entry point of the logger process. It publishes ``ready`` = its test id in the cycle
     ring header once attached with the file open; ``cancel`` = its test id (the loop refused
     the START) makes it remove the empty file and exit."""
@@ -75,8 +93,41 @@ def logger_main(spec: LoggerSpec) -> None:
     if spec.cpus:
         with contextlib.suppress(OSError):  # unpinned is fine for the logger
             os.sched_setaffinity(0, spec.cpus)
+
+    def report(*msg: object) -> None:
+        if reports is not None:
+            with contextlib.suppress(OSError):
+                reports.send(msg)
+
+    out = Path(spec.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        free = shutil.disk_usage(out.parent).free
+    except OSError as exc:
+        report("error", f"log_dir {out.parent}: {exc.strerror or exc}")
+        raise SystemExit(EXIT_NO_ROOM) from None
+    if free < spec.need_bytes:
+        report(
+            "error",
+            f"log_dir {out.parent}: {_gib(free)} free, the test's log needs up to "
+            f"{_gib(spec.need_bytes)}: not started",
+        )
+        raise SystemExit(EXIT_NO_ROOM)
     block = SharedBlock.attach(spec.shm_path)
-    Drain(spec, block).run()
+    try:
+        drain = Drain(spec, block)
+    except OSError as exc:
+        report("error", f"{out}: cannot create the log: {exc.strerror or exc}")
+        raise SystemExit(EXIT_NO_ROOM) from None
+    try:
+        drain.run()
+    except OSError as exc:  # the disk filled (or failed) under the log: name it, then go
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        code = "fault.log_disk" if full else "fault.log_write"
+        what = "log disk full" if full else f"log write failed ({exc.strerror or exc})"
+        report("fault", code, f"{code}: {what} after {drain.writer.cycles} cycles in {out}")
+        raise SystemExit(EXIT_WRITE) from None
+    report("closed", drain.writer.cycles)
 
 
 class Drain:
@@ -129,7 +180,8 @@ class Drain:
                     break
                 time.sleep(IDLE_SLEEP_S)
         finally:
-            self.writer.close()
+            with contextlib.suppress(OSError):  # a full disk: the chunks flushed are kept
+                self.writer.close()
 
     def _loop_lost(self) -> bool:
         """The loop process is gone, or has not beaten for a long time. A loop that is only
@@ -142,9 +194,11 @@ class Drain:
         if st.pid:
             self._loop_pid = st.pid
         stale = time.perf_counter_ns() - st.heartbeat_ns
-        if stale <= HEARTBEAT_TIMEOUT_NS:
+        if stale <= LIVENESS_CHECK_NS:
             return False
-        return not _alive(self._loop_pid) or stale > STALLED_LOOP_TIMEOUT_NS
+        if not _alive(self._loop_pid):  # gone: end the log now, the daemon is waiting on it
+            return True
+        return stale > STALLED_LOOP_TIMEOUT_NS
 
     def _drain_cycles(self) -> int:
         ring: Ring = self.cycles

@@ -36,6 +36,8 @@ from rtht.safety import TRIP_FLAGS, Flag, State
 
 from .mailbox import (
     CYCLE,
+    ESTOP_ACK,
+    ESTOP_WORD,
     HEARTBEAT,
     MAX_LATENESS,
     MISSES,
@@ -113,9 +115,11 @@ class RealtimeLoop:
         self.recorder = RingRecorder(cycle_ring(block), with_sim=backend.truth() is not None)
         self.sleeper = DeadlineSleeper(int(rig.loop.spin * 1e9))
         self.supervisor_pid = supervisor_pid
+        self.cause = ""  # who or what sent the last STOP/ABORT
         self.state = State.IDLE
         self.last_seq = self.mailbox.seq()
-        self._publish(phase=Phase.READY, state=State.IDLE, rt=rt.bits)
+        self.estop_seen = self.mailbox.estop_requested()
+        self._publish(phase=Phase.READY, state=State.IDLE, rt=rt.bits, estop_ack=self.estop_seen)
 
     def _publish(self, **fields: int) -> None:
         w = self.status.begin()
@@ -134,6 +138,7 @@ class RealtimeLoop:
         """Wait for commands (polling at 1 kHz, heartbeat kept fresh) until SHUTDOWN."""
         mbox = self.mailbox
         while True:
+            self._estop_if_requested()
             seq = mbox.seq()
             if seq != self.last_seq:
                 self.last_seq = seq
@@ -144,11 +149,6 @@ class RealtimeLoop:
                 elif code == Command.SHUTDOWN:
                     self.status.acknowledge(seq, Result.OK)
                     return
-                elif code == Command.ESTOP:
-                    self.backend.estop()
-                    self.state = State.ESTOP
-                    self._publish(state=State.ESTOP)
-                    self.status.acknowledge(seq, Result.OK, "e-stop")
                 elif code in (Command.STOP, Command.ABORT):
                     self.status.acknowledge(seq, Result.OK, "no test running")
                 else:
@@ -160,16 +160,42 @@ class RealtimeLoop:
             self.status.end()
             time.sleep(IDLE_POLL_S)
 
+    def _estop_if_requested(self) -> bool:
+        """Act on an e-stop request (the mailbox's own word) outside a test: HAL e-stop, state
+        e-stop until the loop process is restarted. True if one was requested."""
+        n = self.mailbox.estop_requested()
+        if n == self.estop_seen:
+            return False
+        self.estop_seen = n
+        self.backend.estop()
+        self.state = State.ESTOP
+        self._publish(state=State.ESTOP, estop_ack=n)
+        return True
+
     # --- one test ---------------------------------------------------------------------------
 
-    def _parse_start(self, arg: bytes) -> tuple[TestConfig, float | None, int, Sequence | None]:
+    def _parse_start(
+        self, arg: bytes
+    ) -> tuple[TestConfig, float | None, int, Sequence | None, int | None]:
         try:
             data = json.loads(arg)
         except ValueError as exc:
             raise ConfigError(f"START: argument is not JSON: {exc}") from None
-        if not isinstance(data, dict) or "test" not in data:
-            raise ConfigError("START: argument must be an object with a 'test' entry")
-        test = validate(TestConfig, data["test"], "START test")
+        if not isinstance(data, dict) or not isinstance(data.get("test_file"), str):
+            raise ConfigError("START: argument must be an object with a 'test_file' path")
+        try:
+            with open(data["test_file"], "rb") as f:
+                raw = f.read()
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"START: cannot read the test: {exc}") from None
+        try:
+            spec = json.loads(raw)
+        except ValueError as exc:
+            raise ConfigError(f"START: the test is not JSON: {exc}") from None
+        test = validate(TestConfig, spec, "START test")
+        start_by = data.get("start_by_ns")
+        if start_by is not None and not isinstance(start_by, int):
+            raise ConfigError("START: start_by_ns must be an integer")
         duration = data.get("duration")
         if duration is not None:
             duration = check_duration(duration, "START: duration")
@@ -186,7 +212,7 @@ class RealtimeLoop:
                 0 < seq.ramp_rate < 1
             ):
                 raise ConfigError("START: sequence times must be >= 0, 0 < ramp_rate < 1")
-        return test, duration, test_id, seq
+        return test, duration, test_id, seq, start_by
 
     def _hold_position(self) -> tuple[float, float]:
         """The actuators' current position, read at test start: the test runs relative to it."""
@@ -204,6 +230,18 @@ class RealtimeLoop:
             raise ConfigError(f"cannot hold: excitation actuator at {x_r2!r} m")
         return x1, x_r2
 
+    def _start_vetoed(self, seq: int, start_by: int | None) -> str:
+        """Why a built START must not run (empty: it may). Checked after the build, which may
+        take long, and right before the HAL is activated: a START the supervisor gave up on,
+        withdrew or e-stopped never runs later."""
+        if self._estop_if_requested():
+            return "e-stop requested while the test was being prepared"
+        if self.mailbox.withdrawn() == seq:
+            return "withdrawn by the supervisor (stop or abort while it was being prepared)"
+        if start_by is not None and time.monotonic_ns() > start_by:
+            return "not started: the loop could not begin it before its start deadline"
+        return ""
+
     def run_test(self, seq: int, arg: bytes) -> str:
         """Run one test; returns why it ended (``complete``, ``stop``, ``shutdown``, ...)."""
         ack = self.status.acknowledge
@@ -211,13 +249,17 @@ class RealtimeLoop:
             ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) to run again")
             return "rejected"
         try:
-            test, duration, test_id, sequence = self._parse_start(arg)
+            test, duration, test_id, sequence, start_by = self._parse_start(arg)
             cycle = Cycle(test, self.rig, self.backend, duration, recorder=self.recorder)
         except (ConfigError, OSError, ValueError) as exc:
             ack(seq, Result.BAD_ARGUMENT, str(exc).splitlines()[0])
             return "rejected"
         except Exception as exc:  # noqa: BLE001 - no START, however bad, may end the loop
             ack(seq, Result.BAD_ARGUMENT, f"cannot build the test: {type(exc).__name__}: {exc}")
+            return "rejected"
+        why_not = self._start_vetoed(seq, start_by)
+        if why_not:
+            ack(seq, Result.REJECTED, why_not)
             return "rejected"
         self.backend.activate()
         plan = None
@@ -291,6 +333,7 @@ class RealtimeLoop:
         clock = time.perf_counter_ns
         rec = self.recorder
         mwords = self.mailbox.words
+        estop_seen = self.estop_seen
         sw = self.status.words
         dt_ns_f = 1e9 / loop_cfg.rate_hz
         dt_ns = int(dt_ns_f)
@@ -307,7 +350,9 @@ class RealtimeLoop:
             running = plan.n_in == 0
         else:
             running = True
-        end = n  # records to write; a plan moves it when a ramp starts
+        # records to write: the ramp-in's and every running cycle; a plan moves it when a
+        # ramp-out or fault ramp starts
+        end = n + (plan.n_in if plan is not None else 0)
         while seq < end:
             deadline = t0 + int(seq * dt_ns_f)
             sleep_until(deadline)
@@ -379,23 +424,34 @@ class RealtimeLoop:
             if in_gap or rec.dropped != seen_dropped:
                 in_gap = self._overflow(seq - 1, in_gap, rec.dropped != seen_dropped)
                 seen_dropped = rec.dropped
+            if mwords[ESTOP_WORD] != estop_seen:
+                self.estop_seen = mwords[ESTOP_WORD]
+                self.backend.estop()
+                sw[0] += 1
+                sw[ESTOP_ACK] = self.estop_seen
+                sw[0] += 1
+                reason = "estop"
+                break
             if mwords[0] != last_seq:
                 last_seq = mwords[0]
-                cmd = self._command_in_test(last_seq, plan)
-                if cmd == "estop":
-                    reason = cmd
-                    break
+                cmd, self.cause = self._command_in_test(last_seq)
                 if cmd and plan is None:
                     reason = cmd
                     break
                 if cmd == "abort" and (running or plan.state != State.FAULT_STOP):
                     reason, running = cmd, False
-                    self.event(LEVEL_WARNING, "command.abort", f"aborted by operator at {seq}")
+                    self.event(
+                        LEVEL_WARNING, "command.abort", f"aborted ({self.cause}) at {seq}",
+                        {"cause": self.cause},
+                    )  # fmt: skip
                     end = plan.fault(seq, cycle.last_command)
                     self._publish(state=plan.state)
                 elif cmd in ("stop", "shutdown") and running:
                     reason, running = cmd, False
-                    self.event(LEVEL_INFO, f"command.{cmd}", f"stopped by operator at {seq}")
+                    self.event(
+                        LEVEL_INFO, f"command.{cmd}", f"stopped ({self.cause}) at {seq}",
+                        {"cause": self.cause},
+                    )  # fmt: skip
                     end = plan.ramp_out(seq, cycle.last_command)
                     self._publish(state=plan.state)
                 elif cmd == "shutdown" and reason == "complete":
@@ -456,21 +512,19 @@ class RealtimeLoop:
         self.event(LEVEL_WARNING, "warning.log_overflow", text, {"cycle": k, "dropped": dropped})
         return dropping
 
-    def _command_in_test(self, seq: int, plan: RampPlan | None) -> str | None:
-        _, code, _ = self.mailbox.read()
+    def _command_in_test(self, seq: int) -> tuple[str | None, str]:
+        """(what to do, its cause as the supervisor named it: operator, SIGTERM, ...)."""
+        _, code, arg = self.mailbox.read()
         ack = self.status.acknowledge
         if code in (Command.STOP, Command.ABORT, Command.SHUTDOWN):
             ack(seq, Result.OK)
-            return {Command.STOP: "stop", Command.ABORT: "abort"}.get(code, "shutdown")
-        if code == Command.ESTOP:
-            self.backend.estop()
-            ack(seq, Result.OK, "e-stop")
-            return "estop"
+            cause = arg.decode("utf-8", "replace")[:200] or "operator"
+            return {Command.STOP: "stop", Command.ABORT: "abort"}.get(code, "shutdown"), cause
         if code == Command.START:
             ack(seq, Result.REJECTED, "a test is running")
         else:
             ack(seq, Result.BAD_ARGUMENT, "unknown command")
-        return None
+        return None, ""
 
     def _finish(
         self,
@@ -497,8 +551,11 @@ class RealtimeLoop:
             state = State.FAULT_STOP
         elif reason == "abort":
             if not sequenced:
-                self.event(LEVEL_WARNING, "command.abort", f"aborted by operator at {records}")
-            fault_text, state = "command.abort: aborted by operator", State.FAULT_STOP
+                self.event(
+                    LEVEL_WARNING, "command.abort", f"aborted ({self.cause}) at {records}",
+                    {"cause": self.cause},
+                )  # fmt: skip
+            fault_text, state = f"command.abort: aborted ({self.cause})", State.FAULT_STOP
         elif reason == "estop":
             self.event(LEVEL_ERROR, "command.estop", f"e-stop at cycle {records}: hydraulics off")
             fault_text, state = "command.estop: e-stop by operator", State.ESTOP
@@ -507,7 +564,10 @@ class RealtimeLoop:
                 self.event(LEVEL_ERROR, "fault.supervisor", f"supervisor lost at {records}")
             fault_text, state = "fault.supervisor: supervisor lost", State.FAULT_STOP
         elif reason in ("stop", "shutdown") and not sequenced:
-            self.event(LEVEL_INFO, f"command.{reason}", f"stopped by operator at cycle {records}")
+            self.event(
+                LEVEL_INFO, f"command.{reason}", f"stopped ({self.cause}) at cycle {records}",
+                {"cause": self.cause},
+            )  # fmt: skip
         summary = {
             "state": state.label,
             "reason": reason,

@@ -3,7 +3,15 @@
 Neither side ever waits on a lock the other holds. The mailbox is one slot: the supervisor
 writes the argument bytes, then the code, then bumps ``seq``; the loop polls ``seq`` once per
 cycle (one load) and acknowledges by publishing ``cmd_ack = seq`` in the status block. One
-supervisor per loop; :meth:`Mailbox.send` refuses to overwrite a command not yet acknowledged.
+supervisor per loop, which never posts over a command not yet acknowledged
+(:class:`rtht.rt.host.LoopHost` queues behind it).
+
+E-stop does not wait for the slot: it is its own counter word (``estop``), which the loop
+compares once per cycle, at every idle poll and just before a test starts, and acknowledges in
+the status word ``estop_ack``. A START the supervisor no longer wants (an operator's stop or
+abort while the loop builds it) is named in the ``withdraw`` word; the loop checks it, the
+e-stop counter and the START's own deadline after the build and refuses the START if any says
+so, so a START either runs with its logger or never runs.
 
 The status block is a seqlock: the loop makes ``lock`` odd, writes the words, makes it even
 again. A reader copies the words and retries if ``lock`` was odd or changed meanwhile, so
@@ -22,9 +30,9 @@ from .shm import MAILBOX_DATA, MAILBOX_WORDS, STATUS_REPLY, STATUS_WORDS, Shared
 class Command(IntEnum):
     NONE = 0
     START = 1  # argument: JSON {"test": {...TestConfig...}, "duration": s|null, "test_id": n}
-    STOP = 2  # end the running test now, normally (hold)
-    ABORT = 3  # end the running test now as a fault-stop
-    ESTOP = 4  # HAL e-stop (hydraulics off); the loop refuses START afterwards
+    STOP = 2  # end the running test now, normally (hold); argument: the cause, UTF-8
+    ABORT = 3  # end the running test now as a fault-stop; argument: the cause, UTF-8
+    # 4 was ESTOP: e-stop is the mailbox's own word now (Mailbox.estop), never queued
     SHUTDOWN = 5  # end any test, close the HAL, exit the loop process
 
 
@@ -66,6 +74,7 @@ STATUS_FIELDS = (
     "reply_len",
     "reason",
     "fault_len",
+    "estop_ack",
 )
 (
     _LOCK,
@@ -88,13 +97,14 @@ STATUS_FIELDS = (
     REPLY_LEN,
     REASON,
     FAULT_LEN,
+    ESTOP_ACK,
 ) = range(len(STATUS_FIELDS))
 assert len(STATUS_FIELDS) <= STATUS_WORDS
 
 # rt bits: which privileges the loop got
 RT_FIFO, RT_MLOCK, RT_PINNED = 1, 2, 4
 
-_SEQ, _CODE, _LEN = 0, 1, 2
+_SEQ, _CODE, _LEN, ESTOP_WORD, WITHDRAW_WORD = 0, 1, 2, 3, 4
 REPLY_MAX = STATUS_REPLY // 2  # the first half holds the command reply, the second the fault
 
 # Why the last test ended (status word ``reason``); the daemon shows it with the fault text.
@@ -133,6 +143,7 @@ class Status:
     reply: str
     reason: str = ""  # why the last test ended (REASONS)
     fault: str = ""  # the last fault's text, with the values that tripped it
+    estop_ack: int = 0  # the e-stop counter the loop has acted on
 
 
 class Mailbox:
@@ -154,9 +165,25 @@ class Mailbox:
         w[_SEQ] = seq  # last: the loop acts on a new seq only
         return seq
 
+    def estop(self) -> int:
+        """Request an e-stop now (never queued); returns the counter the loop acknowledges."""
+        n = self.words[ESTOP_WORD] + 1
+        self.words[ESTOP_WORD] = n
+        return n
+
+    def withdraw(self, seq: int) -> None:
+        """The START posted as ``seq`` is no longer wanted: the loop refuses it if unstarted."""
+        self.words[WITHDRAW_WORD] = seq
+
     # loop side
     def seq(self) -> int:
         return self.words[_SEQ]
+
+    def estop_requested(self) -> int:
+        return self.words[ESTOP_WORD]
+
+    def withdrawn(self) -> int:
+        return self.words[WITHDRAW_WORD]
 
     def read(self) -> tuple[int, Command, bytes]:
         w = self.words
@@ -231,4 +258,5 @@ class StatusBlock:
             reply=reply.decode("utf-8", "replace"),
             reason=REASONS[code] if code < len(REASONS) else "",
             fault=fault.decode("utf-8", "replace"),
+            estop_ack=words[ESTOP_ACK],
         )

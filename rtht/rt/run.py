@@ -46,7 +46,7 @@ def run_realtime(
         try:
             st = host.wait_test(handle, on_status=on_status)
         except KeyboardInterrupt:
-            host.command(Command.STOP)
+            host.command(Command.STOP, b"Ctrl-C")
             st = host.wait_test(handle)
         if progress and st.planned:
             progress(st.cycle, st.planned)
