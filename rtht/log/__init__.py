@@ -1,6 +1,15 @@
 """The test log: one MCAP file per test (see ``schema`` for the contract)."""
 
-from .reader import LogData, open_log, read_cycles, read_events, read_metadata, read_sim
+from .reader import (
+    Damage,
+    LogData,
+    SchemaError,
+    open_log,
+    read_cycles,
+    read_events,
+    read_metadata,
+    read_sim,
+)
 from .schema import (
     CDR_HEADER,
     CYCLE_DTYPE,
@@ -30,8 +39,10 @@ __all__ = [
     "TOPIC_CYCLE",
     "TOPIC_EVENTS",
     "TOPIC_SIM",
+    "Damage",
     "LogData",
     "LogWriter",
+    "SchemaError",
     "decode_event_details",
     "encode_event",
     "open_log",

@@ -14,16 +14,30 @@ One linear pass over the file's records, in file order, with no per-message Pyth
   only the chosen fields are copied out, so memory stays proportional to the chosen channels.
 
 A complete file and a truncated one (no summary, no footer, maybe half a chunk at the end) go
-through the same code: the pass stops at the first record that is cut off or damaged, and every
-chunk before it is kept. mcap's seeking reader would buy nothing here (replay wants every
-message) and cannot open a file without a footer.
+through the same code: every chunk that is whole on disk is kept. mcap's seeking reader would buy
+nothing here (replay wants every message) and cannot open a file without a footer.
+
+Damage is never taken as data. Every chunk's ``uncompressed_crc`` (zlib.crc32 of its
+decompressed records, set by the writer) is checked before any of its records is walked; a chunk
+that fails it, or does not decompress, is skipped and reported by its time range
+(:class:`Damage`), and the reading goes on with the next record. A damaged top-level record (a
+length running past the end of the file, an unknown opcode, a record that does not parse) makes
+the pass scan forward for the next chunk whose framing and CRC both validate, and resume there;
+when there is none, the file ends there. When the footer's summary CRC validates, the summary
+seeds the channels (so a damaged first chunk, which holds the channel records, loses only its
+own messages) and its chunk index gives verified time ranges and catches chunks that were never
+seen. A chunk with CRC 0 ("not set" in the MCAP spec) cannot be verified: it is read, all or
+nothing, and counted in ``LogData.unverified_chunks``.
 """
 
 from __future__ import annotations
 
+import bisect
 import io
+import mmap
 import os
 import struct
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +67,9 @@ except ImportError:  # pragma: no cover - zstandard is a dependency
     zstandard = None  # type: ignore[assignment]
 
 __all__ = [
+    "Damage",
     "LogData",
+    "SchemaError",
     "open_log",
     "read_cycles",
     "read_events",
@@ -64,10 +80,15 @@ __all__ = [
 MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x04, 0x05, 0x06
 OP_STATISTICS, OP_METADATA = 0x0B, 0x0C
+OP_LAST = 0x0F  # DataEnd: the highest opcode of the MCAP spec; anything above it is damage here
 
 _OPLEN = struct.Struct("<BQ")  # record opcode and content length
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _U64 = struct.Struct("<Q")
+_U32 = struct.Struct("<I")
+_TIMES = struct.Struct("<QQ")  # a chunk's message start and end time
+_FOOTER = struct.Struct("<QQI")  # summary start, summary offset start, summary crc
+_COMPRESSIONS = (b"zstd", b"lz4", b"")
 _U16 = struct.Struct("<H")
 _MSG_HEAD = 9 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log time, publish time
 _CDR_LE = int(np.frombuffer(CDR_HEADER, "<u4")[0])
@@ -79,6 +100,23 @@ if zstandard is not None:
     _DAMAGE = (*_DAMAGE, zstandard.ZstdError)
 
 
+@dataclass(frozen=True)
+class Damage:
+    """A stretch of the file that failed its check and was skipped: no message in it is read.
+
+    ``start_ns``..``end_ns`` (log time, inclusive) bound the messages lost: a damaged chunk's own
+    time range (from the verified chunk index when there is one, else from its header), or for
+    damaged records between chunks the end of the last good chunk before and the start of the
+    first good one after. None when not known (no good chunk on that side).
+    """
+
+    offset: int  #: byte offset of the first damaged record
+    length: int  #: bytes skipped
+    start_ns: int | None
+    end_ns: int | None
+    reason: str
+
+
 @dataclass
 class LogData:
     """Everything read from one log. ``cycles`` and ``sim`` hold only the chosen fields."""
@@ -87,14 +125,19 @@ class LogData:
     sim: np.ndarray
     events: list[dict[str, Any]]
     metadata: dict[str, str]
-    #: True when the file ends with a footer and every message the summary counts was read.
+    #: True when the file ends with a footer, nothing in it was damaged, and every message the
+    #: summary counts was read.
     complete: bool
-    #: Why reading stopped before a footer, or None.
+    #: Why the log is not complete (damage skipped, reading stopped before a footer), or None.
     error: str | None = None
     #: Messages per topic, as read.
     counts: dict[str, int] = field(default_factory=dict)
     #: Log time (ns) of the first ``/rtht/cycle`` message: places events on the model time axis.
     t0_ns: int | None = None
+    #: The damaged stretches that were skipped, in file order (the rest was read).
+    damaged: list[Damage] = field(default_factory=list)
+    #: Chunks read without a CRC to check them against (CRC 0: the writer did not set one).
+    unverified_chunks: int = 0
 
 
 class _Truncated(EOFError):
@@ -131,7 +174,7 @@ class _Topic:
             (self.t0_ns,) = _U64.unpack_from(buf, start - 16)  # the record's log_time
         view = np.ndarray((count,), self.dtype, buf, start, (stride,))
         if (view["_cdr"].view("<u4") != _CDR_LE).any():
-            raise _Schema(f"{self.name}: messages without the little-endian CDR header")
+            raise SchemaError(f"{self.name}: messages without the little-endian CDR header")
         reserved = self.out is not None and not self.pieces and self.count + count <= len(self.out)
         target = self.out[self.count : self.count + count] if reserved else None
         if target is None:
@@ -143,6 +186,14 @@ class _Topic:
             for f in self.fields:
                 target[f] = view[f]
         self.count += count
+
+    def mark(self) -> tuple[int, int, int | None]:
+        return self.count, len(self.pieces), self.t0_ns
+
+    def restore(self, mark: tuple[int, int, int | None]) -> None:
+        """Forget everything taken since ``mark`` (a chunk that turned out damaged)."""
+        self.count, n_pieces, self.t0_ns = mark
+        del self.pieces[n_pieces:]
 
     def array(self) -> np.ndarray:
         if self.out is not None:
@@ -156,8 +207,18 @@ class _Topic:
         return np.concatenate(self.pieces)
 
 
-class _Schema(ValueError):
-    """A message whose size or header does not match the contract: not a truncation."""
+class SchemaError(ValueError):
+    """A message whose size or header does not match the contract, in a chunk whose CRC holds:
+    the file was written with another schema (not damage, not a truncation)."""
+
+
+class _BadChunk(Exception):
+    """A chunk that fails its CRC or does not decompress; ``framed`` when its record framing
+    is consistent, so the next top-level record is where its length says."""
+
+    def __init__(self, reason: str, framed: bool = True) -> None:
+        super().__init__(reason)
+        self.framed = framed
 
 
 class _Scan:
@@ -171,6 +232,7 @@ class _Scan:
         self.events: list[dict[str, Any]] = []
         self.n_messages = 0
         self.n_events = 0
+        self.unverified = 0
         self._zstd = zstandard.ZstdDecompressor() if zstandard is not None else None
 
     # -- records -----------------------------------------------------------------------------
@@ -197,7 +259,9 @@ class _Scan:
         elif topic in (TOPIC_CYCLE, TOPIC_SIM):
             t = self.cycle if topic == TOPIC_CYCLE else self.sim
             if end - p - _MSG_HEAD != t.data_len:
-                raise _Schema(f"{topic}: messages are not all {t.data_len} bytes; schema mismatch")
+                raise SchemaError(
+                    f"{topic}: messages are not all {t.data_len} bytes; schema mismatch"
+                )
             t.take(buf, p + _MSG_HEAD, 1, 1)
 
     def event(self, buf: bytes, p: int, end: int) -> None:
@@ -209,30 +273,66 @@ class _Scan:
         )
         self.n_events += 1
 
-    def chunk(self, content: bytes) -> None:
-        _, _, size, _, clen = _CHUNK_HEAD.unpack_from(content, 0)
-        p = _CHUNK_HEAD.size
-        compression = content[p : p + clen].decode()
-        p += clen
-        (rlen,) = _U64.unpack_from(content, p)
-        data = content[p + 8 : p + 8 + rlen]
-        if len(data) != rlen:
-            raise McapError("chunk records cut short")
-        if compression == "zstd":
-            if self._zstd is None:  # pragma: no cover
-                raise McapError("zstd chunk but zstandard is not installed")
-            buf = self._zstd.decompress(data, max_output_size=size)
-        elif compression == "lz4":
-            import lz4.frame
+    def decompress(self, content: bytes) -> bytes:
+        """The records of one chunk, decompressed and checked against the chunk's CRC.
 
-            buf = lz4.frame.decompress(data)
-        elif compression == "":
-            buf = data
-        else:
-            raise McapError(f"unsupported chunk compression {compression!r}")
+        Raises :class:`_BadChunk` for anything wrong with them: nothing of a chunk is walked
+        before its CRC holds."""
+        try:
+            _, _, size, crc, clen = _CHUNK_HEAD.unpack_from(content, 0)
+            p = _CHUNK_HEAD.size
+            compression = bytes(content[p : p + clen])
+            p += clen
+            (rlen,) = _U64.unpack_from(content, p)
+        except struct.error:
+            raise _BadChunk("chunk header cut short", framed=False) from None
+        data = content[p + 8 : p + 8 + rlen]
+        if p + 8 + rlen != len(content) or compression not in _COMPRESSIONS:
+            raise _BadChunk("chunk header does not match its record length", framed=False)
+        try:
+            if compression == b"zstd":
+                if self._zstd is None:  # pragma: no cover
+                    raise McapError("zstd chunk but zstandard is not installed")
+                buf = self._zstd.decompress(data, max_output_size=size)
+            elif compression == b"lz4":
+                import lz4.frame
+
+                buf = lz4.frame.decompress(data)
+            else:
+                buf = data
+        except McapError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - each codec has its own errors for bad input
+            raise _BadChunk(f"chunk does not decompress ({type(exc).__name__}: {exc})") from None
         if len(buf) != size:
-            raise McapError(f"chunk decompressed to {len(buf)} bytes, expected {size}")
-        self.records(buf)
+            raise _BadChunk(f"chunk decompressed to {len(buf)} bytes, its header says {size}")
+        if crc == 0:
+            self.unverified += 1
+        elif zlib.crc32(buf) != crc:
+            raise _BadChunk("chunk CRC mismatch")
+        return buf
+
+    def chunk(self, content: bytes) -> None:
+        """One chunk, all or nothing: a chunk whose records do not parse leaves no trace."""
+        buf = self.decompress(content)
+        mark = (
+            self.cycle.mark(),
+            self.sim.mark(),
+            len(self.events),
+            self.n_messages,
+            self.n_events,
+            dict(self.channels),
+        )
+        try:
+            self.records(buf)
+        except SchemaError:
+            raise
+        except _DAMAGE as exc:  # CRC 0, or a writer that wrote what it checksummed wrongly
+            cyc, sim, n_ev, self.n_messages, self.n_events, self.channels = mark
+            self.cycle.restore(cyc)
+            self.sim.restore(sim)
+            del self.events[n_ev:]
+            raise _BadChunk(f"chunk records do not parse ({type(exc).__name__}: {exc})") from None
 
     def records(self, buf: bytes) -> None:
         """Walk the records of one decompressed chunk; strided runs go through numpy at once."""
@@ -303,7 +403,7 @@ class _Scan:
             if topic is not None:
                 (ln,) = _U64.unpack_from(buf, q + 1)
                 if ln + 9 - _MSG_HEAD != topic.data_len:
-                    raise _Schema(
+                    raise SchemaError(
                         f"{topic.name}: messages are not all {topic.data_len} bytes; "
                         "schema mismatch"
                     )
@@ -315,13 +415,33 @@ class _Scan:
         return reps
 
 
-def _summary_counts(path: str | Path) -> dict[str, int]:
-    """Messages per topic from a complete file's summary; empty when there is none."""
+def _summary(f: Any, size: int) -> tuple[Any, bool | None]:
+    """The file's summary when its footer is in place and the footer's summary CRC holds
+    (or is 0, not set), and whether the CRC held (None: no footer at the end of the file)."""
+    tail = 9 + _FOOTER.size + 8
+    if size < 8 + tail:
+        return None, None
+    f.seek(size - tail)
+    t = f.read(tail)
+    if t[-8:] != MAGIC or t[0] != OP_FOOTER or _U64.unpack_from(t, 1)[0] != _FOOTER.size:
+        return None, None
+    start, _, crc = _FOOTER.unpack_from(t, 9)
+    if not 8 <= start <= size - tail:
+        return None, start == 0 or None  # no summary written (0), or a damaged offset
+    if crc:
+        f.seek(start)
+        if zlib.crc32(t[:25], zlib.crc32(f.read(size - tail - start))) != crc:
+            return None, False
     try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-    except Exception:  # no footer, a damaged summary: the scan itself will say what is wrong
-        return {}
+        f.seek(0)
+        summary = make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - the scan itself will say what is wrong
+        return None, False
+    return summary, True
+
+
+def _summary_counts(summary: Any) -> dict[str, int]:
+    """Messages per topic from a (verified) summary; empty when there is none."""
     if summary is None or summary.statistics is None:
         return {}
     counts = summary.statistics.channel_message_counts
@@ -334,6 +454,41 @@ def _summary_counts(path: str | Path) -> dict[str, int]:
     }
 
 
+class _Stream(McapError):
+    """A top-level record that cannot be what it claims: the record stream is damaged here."""
+
+
+def _chunk_at(scan: _Scan, mm: mmap.mmap, p: int, size: int) -> bool:
+    """Whether a chunk record whose framing and CRC both validate starts at ``mm[p]``."""
+    if p + 9 + _CHUNK_HEAD.size > size:
+        return False
+    (ln,) = _U64.unpack_from(mm, p + 1)
+    if not _CHUNK_HEAD.size + 8 <= ln <= size - p - 9:
+        return False
+    (crc,) = _U32.unpack_from(mm, p + 9 + 24)
+    (clen,) = _U32.unpack_from(mm, p + 9 + 28)
+    q = p + 9 + _CHUNK_HEAD.size + clen
+    if crc == 0 or clen > 4 or mm[q - clen : q] not in _COMPRESSIONS:
+        return False  # a chunk without a CRC cannot prove it is not garbage: never resync on it
+    (rlen,) = _U64.unpack_from(mm, q)
+    if _CHUNK_HEAD.size + clen + 8 + rlen != ln:
+        return False
+    try:
+        scan.decompress(mm[p + 9 : p + 9 + ln])
+    except (_BadChunk, McapError):
+        return False
+    return True
+
+
+def _next_chunk(scan: _Scan, mm: mmap.mmap, p: int, size: int) -> int | None:
+    """Offset of the first chunk at or after ``p`` whose framing and CRC validate."""
+    while (p := mm.find(b"\x06", p)) >= 0:
+        if _chunk_at(scan, mm, p, size):
+            return p
+        p += 1
+    return None
+
+
 def _scan(
     path: str | Path,
     *,
@@ -343,20 +498,30 @@ def _scan(
 ) -> LogData:
     """The one pass: metadata, and (if ``messages``) the three topics."""
     scan = _Scan(cycle_fields, sim_fields)
-    if messages:
-        for topic, n in _summary_counts(path).items():
-            if topic == TOPIC_CYCLE:
-                scan.cycle.reserve(n)
-            elif topic == TOPIC_SIM:
-                scan.sim.reserve(n)
     expected_messages: int | None = None
-    error: str | None = None
+    end_error: str | None = None
     footer = False
+    good: list[tuple[int, int, int]] = []  # chunks read: offset, start and end log time
+    bad: list[tuple[int, int, int, int, str]] = []  # skipped chunks: offset, length, times, why
+    gaps: list[tuple[int, int, str]] = []  # damaged record stream: offset, resumed at, why
     with open(path, "rb") as f:
         magic = f.read(8)
         if magic != MAGIC:
             raise InvalidMagic(magic)
         size = os.fstat(f.fileno()).st_size
+        summary, summary_ok = _summary(f, size) if messages else (None, None)
+        index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
+        if summary is not None:
+            # The channel records live in the first chunk: a verified summary keeps the rest
+            # of the file readable when that chunk is damaged.
+            scan.channels.update({cid: ch.topic for cid, ch in summary.channels.items()})
+            for topic, n in _summary_counts(summary).items():
+                if topic == TOPIC_CYCLE:
+                    scan.cycle.reserve(n)
+                elif topic == TOPIC_SIM:
+                    scan.sim.reserve(n)
+        f.seek(8)
+        mm: mmap.mmap | None = None
         while True:
             at = f.tell()
             try:
@@ -368,9 +533,11 @@ def _scan(
                 op, ln = _OPLEN.unpack(head)
                 if ln > size - f.tell():  # a cut-off record, or a damaged length field
                     raise _Truncated(f"record of {ln} bytes runs past the end of the file")
+                if op == 0 or op > OP_LAST:
+                    raise _Stream(f"unknown opcode 0x{op:02x}")
                 if op == OP_FOOTER:
                     f.seek(ln, 1)
-                    if f.read(8) != MAGIC:
+                    if f.read(8) != MAGIC or f.tell() != size:
                         raise _Truncated("bad magic after the footer")
                     footer = True
                     break
@@ -383,7 +550,14 @@ def _scan(
                     continue
                 if op == OP_CHUNK:
                     if messages:
-                        scan.chunk(content)
+                        try:
+                            scan.chunk(content)
+                        except _BadChunk as exc:
+                            if not exc.framed:
+                                raise _Stream(str(exc)) from None
+                            bad.append((at, 9 + ln, *_TIMES.unpack_from(content), str(exc)))
+                        else:
+                            good.append((at, *_TIMES.unpack_from(content)))
                 elif op == OP_CHANNEL:
                     scan.channel(content)
                 elif op == OP_MESSAGE:  # a message outside chunks (an unchunked file)
@@ -396,15 +570,38 @@ def _scan(
                         scan.metadata.update(md.metadata)
                 else:
                     (expected_messages,) = _U64.unpack_from(content, 0)
-            except _Schema:
+            except SchemaError:
                 raise
             except _DAMAGE as exc:
-                error = f"log ends early at byte {at} ({type(exc).__name__}: {exc})"
-                break
-    if error is None and not footer:  # pragma: no cover - the loop only ends these two ways
-        error = "no footer"
-    if error is None and messages and expected_messages not in (None, scan.n_messages):
-        error = f"summary counts {expected_messages} messages, read {scan.n_messages}"
+                why = f"{type(exc).__name__}: {exc}"
+                if mm is None:
+                    mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+                nxt = _next_chunk(scan, mm, at + 1, size) if messages else None
+                if nxt is None:  # a cut-off file, or damage with no good chunk after it
+                    end_error = f"log ends early at byte {at} ({why})"
+                    if summary_ok is not None:  # the file has its footer: not cut off
+                        end_error = f"damaged record at byte {at} ({why}); no good chunk after it"
+                    break
+                gaps.append((at, nxt, why))
+                f.seek(nxt)
+        if mm is not None:
+            mm.close()
+    damaged = _damage(good, bad, gaps, index, end_error is not None)
+    errors = []
+    if damaged:
+        errors.append(
+            f"{len(damaged)} damaged region(s) skipped, the rest read: "
+            + "; ".join(f"byte {d.offset}: {d.reason}" for d in damaged)
+        )
+    if end_error is not None:
+        errors.append(end_error)
+    if summary_ok is False:
+        errors.append("the summary fails its CRC: message counts not checked")
+    if not errors and not footer:  # pragma: no cover - the loop only ends these two ways
+        errors.append("no footer")
+    if not errors and messages and expected_messages not in (None, scan.n_messages):
+        errors.append(f"summary counts {expected_messages} messages, read {scan.n_messages}")
+    error = "; ".join(errors) or None
     return LogData(
         cycles=scan.cycle.array(),
         sim=scan.sim.array(),
@@ -418,7 +615,60 @@ def _scan(
             TOPIC_EVENTS: scan.n_events,
         },
         t0_ns=scan.cycle.t0_ns,
+        damaged=damaged,
+        unverified_chunks=scan.unverified,
     )
+
+
+def _damage(
+    good: list[tuple[int, int, int]],
+    bad: list[tuple[int, int, int, int, str]],
+    gaps: list[tuple[int, int, str]],
+    index: dict[int, Any],
+    stopped: bool,
+) -> list[Damage]:
+    """The damaged stretches with the log-time range of what they lost (see :class:`Damage`).
+
+    Times come from the chunk index when the summary is verified; a damaged chunk's own header
+    times (not covered by its CRC) are used only when they lie between its good neighbours."""
+    offsets = [g[0] for g in good]
+
+    def around(lo: int, hi: int) -> tuple[int | None, int | None]:
+        i = bisect.bisect_left(offsets, lo)
+        j = bisect.bisect_left(offsets, hi)
+        return (good[i - 1][2] if i else None), (good[j][1] if j < len(good) else None)
+
+    out = []
+    for off, length, t0, t1, why in bad:
+        if off in index:
+            t0, t1 = index[off].message_start_time, index[off].message_end_time
+        else:
+            lo, hi = around(off, off + length)
+            if not (t0 <= t1 and (lo is None or lo <= t0) and (hi is None or t1 <= hi)):
+                t0, t1 = lo, hi  # type: ignore[assignment]
+        out.append(Damage(off, length, t0, t1, why))
+    for off, nxt, why in gaps:
+        text = f"damaged records ({why}); resumed at the next good chunk, byte {nxt}"
+        if index:
+            lost = [ci for o, ci in index.items() if off <= o < nxt]
+            if lost:
+                t0 = min(ci.message_start_time for ci in lost)
+                t1 = max(ci.message_end_time for ci in lost)
+                out.append(Damage(off, nxt - off, t0, t1, f"{text}; {len(lost)} chunk(s) lost"))
+            else:
+                out.append(Damage(off, nxt - off, None, None, f"{text}; no chunk lost"))
+        else:
+            out.append(Damage(off, nxt - off, *around(off, nxt), text))
+    seen = {g[0] for g in good} | {b[0] for b in bad}
+    for off, ci in index.items():
+        if off not in seen and not any(g <= off < n for g, n, _ in gaps):
+            why = "chunk not read where the chunk index says it is (damaged record header)"
+            if stopped:
+                why = "chunk not read: it lies after the damaged record where reading stopped"
+            out.append(
+                Damage(off, ci.chunk_length, ci.message_start_time, ci.message_end_time, why)
+            )
+    return sorted(out, key=lambda d: d.offset)
 
 
 def open_log(
