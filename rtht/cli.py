@@ -134,6 +134,25 @@ def cmd_emulate_rig(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _warn_log(m: dict) -> None:
+    """One stderr line for a log that was not read whole: damaged stretches, or truncation."""
+    from rtht.replay import format_damage
+
+    if m["damaged"]:
+        print(
+            f"rtht replay: warning: {m['file']}: log damaged, {len(m['damaged'])} region(s) "
+            f"skipped, the rest read: {format_damage(m['damaged'])}",
+            file=sys.stderr,
+        )
+    if "ends early" in (m["truncation"] or ""):
+        print(
+            f"rtht replay: log truncated, read up to the last complete chunk: {m['truncation']}",
+            file=sys.stderr,
+        )
+    elif not m["complete"] and not m["damaged"]:
+        print(f"rtht replay: warning: log not complete: {m['truncation']}", file=sys.stderr)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from mcap.exceptions import McapError
 
@@ -157,6 +176,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 raise CliError("--compare takes exactly two logs")
             a, b = (rp.analyse(rp.load(f, window, specimen)) for f in args.files)
             print(rp.to_json({"a": a, "b": b}) if args.json else rp.format_compare(a, b))
+            _warn_log(a)
+            _warn_log(b)
             return EXIT_OK
         if len(args.files) != 1:
             raise CliError("give one log (or --compare A.mcap B.mcap)")
@@ -168,13 +189,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 rp.export(r, out, names)
         if args.plot:
             rp.plot(r, args.plot)
-    except (rp.ReplayError, OSError, McapError) as exc:
+    except (rp.ReplayError, OSError, McapError) as exc:  # (SchemaError arrives as ReplayError)
         raise CliError(str(exc)) from None
-    if not m["complete"]:
-        print(
-            f"rtht replay: log truncated, read up to the last complete chunk: {m['truncation']}",
-            file=sys.stderr,
-        )
+    _warn_log(m)
     return EXIT_OK
 
 

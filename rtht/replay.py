@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from rtht.config import RigConfig, SimRigConfig, TestConfig
-from rtht.log.reader import LogData, open_log
+from rtht.log.reader import LogData, SchemaError, open_log
 from rtht.log.schema import CYCLE_FIELDS, SIM_FIELDS
 from rtht.metrics import (
     delay_xcorr,
@@ -161,6 +161,55 @@ def _r1_dot(test: TestConfig | None, t: np.ndarray, r1: np.ndarray, dt: float) -
     return np.gradient(r1, dt) if len(r1) > 1 else np.zeros_like(r1)
 
 
+def _increasing(seq: np.ndarray) -> bool:
+    return bool(np.all(np.diff(seq.astype(np.int64)) > 0)) if seq.size > 1 else True
+
+
+def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indexes (into a, into b) of the sequence numbers both increasing arrays hold."""
+    _, ia, ib = np.intersect1d(a, b, assume_unique=True, return_indices=True)
+    return ia, ib
+
+
+def damage_report(log: LogData, t: np.ndarray) -> list[dict[str, Any]]:
+    """The log's damaged stretches, on the model time axis when the log has cycles (as
+    events are placed: the first cycle's model time ``t[0]`` is its log time ``t0_ns``)."""
+
+    def model(ns: int | None) -> float | None:
+        if ns is None or log.t0_ns is None or not t.size:
+            return None
+        return _num(float(t[0]) + (ns - log.t0_ns) * 1e-9)
+
+    return [
+        {
+            "t_start_s": model(d.start_ns),
+            "t_end_s": model(d.end_ns),
+            "log_start_ns": d.start_ns,
+            "log_end_ns": d.end_ns,
+            "offset": d.offset,
+            "bytes": d.length,
+            "reason": d.reason,
+        }
+        for d in log.damaged
+    ]
+
+
+def format_damage(damaged: list[dict[str, Any]]) -> str:
+    """``t 3.764-7.527 s (chunk CRC mismatch), ...``: the damaged time ranges, one line."""
+
+    def q(v: float | int | None, fmt: str) -> str:
+        return "?" if v is None else format(v, fmt)
+
+    def when(d: dict[str, Any]) -> str:
+        if d["t_start_s"] is not None or d["t_end_s"] is not None:
+            return f"t {q(d['t_start_s'], '.3f')} to {q(d['t_end_s'], '.3f')} s"
+        if d["log_start_ns"] is not None or d["log_end_ns"] is not None:
+            return f"log time {q(d['log_start_ns'], 'd')} to {q(d['log_end_ns'], 'd')} ns"
+        return f"byte {d['offset']}"
+
+    return ", ".join(f"{when(d)} ({d['reason'].split(';')[0]})" for d in damaged)
+
+
 def load(
     path: str | Path,
     window: tuple[float, float] | None = None,
@@ -171,7 +220,10 @@ def load(
     path = Path(path)
     if not path.is_file():
         raise ReplayError(f"{path}: no such log file")
-    log = open_log(path)
+    try:
+        log = open_log(path)
+    except SchemaError as exc:  # CRC-valid messages of another layout: not ours to analyse
+        raise ReplayError(f"{path}: not an rtht log of this version ({exc})") from None
     test, rig, note = _configs(log)
     c = log.cycles
     channels: dict[str, np.ndarray] = {name: c[name] for name in CYCLE_FIELDS}
@@ -186,11 +238,16 @@ def load(
     sim = log.sim
     if sim.size and np.any(np.isfinite(sim["emu_x1"])):
         m = min(n, sim.size)
-        if not np.array_equal(sim["seq"][:m], c["seq"][:m]):
+        if np.array_equal(sim["seq"][:m], c["seq"][:m]):
+            at, src = np.arange(m), np.arange(m)
+        elif log.damaged and _increasing(c["seq"]) and _increasing(sim["seq"]):
+            # A skipped chunk can cut a cycle from its sim message: pair them by sequence.
+            at, src = _pair(c["seq"], sim["seq"])
+        else:
             raise ReplayError(f"{path}: /rtht/sim and /rtht/cycle sequences do not line up")
         for name in SIM_CHANNELS:
             arr = np.full(n, np.nan)
-            arr[:m] = sim[name][:m]
+            arr[at] = sim[name][src]
             channels[name] = arr
         source, note = "log", "from /rtht/sim"
     else:
@@ -260,6 +317,7 @@ def analyse(rp: Replay) -> dict[str, Any]:
         "file": str(rp.path),
         "complete": rp.log.complete,
         "truncation": None if rp.log.complete else rp.log.error,
+        "damaged": damage_report(rp.log, rp.channels["t"]),
         "test": {
             "name": test.name if test else None,
             "description": test.description if test else None,
@@ -346,11 +404,19 @@ def _f(v: Any, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
     return "n/a" if v is None else f"{v * scale:.{digits}g}{unit}"
 
 
+def _log_state(m: dict[str, Any]) -> str:
+    if m["complete"]:
+        return "complete"
+    if m["damaged"]:
+        return f"DAMAGED, {len(m['damaged'])} region(s) skipped: {format_damage(m['damaged'])}"
+    return f"TRUNCATED: {m['truncation']}"
+
+
 def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
     tm, tr, fi, g = m["timing"], m["tracking"], m["fidelity"], m["gains"]
     rows = [
         ("test", f"{m['test']['name'] or '?'} ({m['test']['controller'] or '?'})"),
-        ("log", "complete" if m["complete"] else f"TRUNCATED: {m['truncation']}"),
+        ("log", _log_state(m)),
         ("cycles", str(m["cycles"])),
         ("duration", _f(m["duration_s"], " s")),
         ("states", ", ".join(f"{k} {v}" for k, v in m["states"].items()) or "none"),
@@ -450,6 +516,10 @@ def _thin(n: int) -> slice:
     return slice(None, None, max(1, n // _MAX_POINTS))
 
 
+def _plot_state(log: LogData) -> str:
+    return "" if log.complete else ", DAMAGED" if log.damaged else ", TRUNCATED"
+
+
 def plot(rp: Replay, out: str | Path) -> None:
     """Paper-style figure: interface displacement (numerical, emulated, measured) and their
     differences, interface force, the gains K and K_r, the synchronization subspace plot and
@@ -467,9 +537,7 @@ def plot(rp: Replay, out: str | Path) -> None:
     title = rp.test.name if rp.test else rp.path.name
     with plt.rc_context({"font.size": 13, "axes.grid": True, "lines.linewidth": 1.4}):
         fig, ax = plt.subplots(3, 2, figsize=(16, 13), layout="constrained")
-        fig.suptitle(
-            f"{title}  ({rp.path.name}{'' if rp.log.complete else ', TRUNCATED'})", fontsize=15
-        )
+        fig.suptitle(f"{title}  ({rp.path.name}{_plot_state(rp.log)})", fontsize=15)
         a = ax[0, 0]
         a.plot(ts, 1e3 * w("x_num")[sl], label="numerical $x_{num}$")
         if has_emu:
