@@ -395,3 +395,170 @@ def test_a_damaged_record_length_is_damage_not_a_crash(tmp_path, opcode, length)
     assert not data.complete
     assert "past the end of the file" in data.error
     assert data.cycles.size == 0
+
+
+# --- damaged logs (issue 14, defect 7): damage is reported by time range, never taken as data --
+
+
+def _chunks(path: Path) -> list:
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary().chunk_indexes
+
+
+def _flipped(data: bytes, pos: int, bit: int = 0) -> bytes:
+    b = bytearray(data)
+    b[pos] ^= 1 << bit
+    return bytes(b)
+
+
+@pytest.fixture(scope="module")
+def small_chunks(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    path = tmp_path_factory.mktemp("damage") / "small-chunks.mcap"
+    write_log(path, 3000, chunk_size=16 * 1024)
+    return path, _chunks(path)
+
+
+def _check_salvage(log, good, lost: list[tuple[int, int]]) -> None:
+    """Every record read is byte-identical to the undamaged file's, in file order; every record
+    outside the ``lost`` log-time ranges is read; the damaged ranges are exactly ``lost``."""
+    assert not log.complete and log.error
+    assert [(d.start_ns, d.end_ns) for d in log.damaged] == lost
+    times = T0_NS + DT_NS * np.arange(3000)
+    inside = np.zeros(3000, bool)
+    for t0, t1 in lost:
+        inside |= (times >= t0) & (times <= t1)
+    for got, ref in ((log.cycles, good.cycles), (log.sim, good.sim)):
+        where = {r.tobytes(): i for i, r in enumerate(ref)}
+        at = np.array([where.get(r.tobytes(), -1) for r in got])
+        assert (at >= 0).all(), "a record that is not in the undamaged file"
+        assert (np.diff(at) > 0).all()  # in order, none twice
+        assert set(np.flatnonzero(~inside)) <= set(at.tolist())  # the rest is salvaged
+        assert len(at) < 3000
+    kept = [e for e in good.events if not any(a <= e["t_ns"] <= b for a, b in lost)]
+    assert [e for e in log.events if e in kept] == kept
+
+
+def test_flips_in_chunk_payloads_are_damage_reported_by_time(small_chunks, tmp_path) -> None:
+    """A seeded sweep of 20 bit flips inside compressed chunk payloads: each damaged chunk is
+    skipped and reported by its time range, every chunk after it is still read, and no record
+    read differs from the undamaged file's (the old reader read most of these as complete)."""
+    import zstandard
+
+    path, chunks = small_chunks
+    data = path.read_bytes()
+    good = open_log(path)
+    rng = np.random.default_rng(14)
+    for k in range(20):
+        ci = chunks[int(rng.integers(len(chunks)))]
+        head = ci.chunk_start_offset + 9 + 32 + len(ci.compression) + 8
+        pos = int(rng.integers(head, ci.chunk_start_offset + ci.chunk_length))
+        damaged = _flipped(data, pos, int(rng.integers(8)))
+        try:  # does this flip change what the chunk decompresses to?
+            changed = zstandard.ZstdDecompressor().decompress(
+                damaged[head : ci.chunk_start_offset + ci.chunk_length],
+                max_output_size=ci.uncompressed_size,
+            ) != zstandard.ZstdDecompressor().decompress(
+                data[head : ci.chunk_start_offset + ci.chunk_length],
+                max_output_size=ci.uncompressed_size,
+            )
+        except zstandard.ZstdError:
+            changed = True
+        f = tmp_path / f"flip{k}.mcap"
+        f.write_bytes(damaged)
+        log = open_log(f)  # never raises on damage
+        if changed:
+            _check_salvage(log, good, [(ci.message_start_time, ci.message_end_time)])
+            assert "CRC" in log.error or "decompress" in log.error, log.error
+        else:  # pragma: no cover - a flip zstd ignores leaves the data whole
+            assert log.complete and len(log.cycles) == 3000
+
+
+def test_flips_in_schema_and_message_headers_are_damage_not_schema_errors(tmp_path) -> None:
+    """Uncompressed chunks, so the flips hit exactly the schema record and a message's length
+    field (which the old reader raised as a schema mismatch, a traceback in replay). Both are
+    damage: the chunk is skipped, and the channels from the verified summary keep the rest
+    of the file readable even though the damaged first chunk held the channel records."""
+    path = tmp_path / "raw.mcap"
+    write_log(path, 3000, chunk_size=16 * 1024, compression="none")
+    data, chunks, good = path.read_bytes(), _chunks(path), open_log(path)
+    first = (chunks[0].message_start_time, chunks[0].message_end_time)
+    schema_at = data.index(CYCLE_SCHEMA_NAME.encode())
+    assert chunks[0].chunk_start_offset < schema_at < chunks[1].chunk_start_offset
+    # The 5th record of the 3rd chunk is a cycle or sim message: its 8-byte length field.
+    third = chunks[2]
+    rec = third.chunk_start_offset + 9 + 32 + 0 + 8
+    for _ in range(4):
+        rec += 9 + struct.unpack_from("<Q", data, rec + 1)[0]
+    assert data[rec] == 0x05
+    for pos, lost in (
+        (schema_at + 3, [first]),
+        (rec + 1, [(third.message_start_time, third.message_end_time)]),
+    ):
+        f = tmp_path / f"at{pos}.mcap"
+        f.write_bytes(_flipped(data, pos, 3))
+        log = open_log(f)
+        _check_salvage(log, good, lost)
+        assert log.damaged[0].reason == "chunk CRC mismatch"
+
+
+@pytest.mark.parametrize("cut_summary", [False, True])
+@pytest.mark.parametrize("byte", [7, 0])  # the length's top byte (past the end of the file), low
+def test_a_damaged_chunk_length_resyncs_to_the_next_good_chunk(
+    small_chunks, tmp_path, byte, cut_summary
+) -> None:
+    """A flipped top-level record length used to end the read ("log ends early"); the pass now
+    scans for the next chunk whose framing and CRC validate and reads on from there. Without
+    a summary (a truncated file) the lost range is bounded by the good chunks around it."""
+    path, chunks = small_chunks
+    data = path.read_bytes()
+    good = open_log(path)
+    victim, after = chunks[3], chunks[4]
+    damaged = _flipped(data, victim.chunk_start_offset + 1 + byte, 6)
+    if cut_summary:
+        damaged = damaged[: chunks[-1].chunk_start_offset]  # no last chunk, no summary
+    f = tmp_path / "length.mcap"
+    f.write_bytes(damaged)
+    log = open_log(f)
+    if cut_summary:
+        lost = [(chunks[2].message_end_time, after.message_start_time)]
+        last = chunks[-1]
+        lost_tail = (times := T0_NS + DT_NS * np.arange(3000)) >= last.message_start_time
+        assert len(log.cycles) <= 3000 - int(lost_tail.sum()) + 1
+        assert "ends early" in log.error
+        assert [(d.start_ns, d.end_ns) for d in log.damaged] == lost
+        where = {r.tobytes(): i for i, r in enumerate(good.cycles)}
+        at = [where.get(r.tobytes(), -1) for r in log.cycles]
+        assert -1 not in at and at == sorted(at)
+        outside = (times < lost[0][0]) | ((times > lost[0][1]) & ~lost_tail)
+        assert set(np.flatnonzero(outside)) <= set(at)
+    else:
+        _check_salvage(log, good, [(victim.message_start_time, victim.message_end_time)])
+        assert f"resumed at the next good chunk, byte {after.chunk_start_offset}" in log.error
+
+
+def test_a_damaged_summary_is_said(small_chunks, tmp_path) -> None:
+    path, _ = small_chunks
+    data = path.read_bytes()
+    tail = 9 + 20 + 8
+    summary_start = struct.unpack_from("<Q", data, len(data) - tail + 9)[0]
+    stats = summary_start
+    while data[stats] != 0x0B:  # walk the summary's records to the Statistics record
+        stats += 9 + struct.unpack_from("<Q", data, stats + 1)[0]
+    assert struct.unpack_from("<Q", data, stats + 9)[0] == 3000 * 2 + len(EVENTS)
+    f = tmp_path / "summary.mcap"
+    f.write_bytes(_flipped(data, stats + 9 + 2, 0))  # its message count
+    log = open_log(f)
+    assert not log.complete and "summary fails its CRC" in log.error
+    assert len(log.cycles) == 3000 and not log.damaged
+
+
+def test_a_wrong_schema_is_a_schema_error_not_damage(tmp_path) -> None:
+    """CRC-valid messages of the wrong size: another schema, raised as one clear error."""
+    from rtht.log import SchemaError
+
+    path = tmp_path / "wrong.mcap"
+    with LogWriter(path, METADATA, with_sim=False) as w:
+        for i in range(100):
+            w.write_cycle(T0_NS + i, CYCLE_STRUCT.pack(CDR_HEADER, *cycle_values(1)[0])[:-8])
+    with pytest.raises(SchemaError, match="schema mismatch"):
+        open_log(path)

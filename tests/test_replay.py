@@ -249,3 +249,46 @@ def test_reader_pattern_breaks_are_walked(tmp_path: Path) -> None:
     np.testing.assert_array_equal(log.cycles["seq"], np.arange(20_000))
     np.testing.assert_array_equal(log.cycles["flags"], np.arange(20_000) % 7)
     assert sorted(e["t_ns"] for e in log.events) == sorted(at)
+
+
+def test_damaged_log_is_replayed_with_a_warning(runs: dict[str, Path], tmp_path: Path) -> None:
+    """A flip inside a chunk of a real run: replay exits 0, reads the other chunks, says which
+    model-time range was skipped (JSON, summary, one stderr warning) and never claims complete.
+    The old reader read such files as complete with silently wrong records."""
+    from mcap.reader import make_reader
+
+    src = runs["fig13"]
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 2
+    ci = chunks[1]
+    data = bytearray(src.read_bytes())
+    data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0x10
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    proc = rtht("replay", str(bad), "--json")
+    m = json.loads(proc.stdout)
+    assert not m["complete"] and "damaged" in m["truncation"]
+    assert len(m["damaged"]) == 1
+    d = m["damaged"][0]
+    assert (d["log_start_ns"], d["log_end_ns"]) == (ci.message_start_time, ci.message_end_time)
+    good = json.loads(rtht("replay", str(src), "--json").stdout)
+    t_lost = good["t_start_s"] + (ci.message_start_time - open_log(src).t0_ns) * 1e-9
+    assert d["t_start_s"] == pytest.approx(t_lost, abs=1e-9)
+    assert 0 < m["cycles"] < good["cycles"]
+    assert "warning" in proc.stderr and f"t {d['t_start_s']:.3f} to" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    text = rtht("replay", str(bad))
+    assert "DAMAGED" in text.stdout and "Traceback" not in text.stderr
+
+
+def test_wrong_schema_log_is_one_error_line(tmp_path: Path) -> None:
+    """CRC-valid messages of the wrong size are another schema: exit 2, one line, no traceback."""
+    path = tmp_path / "wrong.mcap"
+    with LogWriter(path, {}, with_sim=False) as w:
+        for i in range(50):
+            vals = [0.0] * (len(CYCLE_FIELDS) - 6)
+            w.write_cycle(i, CYCLE_STRUCT.pack(CDR_HEADER, i, i * DT, 0.0, 0.0, 3, 0, *vals)[:-8])
+    proc = rtht("replay", str(path), check=False)
+    assert proc.returncode == 2 and "schema mismatch" in proc.stderr
+    assert proc.stderr.startswith("rtht: error:") and proc.stderr.count("\n") == 1
