@@ -10,7 +10,11 @@ can:
   bitrate: 1000000
   dbc: can/rtht-rig.dbc
   sensors:
-    x1: {signal: IF_Feedback.Position}
+    # A stuck interface transducer trips (health FROZEN) once its value repeats for 2 s. At
+    # rest it repeats too: the zero-gain scenarios hold still for up to 0.63 s before the
+    # adaptation moves them, the daemon's holds last 0.1 s. tracking_error catches it sooner
+    # once the model moves away.
+    x1: {signal: IF_Feedback.Position, frozen_cycles: 2000}
     x_r2: {signal: EX_Feedback.Position}
     f: {signal: LC_Force.Force, sign: -1}    # the load cell reads compression positive
   commands:
@@ -19,5 +23,6 @@ can:
   emulator:
     in_process: true
     load_cell_sign: -1
-limits: {stroke: 0.1, velocity: 5.0, force: 200.0, gain_bound: 50.0, stale_cycles: 5}
+limits: {stroke: 0.1, velocity: 5.0, force: 200.0, gain_bound: 50.0, stale_cycles: 5,
+         tracking_error: 0.025}  # a sensor or actuator that stops following trips
 log_dir: logs

@@ -230,6 +230,9 @@ def cmd_client(args: argparse.Namespace) -> int:
         print(f"test     {reply.get('test') or '-'}")
         print(f"log      {reply.get('log') or '-'}")
         print(f"fault    {reply.get('fault') or '-'}")
+        age = reply.get("heartbeat_age")
+        beat = f"heartbeat {age:.3f} s ago" if age is not None else "not running"
+        print(f"loop     pid {reply.get('loop_pid') or '-'}, {beat}")
         print("counters " + ", ".join(f"{k} {v}" for k, v in c.items()))
     else:
         extra = f", log {reply['log']}" if reply.get("log") else ""

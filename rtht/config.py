@@ -330,7 +330,8 @@ class DaemonConfig(Model):
     max_line: int = Field(default=65536, ge=1024, le=1 << 20)
     line_timeout: PositiveFloat = 5.0  # a request line must be complete this long after it began
     idle_timeout: PositiveFloat = 60.0  # a connection with nothing asked this long is closed
-    start_timeout: Annotated[float, Field(gt=0.0, le=600.0)] = 10.0  # load, log and build
+    # the loop refuses a START it has not begun this long after it was posted (its build)
+    start_timeout: Annotated[float, Field(gt=0.0, le=600.0)] = 10.0
 
 
 class CanSignalMap(Model):

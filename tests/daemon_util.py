@@ -39,7 +39,9 @@ SINE_TEST: dict[str, Any] = {
 LIMITS = {"stroke": 0.1, "velocity": 5.0, "force": 200.0, "gain_bound": 50.0}
 
 
-def rig_file(tmp_path: Path, faults=(), limits=None, ideal=True, loop=None, daemon=None) -> Path:
+def rig_file(
+    tmp_path: Path, faults=(), limits=None, ideal=True, loop=None, daemon=None, log_dir=None
+) -> Path:
     rig = {
         "name": "test-sim",
         "backend": "sim",
@@ -51,7 +53,7 @@ def rig_file(tmp_path: Path, faults=(), limits=None, ideal=True, loop=None, daem
         # generous deadline rules: a shared, noisy machine must not trip the tests by itself
         "loop": {"lateness_bound": 5.0, "max_consecutive_misses": 100_000, **(loop or {})},
         "limits": {**LIMITS, **(limits or {})},
-        "log_dir": str(tmp_path / "logs"),
+        "log_dir": str(log_dir or tmp_path / "logs"),
         "daemon": {"ramp_out": 0.2, "fault_ramp": 0.1, "hold_after": 0.05, **(daemon or {})},
     }
     path = tmp_path / "rig.yaml"

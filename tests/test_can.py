@@ -354,6 +354,16 @@ def test_injected_fault_trips_and_names_its_cause(
     assert log.cycles["flags"][-1] & (1 << 7)
 
 
+def test_the_shipped_virtual_rig_trips_a_stuck_interface_sensor(tmp_path) -> None:
+    """deploy/rig-can-virtual.yaml as shipped (safe to copy): a frozen IF position stops the
+    test, through its frozen-value health or the tracking limit, long before its end."""
+    faults = {"stuck_signal": "IF_Feedback.Position", "stuck_after": 0.5}
+    code, log, events = run_cli(tmp_path, rig_data(emulator={"faults": faults}), duration=10.0)
+    assert code == 1 and events
+    assert events[0]["name"] in ("fault.sensor_health", "fault.tracking"), events[0]
+    assert log.cycles.size < 4000 and log.cycles["state"][-1] == 5  # of 10 000
+
+
 @pytest.mark.parametrize("faults", [{"latency_cycles": 3}, {"frame_loss_pct": 2.0, "seed": 1}])
 def test_tolerable_faults_run_to_the_end(tmp_path, faults) -> None:
     code, log, events = run_cli(tmp_path, rig_data(emulator={"faults": faults}))

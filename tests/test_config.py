@@ -431,3 +431,18 @@ def test_a_bad_mass_matrix_is_named(tmp_path, capsys, m):
     path = write(tmp_path, "mck", edited(CHAIN_SUB, MCK_SUB.format(m=m)))
     assert main(["check", str(path)]) == 2
     assert_one_line_error(capsys.readouterr().err, path, "test.substructure.mck")
+
+
+def test_a_rig_without_gain_bound_trips_past_the_shipped_rigs_bound(tmp_path):
+    """One default for gain_bound, the 50 every shipped rig uses: a rig file that leaves it
+    out trips an adaptive gain of 60 (it fell back to 100 once)."""
+    from rtht.config import load_rig
+    from rtht.safety import Flag, Interlocks
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("name: bare\nbackend: sim\n")
+    locks = Interlocks(load_rig(rig).limits, 1e-3, adaptive=True)
+    assert locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 60.0, 1.0, 0) & Flag.GAIN
+    assert not locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 49.0, 1.0, 0) & Flag.GAIN
+    for shipped in sorted((Path(__file__).resolve().parents[1] / "deploy").glob("rig-*.yaml")):
+        assert load_rig(shipped).limits.gain_bound == 50.0, shipped

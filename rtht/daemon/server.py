@@ -52,6 +52,7 @@ TICK_S = 0.02
 MAX_OUT = 1 << 20  # reply bytes queued for a client that does not read: then it is dropped
 LINES_PER_TURN = 32  # requests served from one client before the others get their turn
 ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, say it did not
+LOAD_TIMEOUT_S = 10.0  # a test file not read by then is refused (a hung mount)
 LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
 SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
 LINGER_S = 2.0  # a closed connection's input is discarded this long before it is closed
@@ -115,7 +116,7 @@ class Pending:
 
     answer: Answer
     duration: float | None
-    deadline: float  # monotonic: load and logger must be done by then
+    deadline: float  # monotonic: the test file must be read by then
     loader: threading.Thread | None = None
     loaded: TestConfig | str | None = None  # the test, or why it cannot be loaded
     test: TestConfig | None = None
@@ -564,7 +565,7 @@ class Daemon:
             spec, dict
         ):
             return {"ok": False, "error": "start needs 'test': a file path or a test mapping"}
-        p = Pending(answer, duration, time.monotonic() + self.cfg.start_timeout)
+        p = Pending(answer, duration, time.monotonic() + LOAD_TIMEOUT_S)
         p.loader = threading.Thread(target=self._load, args=(p, spec), daemon=True)
         p.loader.start()
         self.pending = p
@@ -594,9 +595,7 @@ class Daemon:
                 if p.loader.is_alive():
                     if time.monotonic() > p.deadline:
                         self.stuck_loader = p.loader
-                        raise HostError(
-                            f"the test file did not load within {self.cfg.start_timeout:g} s"
-                        )
+                        raise HostError(f"the test file did not load within {LOAD_TIMEOUT_S:g} s")
                     return
                 if not isinstance(p.loaded, TestConfig):
                     raise HostError(str(p.loaded))

@@ -1,0 +1,410 @@
+"""Regression tests for the safety and data-loss defects found by adversarial probing
+(issue 14), each against a real ``rtht serve`` with real processes, sockets and files. No
+assertion is about wall-clock time: bounds only keep a broken run from hanging the suite."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+from daemon_util import LIMIT_S, SINE_TEST, Served, assert_safe, hold_of, log_of
+
+from rtht.daemon.client import ClientError, request
+from rtht.safety import State
+
+
+def _proc_kib(pid: int, key: str) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    raise KeyError(key)
+
+
+def _names(log) -> list[str]:
+    return [e["name"] for e in log.events]
+
+
+def _event(log, name: str) -> dict:
+    return next(e for e in log.events if e["name"] == name)
+
+
+# --- 1. a long valid test runs with its logger, or not at all -----------------------------
+
+
+def test_a_one_day_test_starts_logged_and_locks_no_more_memory_than_a_short_one(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.start({**SINE_TEST, "duration": 2.0})
+        short = d.wait_cycles(200)
+        lck_short = _proc_kib(short["loop_pid"], "VmLck")
+        d.wait_ended()
+        reply = d.start({**SINE_TEST, "name": "one-day", "duration": 86400.0})
+        st = d.wait_cycles(200)
+        assert st["testing"] and st["log"] == reply["log"] and st["logger_pid"] is not None
+        assert st["counters"]["planned"] >= 86_400_000
+        lck_long = _proc_kib(st["loop_pid"], "VmLck")
+        assert lck_long - lck_short < 64 * 1024, (lck_short, lck_long)  # KiB: not GBs
+        assert d.req({"cmd": "stop"})["ok"]
+        st = d.wait_ended()
+        log = log_of(st)
+        assert log.complete and st["reason"] == "stop"
+        assert_safe(log, "hold", "command.stop")
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_start_the_loop_cannot_begin_in_time_is_refused_and_never_runs(tmp_path):
+    d = Served(tmp_path, daemon={"start_timeout": 0.001})  # shorter than any build
+    try:
+        reply = d.req({"cmd": "start", "test": SINE_TEST})
+        assert not reply["ok"] and "start deadline" in reply["error"], reply
+        for _ in range(20):  # the loop keeps serving, and never begins the refused test
+            st = d.status()
+            assert st["state"] == "hold" and not st["testing"], st
+            assert st["counters"]["tests"] == 0 and st["counters"]["cycles"] == 0, st
+            time.sleep(0.05)
+        assert not list((tmp_path / "logs").glob("*.mcap"))  # its logger removed the file
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+# --- 2. every running cycle, then a ramp-out to hold --------------------------------------
+
+
+def test_a_test_with_a_ramp_in_runs_all_its_cycles_and_ramps_out_to_hold(tmp_path):
+    test = {**SINE_TEST, "name": "ramped", "duration": 3.0, "excitation": {
+        "r2": {"kind": "sine", "amplitude": 0.05, "frequency_hz": 0.5, "phase": 1.5708},
+    }}  # fmt: skip
+    d = Served(tmp_path, daemon={"ramp_in": 1.0})
+    try:
+        d.start(test)
+        st = d.wait_ended()
+        assert st["state"] == "hold" and st["reason"] == "complete", st
+        log = log_of(st)
+        c = log.cycles
+        states = c["state"]
+        assert (states == State.RAMP_IN).sum() >= 1000
+        assert (states == State.RUNNING).sum() == 3000  # every running cycle
+        assert (states == State.RAMP_OUT).any()
+        hold_u, hold_u_r2 = hold_of(log)
+        assert c["u"][-1] == hold_u and c["u_r2"][-1] == hold_u_r2  # the last record at hold
+        assert_safe(log, "hold", None)
+        assert _event(log, "state")["details"]["ramp_in_cycles"] >= 1000
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+# --- 3. any size check accepts runs or is refused with one line ---------------------------
+
+
+def test_a_test_larger_than_the_mailbox_runs_and_the_daemon_lives(tmp_path):
+    n = 40  # a dense 40-DOF M, C, K model and a 70 kB description: over 64 KiB as JSON
+    k = (np.diag([200.0] * n) + np.diag([-100.0] * (n - 1), 1) + np.diag([-100.0] * (n - 1), -1))
+    big = {
+        **SINE_TEST,
+        "name": "big",
+        "duration": 0.5,
+        "description": "x" * 70_000,
+        "substructure": {
+            "kind": "mck",
+            "m": (np.eye(n) * 1.000000001).tolist(),
+            "c": (k * 0.0100000001).tolist(),
+            "k": (k * 1.00000001).tolist(),
+            "base_stiffness": [100.0] + [0.0] * (n - 1),
+            "base_damping": [1.0] + [0.0] * (n - 1),
+            "interface": 0,
+        },
+    }
+    path = tmp_path / "big.json"
+    path.write_text(json.dumps(big))
+    assert len(path.read_bytes()) > 64 * 1024
+    d = Served(tmp_path)
+    try:
+        reply = d.req({"cmd": "start", "test": str(path)})
+        assert reply["ok"], reply
+        st = d.wait_ended()
+        assert st["state"] == "hold" and st["reason"] == "complete"
+        assert log_of(st).cycles.size >= 500
+        assert d.proc.poll() is None
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+# --- 4, 5. operators always get through; memory per client is bounded --------------------
+
+
+def _poller(path: str, stop: threading.Event, counts: list[int]) -> None:
+    while not stop.is_set():
+        with contextlib.suppress(ClientError, OSError):
+            request(path, {"cmd": "status"}, timeout=5.0)
+            counts[0] += 1
+
+
+def test_estop_gets_through_32_idle_and_32_polling_clients(tmp_path):
+    d = Served(tmp_path)
+    idle, stop, threads, counts = [], threading.Event(), [], [0]
+    try:
+        d.start({**SINE_TEST, "duration": 30.0})
+        d.wait_cycles(300)
+        for _ in range(32):  # connect, send nothing
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.connect(d.sock)
+            idle.append(s)
+        for _ in range(32):
+            t = threading.Thread(target=_poller, args=(d.sock, stop, counts), daemon=True)
+            t.start()
+            threads.append(t)
+        while counts[0] < 200:  # the storm is on
+            time.sleep(0.01)
+        reply = d.req({"cmd": "estop"})
+        assert reply["ok"] and reply["state"] == "estop", reply
+        st = d.wait_ended()
+        assert st["state"] == "estop"
+        assert "command.estop" in _names(log_of(st))
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(10)
+        for s in idle:
+            s.close()
+        d.close()
+
+
+def test_a_slow_loris_line_is_dropped_and_holds_no_slot(tmp_path):
+    d = Served(tmp_path, daemon={"line_timeout": 0.5, "max_clients": 2})
+    try:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(LIMIT_S)
+        s.connect(d.sock)
+        got = b""
+        end = time.monotonic() + LIMIT_S
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            for ch in b'{"cmd": "status"' * 1000:  # one byte every 0.2 s, never a newline
+                assert time.monotonic() < end, "the slow line was never cut off"
+                s.send(bytes([ch]))
+                s.settimeout(0.2)
+                try:
+                    chunk = s.recv(4096)
+                except TimeoutError:
+                    continue
+                got += chunk
+                break  # the daemon answered (or closed)
+        s.settimeout(LIMIT_S)
+        with contextlib.suppress(OSError):
+            while chunk := s.recv(4096):
+                got += chunk
+        reply = json.loads(got.split(b"\n")[0])
+        assert not reply["ok"] and "not completed" in reply["error"]
+        assert d.status()["ok"]
+        s.close()
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_100_mb_line_does_not_grow_the_daemon(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.status()
+        before = _proc_kib(d.proc.pid, "VmRSS")
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(LIMIT_S)
+        s.connect(d.sock)
+        block, sent = b"y" * (1 << 20), 0
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            while sent < 100 << 20:
+                s.sendall(block)
+                sent += len(block)
+        s.shutdown(socket.SHUT_WR) if sent >= 100 << 20 else None
+        got = b""
+        with contextlib.suppress(OSError):
+            while chunk := s.recv(65536):
+                got += chunk
+        s.close()
+        assert b"longer than" in got
+        grown = _proc_kib(d.proc.pid, "VmHWM") - before
+        assert grown < 16 * 1024, f"daemon grew {grown} KiB"  # the cap is 64 KiB a client
+        assert d.status()["ok"]
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+# --- 6. the log disk ------------------------------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 64 MiB filesystem for the logs (tmpfs), so ENOSPC is the kernel's own."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)],
+                       capture_output=True, text=True)  # fmt: skip
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_no_start_without_room_for_the_expected_log(tmp_path, small_disk):
+    d = Served(tmp_path, log_dir=small_disk / "logs")
+    try:
+        reply = d.req({"cmd": "start", "test": {**SINE_TEST, "duration": 3600.0}})
+        assert not reply["ok"] and "free" in reply["error"] and "needs" in reply["error"]
+        st = d.status()
+        assert st["state"] == "hold" and st["counters"]["tests"] == 0
+        assert st["counters"]["cycles"] == 0  # nothing was commanded
+        assert not list((small_disk / "logs").glob("*.mcap"))
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_disk_that_fills_mid_test_holds_the_rig_and_names_the_cause(tmp_path, small_disk):
+    d = Served(tmp_path, log_dir=small_disk / "logs")
+    try:
+        d.start({**SINE_TEST, "duration": 20.0})
+        d.wait_cycles(1500)
+        filler = small_disk / "filler"
+        with contextlib.suppress(OSError), open(filler, "wb") as f:  # another writer fills it
+            while True:
+                f.write(b"\0" * (1 << 20))
+        st = d.wait_ended()
+        assert st["state"] == "fault-stop", st
+        assert st["fault"].startswith("fault.log_disk") and "disk full" in st["fault"], st
+        assert st["recovery_log"] is None  # none is tried on the full disk
+        log = log_of(st)  # what was flushed before the disk filled is all there
+        assert log.cycles.size >= 1000
+        np.testing.assert_array_equal(log.cycles["seq"], np.arange(log.cycles.size))
+        assert st["counters"]["cycles"] < 20_000  # ramped to hold, not run to the end
+        filler.unlink()
+        refused = d.req({"cmd": "start", "test": SINE_TEST})
+        assert not refused["ok"] and "reset" in refused["error"]
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+# --- 8. nothing on the daemon's thread blocks ----------------------------------------------
+
+
+def test_a_fifo_test_path_is_refused_and_the_daemon_keeps_answering(tmp_path):
+    fifo = tmp_path / "test.fifo"
+    os.mkfifo(fifo)
+    d = Served(tmp_path)
+    try:
+        reply = request(d.sock, {"cmd": "start", "test": str(fifo)}, timeout=LIMIT_S)
+        assert not reply["ok"] and "not a regular file" in reply["error"], reply
+        assert request(d.sock, {"cmd": "status"}, timeout=10.0)["state"] == "hold"
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_frozen_loop_shows_in_status_and_an_unconfirmed_estop_says_so(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.start({**SINE_TEST, "duration": 30.0})
+        st = d.wait_cycles(300)
+        pid = st["loop_pid"]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(0.3)
+            frozen = request(d.sock, {"cmd": "status"}, timeout=10.0)
+            assert frozen["heartbeat_age"] >= 0.3, frozen  # at least the time it was stopped
+            reply = request(d.sock, {"cmd": "estop"}, timeout=10.0)
+            assert not reply["ok"] and "hardware e-stop" in reply["error"], reply
+            assert request(d.sock, {"cmd": "status"}, timeout=10.0)["ok"]
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        st = d.wait_ended()  # the request stands: the loop acts on it once it runs again
+        assert st["state"] == "estop"
+        assert "command.estop" in _names(log_of(st))
+    finally:
+        d.close()
+
+
+# --- 9. smaller ------------------------------------------------------------------------------
+
+
+def _lines(path: str, data: bytes, want: int) -> list[dict]:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(LIMIT_S)
+    s.connect(path)
+    s.sendall(data)
+    buf = b""
+    while buf.count(b"\n") < want:
+        chunk = s.recv(65536)
+        if not chunk:
+            break
+        buf += chunk
+    s.close()
+    return [json.loads(line) for line in buf.split(b"\n") if line]
+
+
+def test_pipelined_replies_come_in_request_order_with_the_right_cause(tmp_path):
+    d = Served(tmp_path)
+    try:
+        start = json.dumps({"cmd": "start", "test": {**SINE_TEST, "duration": 1.0}}).encode()
+        data = start + b"\n" + b'{"cmd": "status"}\n' + start + b"\n"
+        first, status, second = _lines(d.sock, data, 3)
+        assert first["ok"] and first["log"].endswith(".mcap"), first
+        assert status["ok"] and "state" in status
+        assert not second["ok"] and "being started" in second["error"], second
+        d.wait_ended()
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_dead_logger_is_recorded_as_the_cause_not_the_operator(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.start({**SINE_TEST, "duration": 3.0})
+        st = d.wait_cycles(500)
+        os.kill(st["logger_pid"], signal.SIGKILL)
+        st = d.wait_ended()
+        assert st["fault"].startswith("fault.logger"), st
+        rest = log_of({"log": st["recovery_log"]})
+        abort = _event(rest, "command.abort")
+        assert "operator" not in abort["text"] and "logger" in abort["details"]["cause"]
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_sigterm_is_recorded_as_the_cause(tmp_path):
+    d = Served(tmp_path)
+    d.start({**SINE_TEST, "duration": 3.0})
+    st = d.wait_cycles(500)
+    d.proc.send_signal(signal.SIGTERM)
+    assert d.proc.wait(LIMIT_S) == 0, d.stderr()
+    stop = _event(log_of(st), "command.stop")
+    assert stop["details"]["cause"] == "SIGTERM" and "operator" not in stop["text"]
+
+
+def test_status_answers_between_the_loops_death_and_the_daemons_exit(tmp_path):
+    d = Served(tmp_path)
+    d.start({**SINE_TEST, "duration": 30.0})
+    st = d.wait_cycles(300)
+    os.kill(st["loop_pid"], signal.SIGKILL)
+    seen = None
+    end = time.monotonic() + LIMIT_S
+    while d.proc.poll() is None and time.monotonic() < end:
+        try:
+            reply = request(d.sock, {"cmd": "status"}, timeout=5.0)
+        except ClientError:
+            time.sleep(0.005)
+            continue
+        if reply.get("fault") and reply["fault"].startswith("fault.loop"):
+            seen = reply
+            break
+    assert seen is not None, "status never said the loop died"
+    assert seen["state"] == "fault-stop" and not seen["loop_alive"]
+    assert d.proc.wait(LIMIT_S) == 1
+    log = log_of(st)  # the logger ended the log once the loop was gone
+    assert "fault.loop_lost" in _names(log)
