@@ -180,7 +180,7 @@ def test_estop_gets_through_32_idle_and_32_polling_clients(tmp_path):
 
 
 def test_a_slow_loris_line_is_dropped_and_holds_no_slot(tmp_path):
-    d = Served(tmp_path, daemon={"line_timeout": 0.5, "max_clients": 2})
+    d = Served(tmp_path, daemon={"max_clients": 2})  # the default line_timeout, 5 s
     try:
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(LIMIT_S)
