@@ -4,8 +4,8 @@
 name: dev-sim
 backend: sim
 sim:
-  specimen: {m_a: 1.0, k_a: 100.0, c_a: 1.0, k_c: 235.0, c_c: 1.0}
-  emulated: {m_b: 1.0, k_b: 100.0, c_b: 1.0}
+  specimen: {m_a: 1.0, k_a: 100.0, c_a: 0.15, k_c: 235.0, c_c: 0.15}
+  emulated: {m_b: 1.0, k_b: 100.0, c_b: 0.15}
   interface_actuator: {bandwidth: 20.0}
   excitation_actuator: {bandwidth: 20.0}
   faults: []

@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from sims import reference as ref  # the reference rig's parameters: plain numbers, no imports
+
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -197,17 +199,21 @@ class ActuatorConfig(Model):
 
 
 class SpecimenConfig(Model):
-    m_a: PositiveFloat = 1.0
-    k_a: NonNegFloat = 100.0
-    c_a: NonNegFloat = 1.0
-    k_c: NonNegFloat = 235.0
-    c_c: NonNegFloat = 1.0
+    """The simulated specimen; the defaults are the reference rig's (``sims.reference``)."""
+
+    m_a: PositiveFloat = ref.M_A
+    k_a: NonNegFloat = ref.K_A
+    c_a: NonNegFloat = ref.C_A
+    k_c: NonNegFloat = ref.K_C
+    c_c: NonNegFloat = ref.C_C
 
 
 class EmulatedConfig(Model):
-    m_b: PositiveFloat = 1.0
-    k_b: NonNegFloat = 100.0
-    c_b: NonNegFloat = 1.0
+    """The emulated system's mass B part; the defaults are the reference rig's."""
+
+    m_b: PositiveFloat = ref.M_B
+    k_b: NonNegFloat = ref.K_B
+    c_b: NonNegFloat = ref.C_B
 
 
 class NoiseConfig(Model):

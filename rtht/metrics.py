@@ -165,3 +165,39 @@ def longest_run(mask: np.ndarray) -> int:
         return 0
     edges = np.diff(np.concatenate(([0], m.view(np.int8), [0])))
     return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
+
+
+# --- the content of one frequency ---------------------------------------------------------------
+
+
+def tone_amplitude(
+    x: np.ndarray, dt: float, frequency_hz: float, also: tuple[float, ...] = ()
+) -> float:
+    """Amplitude of the ``frequency_hz`` sinusoid in ``x`` (sampled every ``dt``): a
+    Hann-weighted least-squares fit over the whole of ``x``.
+
+    The model is ``x(t) = c0 + c1 t + sum_f (a_f cos 2 pi f t + b_f sin 2 pi f t)`` for ``f`` in
+    ``frequency_hz`` and ``also`` (other known lines, e.g. the excitation's frequency), fitted
+    with Hann-window weights; the answer is ``hypot(a, b)`` at ``frequency_hz``. It is exact for
+    a signal made of the fitted lines alone, over any window length (whole periods or not).
+    The weighting is that of a Hann-windowed single-bin DFT: a strong line that is not fitted,
+    or one whose amplitude changes within the window (a growing mode), leaks into the answer
+    far less than with uniform weights (sidelobes fall as 1/df^3 instead of 1/df). Over a window
+    of T seconds it answers for a band about 2/T wide around ``frequency_hz``; a tone whose
+    amplitude changes within the window gives about its mid-window amplitude. NaN for fewer
+    than 8 finite samples.
+    """
+    x = np.asarray(x, float)
+    t = np.arange(x.size) * dt
+    ok = np.isfinite(x)
+    if np.count_nonzero(ok) < 8:
+        return float("nan")
+    w = np.sqrt(np.hanning(x.size + 2)[1:-1][ok])  # square roots: lstsq minimises sum (w r)^2
+    t, x = t[ok], x[ok]
+    tc = t - t.mean()  # centred: keeps the normal equations well conditioned
+    cols = [np.ones_like(tc), tc]
+    for f in (frequency_hz, *also):
+        arg = 2.0 * np.pi * f * tc
+        cols += [np.cos(arg), np.sin(arg)]
+    coef, *_ = np.linalg.lstsq(np.column_stack(cols) * w[:, None], x * w, rcond=None)
+    return float(np.hypot(coef[2], coef[3]))

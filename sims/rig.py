@@ -23,18 +23,20 @@ from typing import Any
 
 import numpy as np
 
+from sims import reference as ref
 from sims.linear import compile_update, compose_substeps, zoh
 
 
 @dataclass(frozen=True)
 class Specimen:
-    """Physical substructure: spring/damper c (to the interface), mass A, spring/damper a."""
+    """Physical substructure: spring/damper c (to the interface), mass A, spring/damper a.
+    The defaults are the reference rig's (:mod:`sims.reference`)."""
 
-    m_a: float = 1.0
-    k_a: float = 100.0
-    c_a: float = 1.0
-    k_c: float = 235.0
-    c_c: float = 1.0
+    m_a: float = ref.M_A
+    k_a: float = ref.K_A
+    c_a: float = ref.C_A
+    k_c: float = ref.K_C
+    c_c: float = ref.C_C
 
 
 @dataclass(frozen=True)
@@ -54,11 +56,12 @@ class Actuator:
 
 @dataclass(frozen=True)
 class EmulatedPart:
-    """The numerically modelled part of the emulated system: mass B and spring/damper b."""
+    """The numerically modelled part of the emulated system: mass B and spring/damper b.
+    The defaults are the reference rig's (:mod:`sims.reference`)."""
 
-    m_b: float = 1.0
-    k_b: float = 100.0
-    c_b: float = 1.0
+    m_b: float = ref.M_B
+    k_b: float = ref.K_B
+    c_b: float = ref.C_B
 
 
 @dataclass(frozen=True)

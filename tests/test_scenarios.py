@@ -16,7 +16,7 @@ import pytest
 
 from rtht.config import load_scenario
 from rtht.log.reader import LogData, open_log
-from rtht.metrics import nrms_pct
+from rtht.metrics import nrms_pct, settling_time, tone_amplitude
 from rtht.runner import RunResult, run_fast
 from rtht.safety import Flag, State
 
@@ -154,16 +154,54 @@ def test_mcsmd_from_zero_gains_converges_then_tracks(ran, stem):
     # Tracking of the demand by the transfer system, too.
     sel = c["t"] > c["t"][-1] - 30.0
     assert nrms_pct(c["x_meas"][sel], c["x_num"][sel]) < 3.0
-    # The gains went where the Erzberger gains of 20/(s+20) against 40/(s+40) point.
+    # The gains go to the Erzberger gains of 20/(s+20) against 40/(s+40), K = -1, K_r = 2
+    # ("approximately", the paper says; within 10 %, docs/method.md says why not exactly).
     assert c["k"][0] == 0.0 and c["kr"][0] == 0.0
-    assert c["k"][-1] < -0.2 and c["kr"][-1] > 1.0
+    assert c["k"][-1] == pytest.approx(-1.0, rel=0.1)
+    assert c["kr"][-1] == pytest.approx(2.0, rel=0.1)
+
+
+@pytest.mark.parametrize("stem", ["fig11", "fig16"])
+def test_mcsmd_from_zero_gains_has_its_burst_while_the_gains_adapt(ran, stem):
+    """The paper's Figs. 11 and 16: a rapid growth of the second mode while the gains adapt,
+    then a gradual decay, then very good control. The whole burst runs: the scenario's stroke
+    is raised above the rig's 0.1 m, which the burst's command exceeds."""
+    r = ran(stem)
+    c, s = r.log.cycles, r.log.sim
+    t = c["t"]
+    stroke = load_scenario(scenario_path(stem)).rig.limits.stroke
+    assert r.result.completed and r.result.fault is None
+    assert 0.1 < np.max(np.abs(c["u"])) < stroke  # beyond a 0.1 m rig: it would have tripped
+    # The adaptation window: until both gains are within 5 % of their range of their final
+    # values. The largest error, of fidelity and of tracking, falls in it.
+    adapted = max(settling_time(t, c["k"]), settling_time(t, c["kr"]))
+    assert 10.0 < adapted < t[-1] - 20.0
+    last = t >= t[-1] - 20.0
+    for name, err in (
+        ("fidelity", np.abs(c["x_num"] - s["emu_x1"])),
+        ("tracking", np.abs(c["x_num"] - c["x_meas"])),
+    ):
+        i = int(np.argmax(err))
+        assert t[i] < adapted, f"{name}: largest error at {t[i]:.1f} s, adapted {adapted:.1f} s"
+        assert err[i] > 10 * np.max(err[last]), name
+    # After it, the burst decays: each 10 s window's largest fidelity error below the last's.
+    ef = np.abs(c["x_num"] - s["emu_x1"])
+    peaks = [np.max(ef[(t >= t0) & (t < t0 + 10.0)]) for t0 in np.arange(30.0, t[-1], 10.0)]
+    assert all(b < a for a, b in zip(peaks, peaks[1:], strict=False)), peaks
 
 
 @pytest.mark.parametrize(("stem", "noise_stem"), [("fig11", "fig12"), ("fig16", "fig17")])
 def test_initial_gains_with_noise_track_from_the_start(ran, stem, noise_stem):
     r, zero = ran(noise_stem), ran(stem)
     assert r.fidelity(3.0) < 3.0  # from the first few seconds to the end
-    for t0 in range(5, int(r.t[-1]), 5):
+    # Once the excitation is at full amplitude (the 20 s ramp is over), over the rest and over
+    # every 5 s window. (During the ramp the reference is smaller while the noise-driven error
+    # is not, so a short window's NRMS there says more about the ramp than the control.)
+    ramp = load_scenario(scenario_path(noise_stem)).test.excitation
+    ramp = max(getattr(sig, "ramp", 0.0) for sig in (ramp.r1, ramp.r2))
+    assert ramp == 20.0
+    assert r.fidelity(ramp) < 2.5
+    for t0 in range(int(ramp), int(r.t[-1]), 5):
         assert r.fidelity(t0, t0 + 5.0) < 3.0, f"window {t0}-{t0 + 5} s"
     assert r.fidelity(0.0, 20.0) < zero.fidelity(0.0, 20.0) / 5
     c, s = r.log.cycles, r.log.sim
@@ -174,6 +212,82 @@ def test_initial_gains_with_noise_track_from_the_start(ran, stem, noise_stem):
     df = c["f_meas"] - s["f"]
     assert 0.9 * noise.displacement < np.max(np.abs(dx)) <= noise.displacement
     assert 0.9 * noise.force < np.max(np.abs(df)) <= noise.force
+
+
+def test_initial_gains_fidelity_is_limited_by_the_noise(ran, tmp_path):
+    """What is left of the error with initial gains is the sensor noise's: the measured force's
+    noise drives the numerical model, whose lightly damped modes it excites. Without noise the
+    same test is several times better (docs/method.md)."""
+    sc = load_scenario(scenario_path("fig12"))
+    silent = sc.rig.sim.noise.model_copy(update={"displacement": 0.0, "force": 0.0})
+    rig = sc.rig.model_copy(update={"sim": sc.rig.sim.model_copy(update={"noise": silent})})
+    out = tmp_path / "quiet.mcap"
+    assert run_fast(sc.model_copy(update={"rig": rig}), out, duration=40.0).completed
+    quiet, noisy = Ran(open_log(out)), ran("fig12")
+    assert quiet.fidelity(20.0) < 1.0
+    assert quiet.fidelity(20.0) < noisy.fidelity(20.0, 40.0) / 2
+
+
+def second_mode_hz(stem: str) -> float:
+    """The emulated two-mass system's second natural frequency (undamped), from the config."""
+    sim = load_scenario(scenario_path(stem)).rig.sim
+    sp, em = sim.specimen, sim.emulated
+    k = np.array([[em.k_b + sp.k_c, -sp.k_c], [-sp.k_c, sp.k_c + sp.k_a]])
+    w2 = np.linalg.eigvals(np.diag([1.0 / em.m_b, 1.0 / sp.m_a]) @ k).real
+    return float(np.sqrt(w2.max()) / (2 * np.pi))
+
+
+def test_fig13_mcs_case2_second_mode_grows_gradually(ran):
+    """Paper Figs. 13-14: MCS Case 2 tracks at first, then the second mode (the masses moving
+    in opposite directions) grows gradually, most visibly on mass A.
+
+    Amplitudes are :func:`rtht.metrics.tone_amplitude` (a Hann-weighted least-squares sine fit,
+    the 0.5 Hz drive fitted beside it) of mass A's true displacement (/rtht/sim x2) over
+    20-30 s and over the last 10 s. In rtht the growing oscillation is at 2.9 Hz, the frequency
+    of each mass against an interface that stands still (sqrt((k_a + k_c)/m_A)), not at the
+    emulated system's 3.80 Hz; the 3.8 Hz content grows with it, as a small by-product
+    (docs/method.md records this as a deviation from the paper's "approximately 3.8 Hz").
+    """
+    r = ran("fig13")
+    c, s = r.log.cycles, r.log.sim
+    t, x2 = c["t"], s["x2"]
+    dt = float(t[1] - t[0])
+    end = t[-1] + dt
+    drive = (load_scenario(scenario_path("fig13")).test.excitation.r1.frequency_hz,)
+
+    def win(x, t0, t1):
+        return x[(t >= t0) & (t < t1)]
+
+    early, late = win(x2, 20.0, 30.0), win(x2, end - 10.0, end)
+    # The 3.8 Hz content of mass A grows by more than 10x.
+    f2 = second_mode_hz("fig13")
+    assert f2 == pytest.approx(3.80, abs=0.01)
+    a2_early, a2_late = (tone_amplitude(x, dt, f2, also=drive) for x in (early, late))
+    assert a2_late > 10 * a2_early
+    # The line that grows: the strongest 2-6 Hz line of the last 10 s.
+    freqs = np.arange(2.0, 6.0, 0.01)
+    amps = np.array([tone_amplitude(late, dt, f, also=drive) for f in freqs])
+    f_line = float(freqs[np.argmax(amps)])
+    sp = load_scenario(scenario_path("fig13")).rig.sim.specimen
+    f_held = np.sqrt((sp.k_a + sp.k_c) / sp.m_a) / (2 * np.pi)
+    assert f_line == pytest.approx(f_held, abs=0.05)
+    line_early = tone_amplitude(early, dt, f_line, also=drive)
+    line_late = amps.max()
+    assert line_late > 10 * line_early
+    assert a2_late < 0.05 * line_late  # the 3.8 Hz content is a by-product, not the mode
+    # Gradually: from 30 s on, every 10 s window holds more of it than the one before.
+    series = [tone_amplitude(win(x2, t0, t0 + 10.0), dt, f_line, also=drive)
+              for t0 in np.arange(30.0, end - 1.0, 10.0)]
+    assert all(b > a for a, b in zip(series, series[1:], strict=False)), series
+    # It is the second mode's shape: mass B (the numerical model) moves against mass A, so
+    # their sum has almost none of it; the emulated system has none at all.
+    xb_late = win(c["x_num"], end - 10.0, end)
+    assert tone_amplitude(xb_late + late, dt, f_line, also=drive) < 0.1 * line_late
+    emu_late = win(s["emu_x2"], end - 10.0, end)
+    assert tone_amplitude(emu_late, dt, f_line, also=drive) < 1e-3 * line_late
+    # At first the controller performs well: over 20-30 s the second mode is under 1 % of the
+    # 0.5 Hz motion of mass A.
+    assert line_early < 0.01 * tone_amplitude(early, dt, drive[0], also=(f_line,))
 
 
 def test_case2_mcsmd_beats_substructuring_mcs(ran):

@@ -8,7 +8,7 @@ test:
     kind: chain
     masses: [1.0]
     springs: [100.0]
-    dampers: [1.0]
+    dampers: [0.15]
     dofs: [B]
     interface: B
   controller: {kind: mcsmd, a_m: 40.0, b_m: 40.0, alpha: 5.0, beta: 0.5, c_e: 400.0, k0: -1.2, kr0: 2.2}
@@ -19,8 +19,8 @@ rig:
   name: paper-2dof-sim
   backend: sim
   sim:
-    specimen: {m_a: 1.0, k_a: 100.0, c_a: 1.0, k_c: 235.0, c_c: 1.0}
-    emulated: {m_b: 1.0, k_b: 100.0, c_b: 1.0}
+    specimen: {m_a: 1.0, k_a: 100.0, c_a: 0.15, k_c: 235.0, c_c: 0.15}
+    emulated: {m_b: 1.0, k_b: 100.0, c_b: 0.15}
     interface_actuator: {bandwidth: 20.0}
     excitation_actuator: {bandwidth: 20.0}
     noise: {displacement: 0.00046, force: 0.041, seed: 12}
