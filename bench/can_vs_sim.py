@@ -2,7 +2,9 @@
 
 Runs each scenario twice in one invocation, reads both MCAP logs back and prints the metrics side
 by side with the largest difference between the two runs' time histories (x_num, x_meas, f_meas,
-gains). The CAN path quantizes positions to 0.1 um and forces to 1 mN; nothing else differs.
+gains). The CAN path quantizes positions to 0.1 um and forces to 1 mN; nothing else differs:
+the CAN rig gets the scenario's limits (Figs. 11 and 16 raise the stroke so that the whole
+adaptation burst runs), so both runs face the same interlocks.
 
     .venv/bin/python bench/can_vs_sim.py [SCENARIO.yaml ...] [--duration S]
 """
@@ -35,7 +37,9 @@ def compare(path: Path, duration: float | None, tmp: Path) -> dict:
     """Run one scenario on both backends; return both metrics and the largest differences."""
     scenario = load_scenario(path)
     logs = {}
-    for name, sc in (("sim", scenario), ("can", with_rig(scenario, str(RIG)))):
+    can = with_rig(scenario, str(RIG))
+    can = can.model_copy(update={"rig": can.rig.model_copy(update={"limits": scenario.rig.limits})})
+    for name, sc in (("sim", scenario), ("can", can)):
         out = tmp / f"{path.stem}-{name}.mcap"
         result = run_fast(sc, out, duration)
         logs[name] = (result, open_log(out))

@@ -462,9 +462,13 @@ def test_can_run_matches_the_sim_backend(tmp_path, scenario) -> None:
         ("kr", 1e-4),
     ):
         assert np.max(np.abs(ls.cycles[field] - lc.cycles[field])) < tol, field
+    # The summary metrics agree within quantization: the two runs' RMS errors (NRMS times the
+    # reference's RMS) differ by less than 1 um, ten steps of the 0.1 um position grid.
     ms, mc = metrics_of(ls), metrics_of(lc)
-    for key in ("fidelity", "tracking"):
-        assert abs(ms[key]["nrms_pct"] - mc[key]["nrms_pct"]) < 0.01
+    refs = {"fidelity": ls.sim["emu_x1"], "tracking": ls.cycles["x_num"]}
+    for key, ref in refs.items():
+        rms_ref = float(np.sqrt(np.mean(ref**2)))
+        assert abs(ms[key]["nrms_pct"] - mc[key]["nrms_pct"]) / 100 * rms_ref < 1e-6, key
 
 
 def test_fd_variant_runs(tmp_path) -> None:

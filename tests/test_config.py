@@ -8,6 +8,7 @@ and ``rtht sim``. Every shipped scenario must pass ``rtht check``.
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -16,16 +17,22 @@ import pytest
 from rtht.cli import main
 from rtht.config import (
     ConfigError,
+    EmulatedConfig,
     RampedSine,
     Sine,
+    SpecimenConfig,
     Sweep,
     TimeHistory,
+    load_rig,
     load_scenario,
     parse_yaml,
 )
 from rtht.excitation import ExcitationTable, read_time_history, sample
+from sims import EmulatedPart, Specimen
+from sims import reference as ref
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 BASE = SCENARIOS / "fig11-mcsmd-case1-zero-gains.yaml"
 BASE_TEXT = BASE.read_text()
 
@@ -65,7 +72,7 @@ BAD_FILES: dict[str, tuple[str, str]] = {
         ),
         "rig.sim.noise.displacement",
     ),
-    "negative-stroke": (edited("stroke: 0.1,", "stroke: -0.1,"), "rig.limits.stroke"),
+    "negative-stroke": (edited("stroke: 0.3,", "stroke: -0.3,"), "rig.limits.stroke"),
     "zero-substeps": (
         edited(
             "excitation_actuator: {bandwidth: 20.0}",
@@ -178,15 +185,43 @@ def test_every_shipped_scenario_passes_check(rtht_cli):
     assert verdicts == [f"{f}: ok (scenario)" for f in files]
 
 
+REFERENCE_RIG = (
+    {"m_a": ref.M_A, "k_a": ref.K_A, "c_a": ref.C_A, "k_c": ref.K_C, "c_c": ref.C_C},
+    {"m_b": ref.M_B, "k_b": ref.K_B, "c_b": ref.C_B},
+)
+
+
+def test_the_reference_rig_is_the_default_everywhere():
+    """One set of numbers (sims.reference): the config defaults and the sims defaults."""
+    assert ref.C_A == ref.C_B == ref.C_C == ref.DAMPING == 0.15
+    assert (SpecimenConfig().model_dump(), EmulatedConfig().model_dump()) == REFERENCE_RIG
+    assert (asdict(Specimen()), asdict(EmulatedPart())) == REFERENCE_RIG
+
+
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem[:5])
 def test_shipped_scenarios_load_with_the_documented_parameters(path):
     sc = load_scenario(path)
     sim = sc.rig.sim
     assert sc.test.name == path.stem
-    assert (sim.specimen.m_a, sim.specimen.k_a, sim.specimen.k_c) == (1.0, 100.0, 235.0)
-    assert (sim.emulated.m_b, sim.emulated.k_b) == (1.0, 100.0)
-    assert sc.rig.limits.stroke == 0.1
-    assert sc.test.substructure.interface == "B"
+    # Every paper scenario runs on the reference rig, and its numerical substructure is the
+    # emulated system's mass B part.
+    assert (sim.specimen.model_dump(), sim.emulated.model_dump()) == REFERENCE_RIG
+    sub = sc.test.substructure
+    assert (sub.masses, sub.springs, sub.dampers) == ([ref.M_B], [ref.K_B], [ref.C_B])
+    assert sub.interface == "B"
+    # The rig's 0.1 m stroke, but where the whole adaptation burst from zero gains must run
+    # (Figs. 11 and 16); the file says why.
+    if path.stem.startswith(("fig11", "fig16")):
+        assert sc.rig.limits.stroke == 0.3
+        assert "adaptation burst" in path.read_text()
+    else:
+        assert sc.rig.limits.stroke == 0.1
+
+
+@pytest.mark.parametrize("name", ["rig-sim.yaml", "rig-can-vcan.yaml"])
+def test_deploy_rigs_with_a_simulated_rig_carry_the_reference_rig(name):
+    sim = load_rig(DEPLOY / name).sim
+    assert (sim.specimen.model_dump(), sim.emulated.model_dump()) == REFERENCE_RIG
 
 
 # --- CSV time histories -----------------------------------------------------------------------
@@ -379,7 +414,7 @@ CHAIN_SUB = """  substructure:          # numerical substructure: mass B and spr
     kind: chain
     masses: [1.0]
     springs: [100.0]
-    dampers: [1.0]
+    dampers: [0.15]
     dofs: [B]
     interface: B
 """

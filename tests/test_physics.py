@@ -17,8 +17,12 @@ from sims import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen
 from sims.linear import compile_update, compose_substeps, zoh
 
 DT = 1e-3
-SPEC = Specimen()  # the paper rig: m_A = 1, k_a = 100, c_a = 1, k_c = 235, c_c = 1
-EMU = EmulatedPart()  # m_B = 1, k_b = 100, c_b = 1
+SPEC = Specimen()  # the reference rig (sims.reference): m_A = 1, k_a = 100, k_c = 235
+EMU = EmulatedPart()  # m_B = 1, k_b = 100; every damper 0.15 N s/m
+# For the checks against a steady state (harmonic, static), whose transient must die out within
+# the run: the reference rig's light damping (0.15 N s/m) would need minutes of model time.
+DAMPED_SPEC = Specimen(c_a=1.0, c_c=1.0)
+DAMPED_EMU = EmulatedPart(c_b=1.0)
 IDEAL = Actuator(ideal=True)
 LAG = Actuator(bandwidth=20.0)
 
@@ -206,23 +210,28 @@ def test_specimen_mass_free_and_step_response_with_rods_held():
     )
     x_free, _ = free_response(m, c, k, x0, -SPEC.c_a * d / m, t)
     np.testing.assert_allclose(out["x2"][1:], x_free[1:], atol=0.02 * x0)
-    # It really is a decaying oscillation, not a trivial signal.
+    # It really is a decaying oscillation, not a trivial signal: its envelope falls as
+    # exp(-c t / 2m) (peaks one second long apart, 3 s apart; a period is 0.34 s).
     assert np.ptp(out["x2"][t > 1.0]) > 0.1 * x0
-    assert np.max(np.abs(out["x2"][t > 4.0])) < 0.05 * x0
+    peak_1 = np.max(np.abs(out["x2"][(t > 1.0) & (t < 2.0)]))
+    peak_4 = np.max(np.abs(out["x2"][(t > 4.0) & (t < 5.0)]))
+    assert peak_4 < peak_1
+    assert peak_4 / peak_1 == pytest.approx(math.exp(-c / (2 * m) * 3.0), rel=0.1)
 
 
 def test_specimen_mass_steady_state_harmonic_response():
     """r2 rod driven sinusoidally, interface rod held at 0: amplitude and phase vs H(iw)."""
     y, f_hz = 0.01, 2.0
     w = 2 * math.pi * f_hz
-    rig = SimulatedRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=4)
+    rig = SimulatedRig(DAMPED_SPEC, IDEAL, IDEAL, DAMPED_EMU, DT, substeps=4)
     n = 12_000
     out = run(rig, n, u_r2=lambda k: y * math.sin(w * (k + 1) * DT))
     t = out["t"]
     last = t > 9.0  # transient decays as exp(-t)
     basis = np.column_stack([np.sin(w * t[last]), np.cos(w * t[last])])
     (ps, pc), *_ = np.linalg.lstsq(basis, out["x2"][last], rcond=None)
-    gain = harmonic_gain(SPEC.m_a, SPEC.c_a + SPEC.c_c, SPEC.k_a + SPEC.k_c, SPEC.k_a, SPEC.c_a, w)
+    sp = DAMPED_SPEC
+    gain = harmonic_gain(sp.m_a, sp.c_a + sp.c_c, sp.k_a + sp.k_c, sp.k_a, sp.c_a, w)
     assert math.hypot(ps, pc) == pytest.approx(y * abs(gain), rel=1e-4)
     assert math.atan2(pc, ps) == pytest.approx(np.angle(gain), abs=1e-4)
 
@@ -328,6 +337,7 @@ def test_emulated_system_follows_the_same_boundary_motion():
 
 def test_static_equilibrium_after_a_step():
     u, u_r2, r1 = 0.01, -0.02, 0.015
+    SPEC, EMU = DAMPED_SPEC, DAMPED_EMU  # noqa: N806 - the module's names, damped
     rig = SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=4)
     out = run(rig, 40_000, u=u, u_r2=u_r2, r1=r1)
     x2 = (SPEC.k_c * u + SPEC.k_a * u_r2) / (SPEC.k_c + SPEC.k_a)
