@@ -20,6 +20,7 @@ from rtht.metrics import (
     frequency_evaluation_index,
     longest_run,
     settling_time,
+    tone_amplitude,
     tracking_indicator,
 )
 
@@ -83,6 +84,26 @@ def test_settling_time_and_runs() -> None:
     assert settling_time(T, np.ones_like(T)) == 0.0
     assert longest_run(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == 3
     assert longest_run(np.zeros(5, bool)) == 0
+
+
+def test_tone_amplitude_of_a_known_line() -> None:
+    t = np.arange(0.0, 10.37, DT)  # not a whole number of periods of anything below
+    a, f2 = 3e-4, 3.8
+    drive = 0.02 * np.sin(2 * np.pi * 0.5 * t + 0.3)
+    tone = a * np.cos(2 * np.pi * f2 * t - 1.1)
+    x = 0.004 + 0.001 * t + drive + tone
+    assert tone_amplitude(x, DT, f2, also=(0.5,)) == pytest.approx(a, rel=1e-9)
+    assert tone_amplitude(x, DT, 0.5, also=(f2,)) == pytest.approx(0.02, rel=1e-9)
+    # A line 100 times larger, 0.9 Hz (9 bins) away and not fitted, leaks in less than 1e-3 of
+    # itself (Hann weights; uniform weights would let about 3 % through).
+    strong = 100 * a * np.sin(2 * np.pi * 2.9 * t)
+    assert tone_amplitude(drive + strong, DT, f2, also=(0.5,)) < 1e-3 * 100 * a
+    assert tone_amplitude(x + strong, DT, f2, also=(0.5,)) == pytest.approx(a, rel=0.1)
+    # Gaps are skipped; too few samples is NaN.
+    gappy = x.copy()
+    gappy[1000:1100] = np.nan
+    assert tone_amplitude(gappy, DT, f2, also=(0.5,)) == pytest.approx(a, rel=1e-6)
+    assert math.isnan(tone_amplitude(np.full(5, 1.0), DT, f2))
 
 
 # --- real logs of real runs -------------------------------------------------------------------
