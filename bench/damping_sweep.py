@@ -7,15 +7,20 @@ system's c_b and the numerical substructure's damper b) set to each value of ``-
 - MCSMD Case 1 from zero gains (Fig. 11): the final gains (K, K_r) and the fidelity NRMS over the
   last 20 s; the paper's gains stabilise at the Erzberger pair (-1, 2);
 - substructuring MCS Case 2 (Fig. 13): the 3.8 Hz content of mass A's displacement (the
-  simulated truth ``x2``) over 20-30 s and over the last 10 s; the paper's second mode grows.
+  simulated truth ``x2``) over 20-30 s and over the last 10 s, where the paper's second mode
+  grows, and the same for the strongest 2-6 Hz line of the last 10 s (in rtht the growing line
+  is at 2.93 Hz, docs/method.md).
 
 The stroke and command-velocity limits are raised to ``--stroke`` (default 1 m) and
 ``--velocity`` (default 50 m/s) so that an adaptation burst runs to the end instead of tripping
 the rig's interlocks: what is compared is the dynamics, not the interlocks.
-The 3.8 Hz content is :func:`rtht.metrics.tone_amplitude` at the emulated system's second
-natural frequency (a least-squares sine fit over each window, the 0.5 Hz drive fitted beside it).
+Amplitudes are :func:`rtht.metrics.tone_amplitude` (a Hann-weighted least-squares sine fit over
+each window, the 0.5 Hz drive fitted beside it); "3.8 Hz" is the emulated system's second natural
+frequency from the config. At c >= 0.3 the strongest line is at 2.50 Hz, five times the drive's
+frequency (the adaptive gains make the loop slightly nonlinear), and it decays.
 
-    .venv/bin/python bench/damping_sweep.py [--damping 1.0 0.5 0.3 0.15 0.1] [--stroke 1.0]
+    .venv/bin/python bench/damping_sweep.py [--damping 1.0 0.5 0.3 0.2 0.15 0.1]
+        [--stroke 1.0] [--velocity 50.0]
 """
 
 from __future__ import annotations
@@ -139,7 +144,7 @@ def mm(value: float) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--damping", type=float, nargs="+", default=[1.0, 0.5, 0.3, 0.15, 0.1])
+    p.add_argument("--damping", type=float, nargs="+", default=[1.0, 0.5, 0.3, 0.2, 0.15, 0.1])
     p.add_argument("--stroke", type=float, default=1.0)
     p.add_argument("--velocity", type=float, default=50.0)
     args = p.parse_args()

@@ -21,6 +21,7 @@ from rtht.log.reader import open_log
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 FIG03 = SCENARIOS / "fig03-ideal-transfer-sweep.yaml"
+FIG12 = SCENARIOS / "fig12-mcsmd-case1-initial-gains-noise.yaml"
 FIG03_TEXT = FIG03.read_text()
 LIMITS = "limits: {stroke: 0.1, velocity: 5.0, force: 200.0, gain_bound: 50.0}"
 
@@ -89,10 +90,15 @@ def test_exit_1_for_other_limits(tmp_path, capsys, limit, code):
 
 @pytest.fixture(scope="module")
 def interrupted(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
-    """``rtht sim`` of a long test, sent SIGINT (Ctrl-C) once it is writing its log."""
+    """``rtht sim`` of a long test, sent SIGINT (Ctrl-C) once it is writing its log.
+
+    Fig. 12, which runs stably for as long as it is asked to; not Fig. 3, whose sweep ends at
+    1.5 Hz, next to the lightly damped reference rig's 1.59 Hz first mode: run past its 20 s,
+    the resonance (the emulated system's too) reaches the 0.1 m stroke at about 22.5 s.
+    """
     out = tmp_path_factory.mktemp("interrupt") / "run.mcap"
     exe = Path(sys.executable).with_name("rtht")
-    argv = [str(exe), "sim", str(FIG03), "--out", str(out), "--duration", "3000"]
+    argv = [str(exe), "sim", str(FIG12), "--out", str(out), "--duration", "3000"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         for _ in range(600):  # wait (up to 60 s) until the run has started writing

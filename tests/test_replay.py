@@ -95,7 +95,7 @@ def test_tone_amplitude_of_a_known_line() -> None:
     assert tone_amplitude(x, DT, f2, also=(0.5,)) == pytest.approx(a, rel=1e-9)
     assert tone_amplitude(x, DT, 0.5, also=(f2,)) == pytest.approx(0.02, rel=1e-9)
     # A line 100 times larger, 0.9 Hz (9 bins) away and not fitted, leaks in less than 1e-3 of
-    # itself (Hann weights; uniform weights would let about 3 % through).
+    # itself (Hann weights; uniform weights would let about 2.5 % through).
     strong = 100 * a * np.sin(2 * np.pi * 2.9 * t)
     assert tone_amplitude(drive + strong, DT, f2, also=(0.5,)) < 1e-3 * 100 * a
     assert tone_amplitude(x + strong, DT, f2, also=(0.5,)) == pytest.approx(a, rel=0.1)

@@ -197,8 +197,8 @@ def test_initial_gains_with_noise_track_from_the_start(ran, stem, noise_stem):
     # Once the excitation is at full amplitude (the 20 s ramp is over), over the rest and over
     # every 5 s window. (During the ramp the reference is smaller while the noise-driven error
     # is not, so a short window's NRMS there says more about the ramp than the control.)
-    ramp = load_scenario(scenario_path(noise_stem)).test.excitation
-    ramp = max(getattr(sig, "ramp", 0.0) for sig in (ramp.r1, ramp.r2))
+    exc = load_scenario(scenario_path(noise_stem)).test.excitation
+    ramp = max(getattr(sig, "ramp", 0.0) for sig in (exc.r1, exc.r2))
     assert ramp == 20.0
     assert r.fidelity(ramp) < 2.5
     for t0 in range(int(ramp), int(r.t[-1]), 5):
@@ -239,7 +239,8 @@ def second_mode_hz(stem: str) -> float:
 
 def test_fig13_mcs_case2_second_mode_grows_gradually(ran):
     """Paper Figs. 13-14: MCS Case 2 tracks at first, then the second mode (the masses moving
-    in opposite directions) grows gradually, most visibly on mass A.
+    in opposite directions) grows gradually, most visibly on mass A (in rtht mass B, the
+    numerical model, carries it as much; the interface itself moves little).
 
     Amplitudes are :func:`rtht.metrics.tone_amplitude` (a Hann-weighted least-squares sine fit,
     the 0.5 Hz drive fitted beside it) of mass A's true displacement (/rtht/sim x2) over
@@ -276,8 +277,10 @@ def test_fig13_mcs_case2_second_mode_grows_gradually(ran):
     assert line_late > 10 * line_early
     assert a2_late < 0.05 * line_late  # the 3.8 Hz content is a by-product, not the mode
     # Gradually: from 30 s on, every 10 s window holds more of it than the one before.
-    series = [tone_amplitude(win(x2, t0, t0 + 10.0), dt, f_line, also=drive)
-              for t0 in np.arange(30.0, end - 1.0, 10.0)]
+    series = [
+        tone_amplitude(win(x2, t0, t0 + 10.0), dt, f_line, also=drive)
+        for t0 in np.arange(30.0, end - 1.0, 10.0)
+    ]
     assert all(b > a for a, b in zip(series, series[1:], strict=False)), series
     # It is the second mode's shape: mass B (the numerical model) moves against mass A, so
     # their sum has almost none of it; the emulated system has none at all.
