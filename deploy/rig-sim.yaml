@@ -1,6 +1,9 @@
 # A simulated-rig daemon for development: rtht serve --config deploy/rig-sim.yaml
 # (no hardware; the socket lives in ./run so no root is needed). Start a test with
-#   rtht start sims/scenarios/fig11-mcsmd-case1-zero-gains.yaml --socket run/rtht.sock
+#   rtht start sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml --socket run/rtht.sock
+# The daemon runs a test on this file's limits, not the scenario's: from zero gains
+# (fig11, fig16) the adaptation burst trips the 0.1 m stroke near 24 s, as on a real rig.
+# The sim section is the reference rig (sims/reference.py, docs/method.md).
 name: dev-sim
 backend: sim
 sim:
