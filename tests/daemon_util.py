@@ -4,8 +4,10 @@ a temp socket and log dir, driven over its socket with the real client."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -176,3 +178,20 @@ def assert_safe(log, final_state: str, cause: str | None, seq0: int = 0) -> None
 
 def log_of(status: dict[str, Any]):
     return open_log(status["log"])
+
+
+def raw(sock_path: str, data: bytes, read: bool = True) -> list[dict]:
+    """Send raw bytes, half-close, read every reply line."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(30)
+    s.connect(sock_path)
+    s.sendall(data)
+    s.shutdown(socket.SHUT_WR)
+    buf = b""
+    while read:
+        chunk = s.recv(65536)
+        if not chunk:
+            break
+        buf += chunk
+    s.close()
+    return [json.loads(line) for line in buf.split(b"\n") if line]

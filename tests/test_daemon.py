@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_util import LIMIT_S, REPO, SINE_TEST, Served, assert_safe, log_of
+from daemon_util import LIMIT_S, REPO, SINE_TEST, Served, assert_safe, log_of, raw
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -29,23 +29,6 @@ def daemon(tmp_path_factory):
     d = Served(tmp_path_factory.mktemp("daemon"))
     yield d
     assert d.close() == 0, d.stderr()
-
-
-def raw(sock_path: str, data: bytes, read: bool = True) -> list[dict]:
-    """Send raw bytes, half-close, read every reply line."""
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(30)
-    s.connect(sock_path)
-    s.sendall(data)
-    s.shutdown(socket.SHUT_WR)
-    buf = b""
-    while read:
-        chunk = s.recv(65536)
-        if not chunk:
-            break
-        buf += chunk
-    s.close()
-    return [json.loads(line) for line in buf.split(b"\n") if line]
 
 
 def assert_error(reply: dict) -> None:

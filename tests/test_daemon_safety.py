@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from daemon_util import LIMIT_S, SINE_TEST, Served, assert_safe, hold_of, log_of
+from daemon_util import LIMIT_S, SINE_TEST, Served, assert_safe, hold_of, log_of, raw
 
 from rtht.daemon.client import ClientError, request
 from rtht.safety import State
@@ -333,27 +333,12 @@ def test_a_frozen_loop_shows_in_status_and_an_unconfirmed_estop_says_so(tmp_path
 # --- 9. smaller ------------------------------------------------------------------------------
 
 
-def _lines(path: str, data: bytes, want: int) -> list[dict]:
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(LIMIT_S)
-    s.connect(path)
-    s.sendall(data)
-    buf = b""
-    while buf.count(b"\n") < want:
-        chunk = s.recv(65536)
-        if not chunk:
-            break
-        buf += chunk
-    s.close()
-    return [json.loads(line) for line in buf.split(b"\n") if line]
-
-
 def test_pipelined_replies_come_in_request_order_with_the_right_cause(tmp_path):
     d = Served(tmp_path)
     try:
         start = json.dumps({"cmd": "start", "test": {**SINE_TEST, "duration": 1.0}}).encode()
         data = start + b"\n" + b'{"cmd": "status"}\n' + start + b"\n"
-        first, status, second = _lines(d.sock, data, 3)
+        first, status, second = raw(d.sock, data)  # half-closed: replies still come
         assert first["ok"] and first["log"].endswith(".mcap"), first
         assert status["ok"] and "state" in status
         assert not second["ok"] and "being started" in second["error"], second
