@@ -119,6 +119,7 @@ class Pending:
     deadline: float  # monotonic: the test file must be read by then
     loader: threading.Thread | None = None
     loaded: TestConfig | str | None = None  # the test, or why it cannot be loaded
+    out: Path | None = None  # its log's path, named beside the others (a stat: in the thread)
     test: TestConfig | None = None
     handle: TestHandle | None = None
     seq: int | None = None  # mailbox seq once posted
@@ -566,22 +567,27 @@ class Daemon:
         ):
             return {"ok": False, "error": "start needs 'test': a file path or a test mapping"}
         p = Pending(answer, duration, time.monotonic() + LOAD_TIMEOUT_S)
-        p.loader = threading.Thread(target=self._load, args=(p, spec), daemon=True)
+        p.loader = threading.Thread(
+            target=self._load, args=(p, spec, self.rig.log_dir), daemon=True
+        )
         p.loader.start()
         self.pending = p
         return None
 
     @staticmethod
-    def _load(p: Pending, spec: str | dict) -> None:
-        """Worker thread: read and validate the test (a FIFO or a hung mount blocks here, not
-        the daemon)."""
+    def _load(p: Pending, spec: str | dict, log_dir: str) -> None:
+        """Worker thread: read and validate the test and name its log (a FIFO or a hung mount
+        blocks here, not the daemon)."""
         try:
             if isinstance(spec, str):
-                p.loaded = load_test(spec)
+                test = load_test(spec)
             else:
                 test = validate(TestConfig, spec, "inline test")
                 check_inputs(test, "inline test")
-                p.loaded = test
+            p.out = new_log_path(log_dir, test.name)
+            p.loaded = test
+        except OSError as exc:
+            p.loaded = f"log_dir {log_dir}: {exc.strerror or exc}"
         except ConfigError as exc:
             p.loaded = str(exc).splitlines()[0]
         except Exception as exc:  # noqa: BLE001 - reported to the operator, never raised
@@ -640,10 +646,9 @@ class Daemon:
         }
 
     def _launch_logger(self, p: Pending) -> None:
-        out = new_log_path(self.rig.log_dir, p.test.name)
         meta = config_metadata(p.test, self.rig, "daemon")
         need = log_bytes_bound(self._expected_cycles(p), self.rig.backend == "sim")
-        p.handle = self.host.launch_logger(out, meta, need_bytes=need)
+        p.handle = self.host.launch_logger(p.out, meta, need_bytes=need)
 
     def _expected_cycles(self, p: Pending) -> int:
         """Cycles the test's log may hold: its running cycles, its ramps at the longest a
