@@ -29,6 +29,7 @@ MAX_RATE_HZ = 20_000.0
 FilePath = Annotated[str, Field(min_length=1, pattern=r"^[^\x00]*$")]  # no NUL: open() refuses it
 
 MAX_YAML_BYTES = 4 << 20  # a rig or test file is kilobytes; this bounds what is read at all
+MAX_HISTORY_BYTES = 64 << 20  # a recorded motion: a day at 100 Hz is ~20 MB of CSV
 MAX_YAML_NODES = 1_000_000  # nodes after alias expansion (a "billion laughs" has 10**9)
 
 
@@ -337,7 +338,7 @@ class DaemonConfig(Model):
     line_timeout: PositiveFloat = 5.0  # a request line must be complete this long after it began
     idle_timeout: PositiveFloat = 60.0  # a connection with nothing asked this long is closed
     # the loop refuses a START it has not begun this long after it was posted (its build)
-    start_timeout: Annotated[float, Field(gt=0.0, le=600.0)] = 10.0
+    start_timeout: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
 
 
 class CanSignalMap(Model):
@@ -480,19 +481,29 @@ def check_duration(value: Any, what: str = "duration") -> float:
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping, turning every failure into a one-line :class:`ConfigError`."""
     p = Path(path)
+    raw = read_regular(p, MAX_YAML_BYTES, "a config file")
     try:
-        # O_NONBLOCK: opening a FIFO must not wait for a writer; only a regular file is read
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-        with os.fdopen(fd, "rb") as fh:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise ConfigError(f"{p}: not a regular file")
-            raw = fh.read(MAX_YAML_BYTES + 1)
-        if len(raw) > MAX_YAML_BYTES:
-            raise ConfigError(f"{p}: too large for a config file (over {MAX_YAML_BYTES} bytes)")
         text = raw.decode("utf-8")
-    except (OSError, UnicodeDecodeError, ValueError) as exc:  # ValueError: NUL in the path
+    except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: cannot read: {exc}") from None
     return parse_yaml(text, p)
+
+
+def read_regular(path: Path, limit: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes, or a one-line ConfigError.
+    Opened without blocking (a FIFO must not wait for a writer) and read with a bounded
+    read (``/dev/zero`` is no file either)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise ConfigError(f"{path}: not a regular file")
+            raw = fh.read(limit + 1)
+    except (OSError, ValueError) as exc:  # ValueError: NUL in the path
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+    if len(raw) > limit:
+        raise ConfigError(f"{path}: too large for {what} (over {limit} bytes)")
+    return raw
 
 
 class _AliasLoop(Exception):

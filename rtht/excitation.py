@@ -8,12 +8,14 @@ independent of the test's duration.
 from __future__ import annotations
 
 import csv
+import io
 from array import array
 from pathlib import Path
 
 import numpy as np
 
 from rtht.config import (
+    MAX_HISTORY_BYTES,
     ConfigError,
     NoExcitation,
     RampedSine,
@@ -21,6 +23,7 @@ from rtht.config import (
     Sine,
     Sweep,
     TimeHistory,
+    read_regular,
 )
 
 
@@ -59,10 +62,11 @@ def sample(
 def read_time_history(sig: TimeHistory) -> tuple[np.ndarray, np.ndarray]:
     """Read and check a (time, value) CSV; a header row is allowed, names select columns."""
     path = Path(sig.path)
+    raw = read_regular(path, MAX_HISTORY_BYTES, "a time history")
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        lines = io.StringIO(raw.decode("utf-8"), newline="")
+        rows = [r for r in csv.reader(lines) if r and not r[0].lstrip().startswith("#")]
+    except (UnicodeDecodeError, csv.Error) as exc:
         raise ConfigError(f"{path}: cannot read time history: {exc}") from None
     if not rows:
         raise ConfigError(f"{path}: time history is empty")

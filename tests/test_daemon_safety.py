@@ -282,6 +282,7 @@ def test_a_disk_that_fills_mid_test_holds_the_rig_and_names_the_cause(tmp_path, 
         assert st["fault"].startswith("fault.log_disk") and "disk full" in st["fault"], st
         assert st["recovery_log"] is None  # none is tried on the full disk
         log = log_of(st)  # what was flushed before the disk filled is all there
+        assert not log.damaged, log.damaged  # cut back to its last whole chunk
         assert log.cycles.size >= 1000
         np.testing.assert_array_equal(log.cycles["seq"], np.arange(log.cycles.size))
         assert st["counters"]["cycles"] < 20_000  # ramped to hold, not run to the end
@@ -393,3 +394,141 @@ def test_status_answers_between_the_loops_death_and_the_daemons_exit(tmp_path):
     assert d.proc.wait(LIMIT_S) == 1
     log = log_of(st)  # the logger ended the log once the loop was gone
     assert "fault.loop_lost" in _names(log)
+
+
+# --- found in review of the fixes above ----------------------------------------------------
+
+
+def test_stop_during_the_ramp_in_ramps_out_and_runs_nothing(tmp_path):
+    test = {**SINE_TEST, "name": "stopped-early", "duration": 3.0, "excitation": {
+        "r2": {"kind": "sine", "amplitude": 0.05, "frequency_hz": 0.5, "phase": 1.5708},
+    }}  # fmt: skip
+    d = Served(tmp_path, daemon={"ramp_in": 3.0})
+    try:
+        d.start(test)
+        d.wait(lambda s: s["state"] == "ramp-in" and s["counters"]["cycles"] >= 300, "ramping")
+        assert d.req({"cmd": "stop"})["ok"]
+        st = d.wait_ended()
+        assert st["reason"] == "stop" and st["state"] == "hold", st
+        log = log_of(st)
+        assert not (log.cycles["state"] == State.RUNNING).any()  # the test never began
+        assert (log.cycles["state"] == State.RAMP_OUT).any()
+        assert_safe(log, "hold", "command.stop")
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_half_closed_pipeline_gets_every_reply_its_stop_included(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.start({**SINE_TEST, "duration": 30.0})
+        d.wait_cycles(300)
+        replies = raw(d.sock, b'{"cmd": "status"}\n' * 99 + b'{"cmd": "stop"}\n')
+        assert len(replies) == 100 and all(r["ok"] for r in replies)
+        assert replies[-1]["message"] == "stop"
+        assert d.wait_ended()["reason"] == "stop"
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_stream_of_short_requests_does_not_grow_the_daemon(tmp_path):
+    d = Served(tmp_path)
+    try:
+        before = _proc_kib(d.proc.pid, "VmRSS")
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(LIMIT_S)
+        s.connect(d.sock)
+        line = json.dumps({"cmd": "status", "pad": "z" * 70}).encode() + b"\n"  # 100 B
+        n, got = 200_000, [0]
+
+        def read() -> None:
+            buf = b""
+            while got[0] < n:
+                chunk = s.recv(1 << 16)
+                if not chunk:
+                    return
+                buf += chunk
+                got[0] += buf.count(b"\n")
+                buf = buf[buf.rfind(b"\n") + 1 :]
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        s.sendall(line * n)  # 20 MB of whole lines at once: far faster than they are served
+        reader.join(LIMIT_S)
+        s.close()
+        assert got[0] == n
+        grown = _proc_kib(d.proc.pid, "VmHWM") - before
+        assert grown < 8 * 1024, f"daemon grew {grown} KiB"  # the lines waited in the socket
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_the_heartbeat_goes_on_while_the_loop_builds_a_slow_test(tmp_path):
+    rows = 600_000  # a long recorded motion: parsing it takes the loop seconds
+    csv_path = tmp_path / "motion.csv"
+    t = np.arange(rows) * 1e-3
+    np.savetxt(csv_path, np.c_[t, 0.001 * np.sin(t)], delimiter=",", fmt="%.6f")
+    test = {**SINE_TEST, "name": "slow-build", "duration": 1.0,
+            "excitation": {"r2": {"kind": "csv", "path": str(csv_path)}}}  # fmt: skip
+    d = Served(tmp_path)
+    beats = []
+    try:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(LIMIT_S)
+        s.connect(d.sock)
+        s.sendall(json.dumps({"cmd": "start", "test": test}).encode() + b"\n")
+        end = time.monotonic() + LIMIT_S
+        while time.monotonic() < end:
+            st = d.status()
+            if st["starting"] == "loop":  # the loop is building it now
+                beats.append(time.monotonic() - st["heartbeat_age"])
+            elif beats or not st["starting"]:
+                break
+            time.sleep(0.05)
+        reply = json.loads(s.recv(65536).split(b"\n")[0])
+        s.close()
+        assert reply["ok"], reply
+        assert len(beats) >= 3, beats  # the build was seen for a while
+        assert beats[-1] - beats[0] > 0.05, beats  # and the heartbeat moved during it
+        assert d.wait_ended()["reason"] == "complete"
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_an_estop_sent_during_a_reset_is_acted_on_by_the_new_loop(tmp_path):
+    d = Served(tmp_path)
+    try:
+        assert d.req({"cmd": "estop"})["ok"]
+        first_pid = d.status()["loop_pid"]
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(LIMIT_S)
+        s.connect(d.sock)
+        s.sendall(b'{"cmd": "reset"}\n')
+        d.wait(lambda st: st["state"] == "idle", "restarting")  # the old loop is going
+        estop = d.req({"cmd": "estop"})
+        reset = json.loads(s.recv(65536).split(b"\n")[0])
+        s.close()
+        assert reset["ok"], reset
+        assert estop["ok"] and estop["state"] == "estop", estop
+        st = d.status()
+        assert st["loop_pid"] != first_pid and st["state"] == "estop", st
+        assert st["loop_state"] == "estop", st  # the new loop itself e-stopped its HAL
+        refused = d.req({"cmd": "start", "test": SINE_TEST})
+        assert not refused["ok"] and "reset" in refused["error"]
+    finally:
+        d.close()
+
+
+def test_a_fifo_as_a_recorded_motion_is_refused_and_blocks_nothing(tmp_path):
+    fifo = tmp_path / "motion.fifo"
+    os.mkfifo(fifo)
+    test = {**SINE_TEST, "name": "fifo-motion",
+            "excitation": {"r2": {"kind": "csv", "path": str(fifo)}}}  # fmt: skip
+    d = Served(tmp_path)
+    try:
+        reply = d.req({"cmd": "start", "test": test})
+        assert not reply["ok"] and "not a regular file" in reply["error"], reply
+        d.start({**SINE_TEST, "duration": 0.2})  # the next start is not locked out
+        assert d.wait_ended()["reason"] == "complete"
+    finally:
+        assert d.close() == 0, d.stderr()

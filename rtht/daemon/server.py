@@ -55,6 +55,7 @@ ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, s
 LOAD_TIMEOUT_S = 10.0  # a test file not read by then is refused (a hung mount)
 LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
 SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
+RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
 LINGER_S = 2.0  # a closed connection's input is discarded this long before it is closed
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
@@ -150,6 +151,7 @@ class Daemon:
         self.requests: deque[LoopRequest] = deque()
         self.inflight: tuple[int, LoopRequest] | None = None
         self.estops: list[EstopWait] = []
+        self.estops_after_restart: list[Answer] = []
         self.cancelled: list[tuple[TestHandle, Answer, str, float]] = []  # refused STARTs
         self.restart: Answer | None = None  # a reset restarting the loop process
         self.stuck_loader: threading.Thread | None = None
@@ -169,6 +171,8 @@ class Daemon:
         self.recovery_log: str | None = None
         self.logger_lost = False  # the running test's logger has died (handled once)
         self._reset_message = ""
+        self.old_host: LoopHost | None = None  # the loop a reset is ending
+        self.restart_deadline = 0.0
         self._signal: int | None = None
         self._watch_errors = 0
         self._allowed_gid = self._group_gid()
@@ -230,7 +234,12 @@ class Daemon:
             self.sel.register(rfd, selectors.EVENT_READ, "signal")
             while not self._done():
                 for key, mask in self.sel.select(0 if self.backlog else TICK_S):
-                    self._io(key, mask, listener)
+                    try:
+                        self._io(key, mask, listener)
+                    except Exception:  # noqa: BLE001 - one connection must not end the daemon
+                        log(f"internal error on a connection: {traceback.format_exc()}")
+                        if isinstance(key.data, Client):
+                            self._drop(key.data)
                 if self._signal is not None and not self.stopping:
                     self.stopping = True
                     self._stop_test(signal.Signals(self._signal).name)
@@ -287,11 +296,14 @@ class Daemon:
             with contextlib.suppress(OSError):
                 os.read(key.fd, 512)
         else:
-            client = key.data
-            if mask & selectors.EVENT_READ:
+            client = key.data  # may have been dropped earlier in this batch (an eviction)
+            if mask & selectors.EVENT_READ and self._connected(client):
                 self._read(client)
-            if mask & selectors.EVENT_WRITE and client.sock.fileno() in self.clients:
+            if mask & selectors.EVENT_WRITE and self._connected(client):
                 self._flush(client)
+
+    def _connected(self, client: Client) -> bool:
+        return self.clients.get(client.sock.fileno()) is client
 
     def _accept(self, listener: socket.socket) -> None:
         for _ in range(64):
@@ -327,10 +339,14 @@ class Daemon:
         """Make room for a new connection: close the client that has waited longest since it
         last asked anything and has no reply outstanding. Idle connections can never lock an
         operator out of stop or e-stop."""
-        idle = [c for c in self.clients.values() if not c.waiting]
+        idle = [
+            c for c in self.clients.values()
+            if not c.waiting and not c.outbuf and c not in self.backlog
+        ]  # fmt: skip
         if not idle:
             return False
-        victim = min(idle, key=lambda c: c.last_active)
+        # one in the middle of a line only if nothing else can go
+        victim = min(idle, key=lambda c: (c.line_started is not None, c.last_active))
         self.evicted += 1
         self._send_now(victim, {"ok": False, "error": "closed to make room for a new client"})
         self._drop(victim)
@@ -357,14 +373,15 @@ class Daemon:
             return
         except OSError:
             data = b""
-        if not data:  # disconnect (half a line is discarded), or half-closed awaiting replies
+        if not data:  # the peer sends no more: its whole lines are still served
             client.eof = True
-            if client.waiting or client.outbuf:
-                client.closing = True
+            if client.closing:
                 client.inbuf.clear()
-                self._interest(client)
             else:
-                self._drop(client)
+                nl = client.inbuf.rfind(b"\n")
+                del client.inbuf[nl + 1 :]  # half a line is discarded
+                self._serve_lines(client)
+            self._flush(client)
             return
         if client.closing:  # discarded: a closing client's memory stays bounded
             return
@@ -374,11 +391,12 @@ class Daemon:
         self._serve_lines(client)
 
     def _serve_lines(self, client: Client) -> None:
-        """Serve up to LINES_PER_TURN whole lines; the rest waits for the next turn."""
+        """Serve up to LINES_PER_TURN whole lines; the rest waits for the next turn, and the
+        client is not read meanwhile (a stream of short lines cannot grow its buffer)."""
         limit = self.cfg.max_line
         self.backlog.discard(client)
         for _ in range(LINES_PER_TURN):
-            if client.closing:
+            if client.closing or not self._connected(client):
                 return
             nl = client.inbuf.find(b"\n")
             if nl < 0:
@@ -386,7 +404,7 @@ class Daemon:
                     self._refuse_line(client, f"request longer than {limit} B")
                 elif not client.inbuf:
                     client.line_started = None
-                return
+                break
             line = bytes(client.inbuf[:nl])
             del client.inbuf[: nl + 1]
             client.line_started = time.monotonic() if client.inbuf else None
@@ -399,12 +417,17 @@ class Daemon:
             reply = self.handle_line(line, answer)
             if reply is not None:
                 self._fill(answer, reply)
-        if client.inbuf.find(b"\n") >= 0:
-            self.backlog.add(client)
+        else:
+            if client.inbuf.find(b"\n") >= 0 and self._connected(client):
+                self.backlog.add(client)
+        if client.eof:
+            self._flush(client)  # closes it once every reply is out
+        elif self._connected(client):
+            self._interest(client)
 
     def _serve_backlog(self) -> None:
         for client in list(self.backlog):
-            if client.sock.fileno() in self.clients:
+            if self._connected(client):
                 self._serve_lines(client)
             else:
                 self.backlog.discard(client)
@@ -444,7 +467,7 @@ class Daemon:
         self._flush(client)
 
     def _flush(self, client: Client) -> None:
-        if client.sock.fileno() not in self.clients:
+        if not self._connected(client):
             return
         try:
             n = client.sock.send(client.outbuf)
@@ -454,21 +477,25 @@ class Daemon:
         except OSError:
             self._drop(client)
             return
-        if client.closing and not client.outbuf and not client.slots:
-            if client.eof:
-                self._drop(client)
-                return
-            if client.linger_until is None:
-                # FIN after the replies, then read and discard until the peer closes: closing
-                # with its unread bytes pending would reset the connection and lose the reply
-                with contextlib.suppress(OSError):
-                    client.sock.shutdown(socket.SHUT_WR)
-                client.linger_until = time.monotonic() + LINGER_S
+        done = not client.outbuf and not client.slots and client not in self.backlog
+        if done and client.eof:  # the peer is gone or half-closed, and has all its replies
+            self._drop(client)
+            return
+        if done and client.closing and client.linger_until is None:
+            # FIN after the replies, then read and discard until the peer closes: closing
+            # with its unread bytes pending would reset the connection and lose the reply
+            with contextlib.suppress(OSError):
+                client.sock.shutdown(socket.SHUT_WR)
+            client.linger_until = time.monotonic() + LINGER_S
         self._interest(client)
 
     def _interest(self, client: Client) -> None:
-        """Watch for reading until the peer's EOF, for writing while replies are queued."""
-        ev = 0 if client.eof else selectors.EVENT_READ
+        """Watch for reading until the peer's EOF (not while its lines wait their turn), for
+        writing while replies are queued."""
+        if not self._connected(client):
+            return
+        reading = not client.eof and client not in self.backlog
+        ev = selectors.EVENT_READ if reading else 0
         if client.outbuf:
             ev |= selectors.EVENT_WRITE
         if ev == client.events:
@@ -488,15 +515,18 @@ class Daemon:
 
     def _drop(self, client: Client) -> None:
         fd = client.sock.fileno()
-        if fd in self.clients:
+        if self.clients.get(fd) is client:
             del self.clients[fd]
             if client.events:
                 with contextlib.suppress(KeyError, ValueError):
                     self.sel.unregister(client.sock)
-                client.events = 0
+        client.events = 0
+        client.closing = client.eof = True
         self.backlog.discard(client)
         client.sock.close()
         client.slots.clear()
+        client.inbuf.clear()
+        client.outbuf.clear()
 
     def _expire_clients(self) -> None:
         """Close a connection whose request line has been coming for longer than
@@ -755,6 +785,9 @@ class Daemon:
         log("e-stop")
         if self.host is None:
             return {"ok": False, "error": "no loop process: the rig is not commanded"}
+        if self.restart is not None:  # sent to the new loop as soon as it holds
+            self.estops_after_restart.append(answer)
+            return None
         self._cancel_unposted_start("e-stop")
         n = self.host.estop()  # its own word: never behind a queued or in-flight command
         self.estops.append(EstopWait(answer, n, time.monotonic() + ESTOP_CONFIRM_S))
@@ -785,11 +818,13 @@ class Daemon:
         cleared = self.fault
         if st.state == State.ESTOP or self.fault_state == State.ESTOP:
             log("reset after e-stop: restarting the loop process")
-            self.host.shutdown(SHUTDOWN_WAIT_S)
             self.requests.clear()
             self.inflight = None
-            self._new_host().spawn()
+            self.old_host = self.host
+            with contextlib.suppress(HostError, TimeoutError):
+                self.old_host.post(Command.SHUTDOWN)
             self.restart = answer
+            self.restart_deadline = time.monotonic() + SHUTDOWN_WAIT_S
             self.fault, self.fault_state = None, None
             self._reset_message = f"reset ({cleared or 'no fault'})"
             return None
@@ -797,12 +832,36 @@ class Daemon:
         return {"ok": True, "message": f"reset ({cleared or 'no fault'})", "state": self.state()}
 
     def _check_restart(self) -> None:
+        """A reset after e-stop, one step a tick: the old loop exits (killed past
+        SHUTDOWN_WAIT_S: it is e-stopped and idle), a new one starts and configures its HAL
+        (bounded by RESTART_S)."""
+        old = self.old_host
+        if old is not None:
+            proc = old.process
+            if proc is not None and proc.is_alive():
+                if time.monotonic() < self.restart_deadline:
+                    return
+                proc.kill()
+            if proc is not None:
+                proc.join(0.5)
+            old.block.close()
+            self.old_host = None
+            self._new_host().spawn()
+            self.restart_deadline = time.monotonic() + RESTART_S
+            return
         try:
             st = self.host.ready()
-        except HostError as exc:
+            if st is None and time.monotonic() > self.restart_deadline:
+                self.host.process.kill()
+                raise HostError(f"no HAL holding within {RESTART_S:g} s")
+        except (HostError, TimeoutError) as exc:
             log(f"loop process failed to restart: {exc}")
             self._fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
             self.restart = None
+            for answer in self.estops_after_restart:
+                self._fill(answer, {"ok": False, "error": "no loop process: use the hardware "
+                                    "e-stop"})  # fmt: skip
+            self.estops_after_restart.clear()
             self._loop_lost(f"fault.loop: loop process did not restart: {exc}")
             return
         if st is not None:
@@ -810,6 +869,11 @@ class Daemon:
             self._fill(self.restart, {"ok": True, "message": self._reset_message,
                                       "state": self.state()})  # fmt: skip
             self.restart = None
+            for answer in self.estops_after_restart:
+                self.fault, self.fault_state = "command.estop: e-stop by operator", State.ESTOP
+                n = self.host.estop()
+                self.estops.append(EstopWait(answer, n, time.monotonic() + ESTOP_CONFIRM_S))
+            self.estops_after_restart.clear()
 
     def cmd_shutdown(self, req: dict, answer: Answer) -> Reply:
         self.stopping = True
@@ -839,6 +903,7 @@ class Daemon:
 
     def _watch(self) -> None:
         if self.restart is not None:
+            self._expire_clients()
             self._check_restart()
             return
         host = self.host
@@ -952,6 +1017,16 @@ class Daemon:
                 raise HostError("loop status unreadable") from None
         return self._last_st
 
+    def _start_phase(self) -> str | None:
+        """Where a START on its way is: loading (the test file), logger (opening the log),
+        loop (posted: the loop builds it); None without one."""
+        p = self.pending
+        if p is None:
+            return None
+        if p.test is None:
+            return "loading"
+        return "logger" if p.seq is None else "loop"
+
     def _heartbeat_age(self, st=None) -> float:
         if self.host is None or (st is None and self._last_st is None):
             return math.inf
@@ -1014,11 +1089,12 @@ class Daemon:
             "reason": st.reason if st is not None else "",
             "counters": counters,
             "testing": self.handle is not None or self.pending is not None,
-            "starting": self.pending is not None,
+            "starting": self._start_phase(),
             "logger_pid": self.handle.logger.pid if self.handle is not None else None,
             "rt": st.rt if st is not None else 0,
             "loop_pid": st.pid if st is not None else None,
             "loop_alive": bool(live and self.loop_lost_at is None),
+            "loop_state": State(st.state).label if st is not None else None,  # its own word
             "heartbeat_age": round(age, 4) if age is not None and math.isfinite(age) else None,
         }
 

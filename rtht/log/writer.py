@@ -7,6 +7,7 @@ and do nothing but hand them to mcap, because they run once per cycle for hours.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -117,6 +118,7 @@ class LogWriter:
                 sim_schema = register_schema(SIM_SCHEMA_NAME, SCHEMA_ENCODING, SIM_SCHEMA.encode())
                 self._sim_channel = register_channel(TOPIC_SIM, MESSAGE_ENCODING, sim_schema)
             self._writer.add_metadata(METADATA_NAME, dict(metadata))
+            self._file.flush()  # header, schemas, channels, config: on disk before any data
         except BaseException:
             self._file.close()
             self.path.unlink()  # we created it exclusively: a half-written header is no log
@@ -128,6 +130,7 @@ class LogWriter:
         self.cycles = 0
         self._sim_seq = 0
         self._event_seq = 0
+        self._flushed = self._file.tell()  # file offset after the last successful flush
 
     def write_cycle(self, log_time_ns: int, payload: bytes) -> None:
         """Append one ``/rtht/cycle`` message (payload packed with ``CYCLE_STRUCT``)."""
@@ -162,6 +165,23 @@ class LogWriter:
         """Close the current chunk and push everything to the OS (no fsync: a crash of this
         process loses nothing flushed; a power cut is the disk's business)."""
         self._writer.flush()
+        self._flushed = self._file.tell()
+
+    def abandon(self) -> None:
+        """After a failed write (a full disk): cut the file back to the end of the last
+        successful flush and close it without writing anything more, so it ends on a whole
+        chunk that a non-seeking read salvages (mcap's own finish would write the half-done
+        chunk again, and the buffer after it)."""
+        if self._closed:
+            return
+        self._closed = True
+        raw = self._file.raw
+        with contextlib.suppress(OSError, ValueError):
+            os.ftruncate(raw.fileno(), self._flushed)
+        with contextlib.suppress(OSError, ValueError):
+            raw.close()  # first: the buffered close below then cannot write its buffer
+        with contextlib.suppress(OSError, ValueError):
+            self._file.close()
 
     def close(self) -> None:
         """Write the summary and footer and close the file. Safe to call twice."""

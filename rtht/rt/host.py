@@ -349,7 +349,7 @@ class LoopHost:
         """End the loop process (and any test), then release the shared memory."""
         try:
             if self.process is not None and self.process.is_alive():
-                with contextlib.suppress(HostError):
+                with contextlib.suppress(HostError, TimeoutError):
                     self.command(Command.SHUTDOWN, timeout=timeout)
                 self.process.join(timeout)
                 if self.process.is_alive():

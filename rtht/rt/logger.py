@@ -179,9 +179,10 @@ class Drain:
                     )
                     break
                 time.sleep(IDLE_SLEEP_S)
-        finally:
-            with contextlib.suppress(OSError):  # a full disk: the chunks flushed are kept
-                self.writer.close()
+        except OSError:
+            self.writer.abandon()  # a full disk: keep what was flushed, and nothing after it
+            raise
+        self.writer.close()
 
     def _loop_lost(self) -> bool:
         """The loop process is gone, or has not beaten for a long time. A loop that is only

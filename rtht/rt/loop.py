@@ -17,12 +17,14 @@ later than ``lateness_bound``, stops the test with a ``fault.deadline`` event.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
 import os
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -58,6 +60,7 @@ from .shm import SharedBlock
 
 START_LEAD_NS = 2_000_000  # first deadline this far after setup, so cycle 0 is not late
 IDLE_POLL_S = 0.001
+BUILD_BEAT_S = 0.005  # heartbeat period while a START is built
 
 
 @dataclass(frozen=True)
@@ -118,8 +121,11 @@ class RealtimeLoop:
         self.cause = ""  # who or what sent the last STOP/ABORT
         self.state = State.IDLE
         self.last_seq = self.mailbox.seq()
-        self.estop_seen = self.mailbox.estop_requested()
-        self._publish(phase=Phase.READY, state=State.IDLE, rt=rt.bits, estop_ack=self.estop_seen)
+        # The shared block is new with each loop process: any e-stop already requested (during
+        # a reset's restart) is acted on at the first idle poll, never taken as the baseline.
+        self.estop_seen = 0
+        self._estop_if_requested()
+        self._publish(phase=Phase.READY, state=self.state, rt=rt.bits)
 
     def _publish(self, **fields: int) -> None:
         w = self.status.begin()
@@ -234,7 +240,7 @@ class RealtimeLoop:
         """Why a built START must not run (empty: it may). Checked after the build, which may
         take long, and right before the HAL is activated: a START the supervisor gave up on,
         withdrew or e-stopped never runs later."""
-        if self._estop_if_requested():
+        if self._estop_if_requested() or self.state == State.ESTOP:
             return "e-stop requested while the test was being prepared"
         if self.mailbox.withdrawn() == seq:
             return "withdrawn by the supervisor (stop or abort while it was being prepared)"
@@ -248,9 +254,13 @@ class RealtimeLoop:
         if self.state == State.ESTOP:
             ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) to run again")
             return "rejected"
+        def build():
+            parsed = self._parse_start(arg)
+            test, duration = parsed[0], parsed[1]
+            return parsed, Cycle(test, self.rig, self.backend, duration, recorder=self.recorder)
+
         try:
-            test, duration, test_id, sequence, start_by = self._parse_start(arg)
-            cycle = Cycle(test, self.rig, self.backend, duration, recorder=self.recorder)
+            (test, duration, test_id, sequence, start_by), cycle = _build_beating(self, build)
         except (ConfigError, OSError, ValueError) as exc:
             ack(seq, Result.BAD_ARGUMENT, str(exc).splitlines()[0])
             return "rejected"
@@ -446,7 +456,7 @@ class RealtimeLoop:
                     )  # fmt: skip
                     end = plan.fault(seq, cycle.last_command)
                     self._publish(state=plan.state)
-                elif cmd in ("stop", "shutdown") and running:
+                elif cmd in ("stop", "shutdown") and (running or plan.state == State.RAMP_IN):
                     reason, running = cmd, False
                     self.event(
                         LEVEL_INFO, f"command.{cmd}", f"stopped ({self.cause}) at {seq}",
@@ -594,6 +604,38 @@ class RealtimeLoop:
             event_overflows=self.events.dropped,
             cycle=records,
         )
+
+
+def _build_beating(loop: RealtimeLoop, build):
+    """Run ``build()`` (parse a START, build its Cycle: a recorded motion parsed, a model
+    discretized, up to seconds) in a thread at normal priority, while this thread keeps the
+    heartbeat fresh and acts on an e-stop at once; returns build's result or raises its error.
+
+    The builder runs as SCHED_OTHER: a same-priority SCHED_FIFO thread would never let this
+    one run, and a long build must not hog an RT CPU. The status block keeps one writer."""
+    out: list = []
+
+    def run() -> None:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # this thread only
+        try:
+            out.append((True, build()))
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            out.append((False, exc))
+
+    worker = threading.Thread(target=run, name="rtht-build", daemon=True)
+    worker.start()
+    status = loop.status
+    while worker.is_alive():
+        loop._estop_if_requested()
+        w = status.begin()
+        w[HEARTBEAT] = time.perf_counter_ns()
+        status.end()
+        worker.join(BUILD_BEAT_S)
+    ok, value = out[0]
+    if not ok:
+        raise value
+    return value
 
 
 SEQUENCE_KEYS = ("ramp_in", "ramp_out", "fault_ramp", "ramp_rate", "hold_after")
