@@ -272,8 +272,9 @@ class RealtimeLoop:
             ack(seq, Result.REJECTED, why_not)
             return "rejected"
         self.backend.activate()
-        plan = None
-        if sequence is not None:
+        if sequence is None:  # rtht sim --realtime: the test's own commands, no ramps
+            plan = RampPlan.immediate(cycle)
+        else:
             try:
                 plan = RampPlan(cycle, sequence, self.rig.limits.velocity, *self._hold_position())
             except ConfigError as exc:
@@ -290,7 +291,7 @@ class RealtimeLoop:
         self.recorder.begin(test_id, epoch)
         for line in self.rt.warnings:
             self.event(LEVEL_WARNING, "warning.rt", line, {"rt": self.rt.bits})
-        first = State.RAMP_IN if plan is not None and plan.n_in else State.RUNNING
+        first = State.RAMP_IN if plan.n_in else State.RUNNING
         details: dict[str, Any] = {
             "state": first.label,
             "test": test.name,
@@ -299,7 +300,7 @@ class RealtimeLoop:
             "mlock": self.rt.locked,
             "cpu": self.rt.cpu,
         }
-        if plan is not None:
+        if sequence is not None:
             details.update(hold_u=plan.hold[0], hold_u_r2=plan.hold[1], ramp_in_cycles=plan.n_in)
         self.event(
             LEVEL_INFO,
@@ -313,7 +314,7 @@ class RealtimeLoop:
             state=first,
             test_id=test_id,
             cycle=0,
-            planned=n + (plan.n_in if plan else 0),
+            planned=n + plan.n_in,
             misses=0,
             max_lateness_ns=0,
             overflows=0,
@@ -329,15 +330,13 @@ class RealtimeLoop:
             gc.unfreeze()
         if reason != "estop":
             self.backend.deactivate()
-        self._finish(cycle, test, test_id, reason, k, n, info, plan is not None)
+        self._finish(cycle, test, test_id, reason, k, n, info)
         gc.collect()
         return reason
 
-    def _cycles(
-        self, cycle: Cycle, t0: int, n: int, plan: RampPlan | None
-    ) -> tuple[str, int, dict[str, Any]]:
-        """The hard loop: ramp-in, running, then ramp-out or fault ramp and hold (when
-        sequenced). Returns (why it ended, records written, details)."""
+    def _cycles(self, cycle: Cycle, t0: int, n: int, plan: RampPlan) -> tuple[str, int, dict]:
+        """The hard loop: ramp-in, running, then ramp-out or fault ramp and hold (all of zero
+        length for an un-sequenced test). Returns (why it ended, records written, details)."""
         loop_cfg = self.rig.loop
         step, step_hold, sleep_until = cycle.step, cycle.step_hold, self.sleeper.sleep_until
         clock = time.perf_counter_ns
@@ -352,17 +351,14 @@ class RealtimeLoop:
         last_seq = self.last_seq
         getppid, supervisor = os.getppid, self.supervisor_pid
         seq = k = misses = consec = max_late = seen_dropped = 0
-        in_gap = running = False
+        in_gap = False
         reason, info = "complete", {}
-        if plan is not None:
-            cycle.set_hold(plan.hold[0], plan.hold[1], plan.n_in)
-            plan.begin(0, plan.hold, plan.target, plan.n_in, State.RAMP_IN, State.RAMP_IN)
-            running = plan.n_in == 0
-        else:
-            running = True
-        # records to write: the ramp-in's and every running cycle; a plan moves it when a
-        # ramp-out or fault ramp starts
-        end = n + (plan.n_in if plan is not None else 0)
+        cycle.set_hold(plan.hold[0], plan.hold[1], plan.n_in)
+        plan.begin(0, plan.hold, plan.target, plan.n_in, State.RAMP_IN, State.RAMP_IN)
+        running = plan.n_in == 0
+        # records to write: the ramp-in's and every running cycle; a ramp-out or fault ramp
+        # moves it when it starts
+        end = n + plan.n_in
         while seq < end:
             deadline = t0 + int(seq * dt_ns_f)
             sleep_until(deadline)
@@ -370,14 +366,9 @@ class RealtimeLoop:
             late = wake - deadline
             if running:
                 if late > bound_ns:
-                    reason = "lateness"
+                    reason, running = "lateness", False
                     info = {"cycle": seq, "lateness": late * 1e-9}
-                    if plan is None:
-                        break
-                    running = False
-                    end = plan.fault(seq, cycle.last_command)
-                    self._publish(state=plan.state)
-                    self._trip_event(cycle, reason, info)
+                    end = self._fault(plan, cycle, seq, reason, info)
                     continue  # this cycle runs as the first ramp cycle, at once
                 trip = step(k, late * 1e-9, wake)
                 k += 1
@@ -388,9 +379,7 @@ class RealtimeLoop:
                 if flags & TRIP_FLAGS and plan.state != State.FAULT_STOP:
                     reason = "trip"
                     cycle.record_hold_trip(flags & TRIP_FLAGS, seq, u, u_r2)
-                    self._trip_event(cycle, reason, {})
-                    end = plan.fault(seq + 1, (u, u_r2))
-                    self._publish(state=plan.state)
+                    end = self._fault(plan, cycle, seq + 1, reason, {}, (u, u_r2))
                 elif plan.state == State.RAMP_IN and seq + 1 == plan.n_in:
                     running = True
                     self._publish(state=State.RUNNING)
@@ -411,26 +400,15 @@ class RealtimeLoop:
             sw[0] += 1
             if running:
                 if trip:
-                    reason = "trip"
-                    if plan is None:
-                        break
-                    self._trip_event(cycle, reason, {})
-                    running = False
-                    end = plan.fault(seq, cycle.last_command)
-                    self._publish(state=plan.state)
+                    reason, running = "trip", False
+                    end = self._fault(plan, cycle, seq, reason, {})
                 elif consec > max_consec:
-                    reason = "misses"
+                    reason, running = "misses", False
                     info = {"cycle": seq - 1, "consecutive": consec}
-                    if plan is None:
-                        break
-                    self._trip_event(cycle, reason, info)
+                    end = self._fault(plan, cycle, seq, reason, info)
+                elif k == n:
                     running = False
-                    end = plan.fault(seq, cycle.last_command)
-                    self._publish(state=plan.state)
-                elif k == n and plan is not None:
-                    running = False
-                    end = plan.ramp_out(seq, cycle.last_command)
-                    self._publish(state=plan.state)
+                    end = self._ramp_out(plan, cycle, seq)
             if in_gap or rec.dropped != seen_dropped:
                 in_gap = self._overflow(seq - 1, in_gap, rec.dropped != seen_dropped)
                 seen_dropped = rec.dropped
@@ -445,69 +423,84 @@ class RealtimeLoop:
             if mwords[0] != last_seq:
                 last_seq = mwords[0]
                 cmd, self.cause = self._command_in_test(last_seq)
-                if cmd and plan is None:
-                    reason = cmd
-                    break
                 if cmd == "abort" and (running or plan.state != State.FAULT_STOP):
                     reason, running = cmd, False
-                    self.event(
-                        LEVEL_WARNING, "command.abort", f"aborted ({self.cause}) at {seq}",
-                        {"cause": self.cause},
-                    )  # fmt: skip
-                    end = plan.fault(seq, cycle.last_command)
-                    self._publish(state=plan.state)
+                    end = self._fault(plan, cycle, seq, cmd, {})
                 elif cmd in ("stop", "shutdown") and (running or plan.state == State.RAMP_IN):
                     reason, running = cmd, False
                     self.event(
-                        LEVEL_INFO, f"command.{cmd}", f"stopped ({self.cause}) at {seq}",
+                        LEVEL_INFO, f"command.{cmd}", f"stopped ({self.cause}) at cycle {seq}",
                         {"cause": self.cause},
                     )  # fmt: skip
-                    end = plan.ramp_out(seq, cycle.last_command)
-                    self._publish(state=plan.state)
+                    end = self._ramp_out(plan, cycle, seq)
                 elif cmd == "shutdown" and reason == "complete":
                     reason = cmd  # finish the ramp already under way, then exit
-            if not seq & 1023 and getppid() != supervisor:
-                if plan is None:
-                    reason = "orphaned"
-                    break
-                if running or plan.state != State.FAULT_STOP:
-                    reason, running = "orphaned", False
-                    self.event(LEVEL_ERROR, "fault.supervisor", f"supervisor lost at {seq}")
-                    end = plan.fault(seq, cycle.last_command)
-                    self._publish(state=plan.state)
+            if not seq & 1023 and getppid() != supervisor and (
+                running or plan.state != State.FAULT_STOP
+            ):
+                reason, running = "orphaned", False
+                end = self._fault(plan, cycle, seq, reason, {})
         self.last_seq = last_seq
         info.update(misses=misses, max_lateness=max_late * 1e-9, running_cycles=k)
         return reason, seq, info
 
-    def _trip_event(self, cycle: Cycle, reason: str, info: dict[str, Any]) -> None:
-        """Log the trip when it happens, with the values that tripped it (rare: may allocate)."""
+    def _fault(
+        self, plan: RampPlan, cycle: Cycle, seq: int, reason: str, info: dict[str, Any],
+        last: tuple[float, float] | None = None,
+    ) -> int:  # fmt: skip
+        """Enter the fault-stop (rare: may allocate): log the cause with the values that
+        tripped it, and ramp from the last command to hold. Returns the new record count."""
+        self._trip_event(cycle, reason, info, seq)
+        end = plan.fault(seq, last if last is not None else cycle.last_command)
+        self._publish(state=plan.state)
+        return end
+
+    def _ramp_out(self, plan: RampPlan, cycle: Cycle, seq: int) -> int:
+        end = plan.ramp_out(seq, cycle.last_command)
+        self._publish(state=plan.state)
+        return end
+
+    def _trip_event(self, cycle: Cycle, reason: str, info: dict[str, Any], seq: int) -> None:
+        """Log why the test fault-stops when it happens, with the values that tripped it (rare:
+        may allocate), and publish it for the supervisor's status."""
         self._publish(state=State.FAULT_STOP)
-        text, code, details = self._fault_text(cycle, reason, info)
-        self.event(LEVEL_ERROR, code, f"fault-stop: {text}", details)
-        self.status.set_end(reason, f"{code}: {text}")
+        level, code, message, fault, details = self._fault_text(cycle, reason, info, seq)
+        self.event(level, code, message, details)
+        self.status.set_end(reason, fault)
 
     def _fault_text(
-        self, cycle: Cycle, reason: str, info: dict[str, Any]
-    ) -> tuple[str, str, dict[str, Any]]:
+        self, cycle: Cycle, reason: str, info: dict[str, Any], seq: int
+    ) -> tuple[int, str, str, str, dict[str, Any]]:
+        """(event level, code, event text, status fault text, details) of a fault-stop."""
         cfg = self.rig.loop
+        if reason == "abort":
+            text = f"aborted ({self.cause})"
+            return LEVEL_WARNING, "command.abort", f"{text} at cycle {seq}", \
+                f"command.abort: {text}", {"cause": self.cause}  # fmt: skip
+        if reason == "orphaned":
+            return LEVEL_ERROR, "fault.supervisor", f"supervisor lost at cycle {seq}", \
+                "fault.supervisor: supervisor lost", {}  # fmt: skip
         if reason == "trip":
             code, text, details = cycle.interlocks.describe(cycle.trip_flags, cycle.trip_values)
             health = self.backend.health_text() if cycle.trip_flags & Flag.SENSOR_HEALTH else ""
             if health:
                 text, details["hal"] = f"{text}: {health}", health
             t = cycle.trip_values.get("t", 0.0)
-            return f"at t={t:.3f} s: {text}", code, details
-        if reason == "lateness":
-            text = (
-                f"cycle {info['cycle']} woke {info['lateness'] * 1e3:.3f} ms late, beyond "
-                f"the bound of {cfg.lateness_bound * 1e3:g} ms"
-            )
+            text = f"at t={t:.3f} s: {text}"
         else:
-            text = (
-                f"{info['consecutive']} consecutive missed deadlines at cycle "
-                f"{info['cycle']} (at most {cfg.max_consecutive_misses} allowed)"
-            )
-        return text, "fault.deadline", dict(info, flags=int(Flag.DEADLINE), limits=["deadline"])
+            code = "fault.deadline"
+            details = dict(info, flags=int(Flag.DEADLINE), limits=["deadline"])
+            if reason == "lateness":
+                text = (
+                    f"cycle {info['cycle']} woke {info['lateness'] * 1e3:.3f} ms late, beyond "
+                    f"the bound of {cfg.lateness_bound * 1e3:g} ms"
+                )
+            else:
+                text = (
+                    f"{info['consecutive']} consecutive missed deadlines at cycle "
+                    f"{info['cycle']} (at most {cfg.max_consecutive_misses} allowed)"
+                )
+        return LEVEL_ERROR, code, f"fault-stop: {text}", f"{code}: {text}", details
 
     def _overflow(self, k: int, in_gap: bool, dropping: bool) -> bool:
         """Report a full ring once when it starts and once when it drains."""
@@ -545,39 +538,18 @@ class RealtimeLoop:
         records: int,
         n: int,
         info: dict[str, Any],
-        sequenced: bool,
     ) -> None:
-        fault = 0
-        state = State.HOLD
-        fault_text = ""
-        if reason in ("trip", "lateness", "misses"):
-            if not sequenced:  # legacy (rtht sim --realtime): the trip is logged here
-                text, code, details = self._fault_text(cycle, reason, info)
-                self.event(LEVEL_ERROR, code, f"fault-stop: {text}", details)
-                fault_text = f"{code}: {text}"
-            else:
-                fault_text = self.status.read().fault
-            fault = cycle.trip_flags if reason == "trip" else int(Flag.DEADLINE)
+        fault, state, fault_text = 0, State.HOLD, ""
+        if reason in ("trip", "lateness", "misses", "abort", "orphaned"):
+            fault_text = self.status.read().fault  # logged when it happened (_fault)
             state = State.FAULT_STOP
-        elif reason == "abort":
-            if not sequenced:
-                self.event(
-                    LEVEL_WARNING, "command.abort", f"aborted ({self.cause}) at {records}",
-                    {"cause": self.cause},
-                )  # fmt: skip
-            fault_text, state = f"command.abort: aborted ({self.cause})", State.FAULT_STOP
+            if reason == "trip":
+                fault = cycle.trip_flags
+            elif reason in ("lateness", "misses"):
+                fault = int(Flag.DEADLINE)
         elif reason == "estop":
             self.event(LEVEL_ERROR, "command.estop", f"e-stop at cycle {records}: hydraulics off")
             fault_text, state = "command.estop: e-stop by operator", State.ESTOP
-        elif reason == "orphaned":
-            if not sequenced:
-                self.event(LEVEL_ERROR, "fault.supervisor", f"supervisor lost at {records}")
-            fault_text, state = "fault.supervisor: supervisor lost", State.FAULT_STOP
-        elif reason in ("stop", "shutdown") and not sequenced:
-            self.event(
-                LEVEL_INFO, f"command.{reason}", f"stopped ({self.cause}) at cycle {records}",
-                {"cause": self.cause},
-            )  # fmt: skip
         summary = {
             "state": state.label,
             "reason": reason,
@@ -661,6 +633,20 @@ class RampPlan:
     every point between them does too. After the ramp, ``hold_after`` cycles hold at ``b``.
     """
 
+    @classmethod
+    def immediate(cls, cycle: Cycle) -> RampPlan:
+        """The un-sequenced plan (``rtht sim --realtime``): hold at zero, every ramp and hold
+        of zero length, so the test starts and ends at its own commands."""
+        plan = cls.__new__(cls)
+        plan.dt, plan.seqc, plan.max_step = cycle.dt, Sequence(0.0, 0.0, 0.0, 0.5, 0.0), 0.0
+        plan.hold = plan.target = (0.0, 0.0)
+        plan.n_in = plan.n_tail = 0
+        plan.zero_length = True
+        plan.begin(0, plan.hold, plan.target, 0, State.RAMP_IN, State.RAMP_IN)
+        return plan
+
+    zero_length = False
+
     def __init__(
         self, cycle: Cycle, seqc: Sequence, velocity: float, hold_u: float, hold_u_r2: float
     ) -> None:
@@ -682,7 +668,7 @@ class RampPlan:
 
     def cycles(self, a: tuple[float, float], b: tuple[float, float], time_s: float) -> int:
         dist = max(abs(b[0] - a[0]), abs(b[1] - a[1]))
-        if dist == 0.0:
+        if dist == 0.0 or self.zero_length:
             return 0
         return max(math.ceil(time_s / self.dt - 1e-9), math.ceil(dist / self.max_step), 1)
 
