@@ -2,7 +2,8 @@
 serves the control socket and talks to systemd.
 
 One thread, one ``selectors`` loop that wakes at least every ``TICK_S``, and nothing on it
-waits: socket I/O is non-blocking with capped lines, buffers and clients; commands to the loop
+waits: the socket (rtht.daemon.transport) is non-blocking with capped lines, buffers and
+clients; commands to the loop
 are posted to its mailbox and their answers polled each tick (e-stop has a word of its own and
 never queues); a test file is read by a worker thread; the log disk is checked by the logger
 process. So no client, file or busy loop can stall the watch of the loop (liveness,
@@ -12,22 +13,17 @@ heartbeat, logger, test end) or the watchdog. Protocol and guarantees: docs/daem
 from __future__ import annotations
 
 import contextlib
-import grp
 import json
 import math
 import os
-import pwd
-import selectors
 import signal
-import socket
-import struct
 import sys
 import threading
 import time
 import traceback
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +37,7 @@ from rtht.config import (
     validate,
 )
 from rtht.cycle import cycle_count
+from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
 from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
@@ -49,19 +46,13 @@ from rtht.runner import config_metadata
 from rtht.safety import State
 
 TICK_S = 0.02
-MAX_OUT = 1 << 20  # reply bytes queued for a client that does not read: then it is dropped
-LINES_PER_TURN = 32  # requests served from one client before the others get their turn
 ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, say it did not
 LOAD_TIMEOUT_S = 10.0  # a test file not read by then is refused (a hung mount)
 LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
 SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
 RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
-LINGER_S = 2.0  # a closed connection's input is discarded this long before it is closed
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
-_PEERCRED = struct.Struct("3i")
-
-Reply = dict[str, Any]
 
 
 class DaemonError(Exception):
@@ -70,35 +61,6 @@ class DaemonError(Exception):
 
 def log(msg: str) -> None:
     print(f"rtht serve: {msg}", file=sys.stderr, flush=True)
-
-
-@dataclass(eq=False)  # identity: clients live in sets
-class Client:
-    sock: socket.socket
-    uid: int
-    last_active: float
-    inbuf: bytearray = field(default_factory=bytearray)
-    outbuf: bytearray = field(default_factory=bytearray)
-    # One slot per request, in order; a slot is filled now or later (START, e-stop), and
-    # replies leave in request order, so a pipelining client reads them in the order it asked.
-    slots: deque[list[Reply | None]] = field(default_factory=deque)
-    line_started: float | None = None  # when the first byte of the unfinished line came
-    closing: bool = False  # serve no more requests; what it sends is read and discarded
-    eof: bool = False  # the peer will send nothing more
-    linger_until: float | None = None  # replies sent and FIN sent: closed at EOF or then
-    events: int = 0  # what the selector watches for it now
-
-    @property
-    def waiting(self) -> bool:
-        return bool(self.slots)
-
-
-@dataclass
-class Answer:
-    """Where a deferred reply goes: a client's slot, or nowhere (an internal request)."""
-
-    client: Client | None = None
-    slot: list[Reply | None] | None = None
 
 
 @dataclass
@@ -141,9 +103,10 @@ class Daemon:
         self.cfg = rig.daemon
         self.path = Path(socket_path or self.cfg.socket)
         self.notify = notifier or Notifier()
-        self.sel = selectors.DefaultSelector()
-        self.clients: dict[int, Client] = {}
-        self.backlog: set[Client] = set()  # clients with whole lines not yet served
+        try:
+            self.server = LineServer(self.path, self.cfg, self.handle_line, log)
+        except TransportError as exc:
+            raise DaemonError(str(exc)) from None
         self.host: LoopHost | None = None
         self.handle: TestHandle | None = None  # the running test's logger
         self.recovery: TestHandle | None = None
@@ -159,7 +122,7 @@ class Daemon:
         self.log_path: str | None = None
         self.fault: str | None = None  # latched until reset
         self.fault_state: State | None = None
-        self.tests = self.refused = self.bad_requests = self.evicted = 0
+        self.tests = 0
         self.stopping = False
         self.loop_lost_at: float | None = None
         self.exit_code = 0
@@ -175,54 +138,18 @@ class Daemon:
         self.restart_deadline = 0.0
         self._signal: int | None = None
         self._watch_errors = 0
-        self._allowed_gid = self._group_gid()
 
     # --- start-up -----------------------------------------------------------------------
 
-    def _group_gid(self) -> int | None:
-        if self.cfg.group is None:
-            return None
-        try:
-            return grp.getgrnam(self.cfg.group).gr_gid
-        except KeyError:
-            raise DaemonError(f"daemon.group: no group named {self.cfg.group!r}") from None
-
-    def _listen(self) -> socket.socket:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists() or self.path.is_symlink():
-            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                probe.connect(str(self.path))
-            except OSError:
-                self.path.unlink()  # left by a daemon that died: nobody answers on it
-            else:
-                raise DaemonError(f"{self.path}: another daemon is serving this socket")
-            finally:
-                probe.close()
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-        old = os.umask(0o117)  # created 0660: no window in which others could connect
-        try:
-            sock.bind(str(self.path))
-        except OSError as exc:
-            raise DaemonError(f"{self.path}: cannot bind: {exc.strerror}") from None
-        finally:
-            os.umask(old)
-        os.chmod(self.path, 0o660)
-        if self._allowed_gid is not None:
-            try:
-                os.chown(self.path, -1, self._allowed_gid)
-            except OSError as exc:
-                raise DaemonError(
-                    f"{self.path}: cannot give it group {self.cfg.group}: {exc.strerror}"
-                ) from None
-        sock.listen(64)
-        sock.setblocking(False)
-        return sock
-
     def run(self) -> int:
         """Serve until SHUTDOWN or SIGTERM; returns the exit code."""
-        listener = self._listen()
         rfd, wfd = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        try:
+            self.server.open(rfd)
+        except TransportError as exc:
+            os.close(rfd)
+            os.close(wfd)
+            raise DaemonError(str(exc)) from None
         signal.set_wakeup_fd(wfd)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, self._on_signal)
@@ -230,30 +157,16 @@ class Daemon:
             self._start_loop()
             log(f"serving {self.path} (rig '{self.rig.name}', backend {self.rig.backend})")
             self.notify.ready(self.state_text())
-            self.sel.register(listener, selectors.EVENT_READ, "listen")
-            self.sel.register(rfd, selectors.EVENT_READ, "signal")
             while not self._done():
-                for key, mask in self.sel.select(0 if self.backlog else TICK_S):
-                    try:
-                        self._io(key, mask, listener)
-                    except Exception:  # noqa: BLE001 - one connection must not end the daemon
-                        log(f"internal error on a connection: {traceback.format_exc()}")
-                        if isinstance(key.data, Client):
-                            self._drop(key.data)
+                self.server.poll(TICK_S)
                 if self._signal is not None and not self.stopping:
                     self.stopping = True
                     self._stop_test(signal.Signals(self._signal).name)
-                self._serve_backlog()
                 self.watch()
         finally:
             self.notify.stopping()
             signal.set_wakeup_fd(-1)
-            for c in list(self.clients.values()):
-                self._flush(c)
-                self._drop(c)
-            listener.close()
-            with contextlib.suppress(OSError):
-                self.path.unlink()
+            self.server.close()
             if self.host is not None:
                 self.host.shutdown()
             os.close(rfd)
@@ -287,264 +200,6 @@ class Daemon:
         busy = busy or self.cancelled
         return self.stopping and not busy and self.restart is None
 
-    # --- socket I/O ---------------------------------------------------------------------
-
-    def _io(self, key: selectors.SelectorKey, mask: int, listener: socket.socket) -> None:
-        if key.data == "listen":
-            self._accept(listener)
-        elif key.data == "signal":
-            with contextlib.suppress(OSError):
-                os.read(key.fd, 512)
-        else:
-            client = key.data  # may have been dropped earlier in this batch (an eviction)
-            if mask & selectors.EVENT_READ and self._connected(client):
-                self._read(client)
-            if mask & selectors.EVENT_WRITE and self._connected(client):
-                self._flush(client)
-
-    def _connected(self, client: Client) -> bool:
-        return self.clients.get(client.sock.fileno()) is client
-
-    def _accept(self, listener: socket.socket) -> None:
-        for _ in range(64):
-            try:
-                sock, _ = listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                log(f"accept failed: {exc}")
-                return
-            sock.setblocking(False)
-            pid, uid, gid = _PEERCRED.unpack(
-                sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEERCRED.size)
-            )
-            now = time.monotonic()
-            client = Client(sock, uid, now)
-            if not self._permitted(uid, gid):
-                self.refused += 1
-                log(f"refused connection from pid {pid} uid {uid} gid {gid}: not permitted")
-                self._send_now(client, {"ok": False, "error": "permission denied"})
-                sock.close()
-                continue
-            if len(self.clients) >= self.cfg.max_clients and not self._evict_idlest():
-                self.refused += 1
-                self._send_now(client, {"ok": False, "error": "too many clients"})
-                sock.close()
-                continue
-            self.clients[sock.fileno()] = client
-            self._interest(client)
-            self._read(client)  # most clients send at once: serve before the next accept
-
-    def _evict_idlest(self) -> bool:
-        """Make room for a new connection: close the client that has waited longest since it
-        last asked anything and has no reply outstanding. Idle connections can never lock an
-        operator out of stop or e-stop."""
-        idle = [
-            c for c in self.clients.values()
-            if not c.waiting and not c.outbuf and c not in self.backlog
-        ]  # fmt: skip
-        if not idle:
-            return False
-        # one in the middle of a line only if nothing else can go
-        victim = min(idle, key=lambda c: (c.line_started is not None, c.last_active))
-        self.evicted += 1
-        self._send_now(victim, {"ok": False, "error": "closed to make room for a new client"})
-        self._drop(victim)
-        return True
-
-    def _permitted(self, uid: int, gid: int) -> bool:
-        if uid in (0, os.getuid()):
-            return True
-        want = self._allowed_gid
-        if want is None:
-            return False
-        if gid == want:
-            return True
-        try:
-            user = pwd.getpwuid(uid)
-            return want in os.getgrouplist(user.pw_name, user.pw_gid)
-        except (KeyError, OSError):
-            return False
-
-    def _read(self, client: Client) -> None:
-        try:
-            data = client.sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:  # the peer sends no more: its whole lines are still served
-            client.eof = True
-            if client.closing:
-                client.inbuf.clear()
-            else:
-                nl = client.inbuf.rfind(b"\n")
-                del client.inbuf[nl + 1 :]  # half a line is discarded
-                self._serve_lines(client)
-            self._flush(client)
-            return
-        if client.closing:  # discarded: a closing client's memory stays bounded
-            return
-        if not client.inbuf:
-            client.line_started = time.monotonic()
-        client.inbuf += data
-        self._serve_lines(client)
-
-    def _serve_lines(self, client: Client) -> None:
-        """Serve up to LINES_PER_TURN whole lines; the rest waits for the next turn, and the
-        client is not read meanwhile (a stream of short lines cannot grow its buffer)."""
-        limit = self.cfg.max_line
-        self.backlog.discard(client)
-        for _ in range(LINES_PER_TURN):
-            if client.closing or not self._connected(client):
-                return
-            nl = client.inbuf.find(b"\n")
-            if nl < 0:
-                if len(client.inbuf) > limit:  # memory per client stays within the cap
-                    self._refuse_line(client, f"request longer than {limit} B")
-                elif not client.inbuf:
-                    client.line_started = None
-                break
-            line = bytes(client.inbuf[:nl])
-            del client.inbuf[: nl + 1]
-            client.line_started = time.monotonic() if client.inbuf else None
-            client.last_active = time.monotonic()
-            if len(line) > limit:
-                self.bad_requests += 1
-                self._reply(client, {"ok": False, "error": f"request longer than {limit} B"})
-                continue
-            answer = Answer(client, self._slot(client))
-            reply = self.handle_line(line, answer)
-            if reply is not None:
-                self._fill(answer, reply)
-        else:
-            if client.inbuf.find(b"\n") >= 0 and self._connected(client):
-                self.backlog.add(client)
-        if client.eof:
-            self._flush(client)  # closes it once every reply is out
-        elif self._connected(client):
-            self._interest(client)
-
-    def _serve_backlog(self) -> None:
-        for client in list(self.backlog):
-            if self._connected(client):
-                self._serve_lines(client)
-            else:
-                self.backlog.discard(client)
-
-    def _refuse_line(self, client: Client, error: str) -> None:
-        """Answer, then close: nothing more is read from this connection (replies still
-        outstanding on it are abandoned; what they asked for goes on)."""
-        self.bad_requests += 1
-        client.closing = True
-        client.inbuf.clear()
-        client.slots.clear()
-        self.backlog.discard(client)
-        self._reply(client, {"ok": False, "error": error})
-
-    def _slot(self, client: Client) -> list[Reply | None]:
-        slot: list[Reply | None] = [None]
-        client.slots.append(slot)
-        return slot
-
-    def _reply(self, client: Client, reply: Reply) -> None:
-        self._fill(Answer(client, self._slot(client)), reply)
-
-    def _fill(self, answer: Answer, reply: Reply) -> None:
-        """Put a reply in its slot; send every reply whose turn has come."""
-        client = answer.client
-        if client is None or answer.slot is None:
-            return
-        answer.slot[0] = reply
-        if client.sock.fileno() not in self.clients:
-            return
-        while client.slots and client.slots[0][0] is not None:
-            ready = client.slots.popleft()[0]
-            client.outbuf += json.dumps(ready, allow_nan=False, default=str).encode() + b"\n"
-        if len(client.outbuf) > MAX_OUT:
-            self._drop(client)  # it does not read its replies
-            return
-        self._flush(client)
-
-    def _flush(self, client: Client) -> None:
-        if not self._connected(client):
-            return
-        try:
-            n = client.sock.send(client.outbuf)
-            del client.outbuf[:n]
-        except (BlockingIOError, InterruptedError):
-            pass
-        except OSError:
-            self._drop(client)
-            return
-        done = not client.outbuf and not client.slots and client not in self.backlog
-        if done and client.eof:  # the peer is gone or half-closed, and has all its replies
-            self._drop(client)
-            return
-        if done and client.closing and client.linger_until is None:
-            # FIN after the replies, then read and discard until the peer closes: closing
-            # with its unread bytes pending would reset the connection and lose the reply
-            with contextlib.suppress(OSError):
-                client.sock.shutdown(socket.SHUT_WR)
-            client.linger_until = time.monotonic() + LINGER_S
-        self._interest(client)
-
-    def _interest(self, client: Client) -> None:
-        """Watch for reading until the peer's EOF (not while its lines wait their turn), for
-        writing while replies are queued."""
-        if not self._connected(client):
-            return
-        reading = not client.eof and client not in self.backlog
-        ev = selectors.EVENT_READ if reading else 0
-        if client.outbuf:
-            ev |= selectors.EVENT_WRITE
-        if ev == client.events:
-            return
-        if client.events == 0:
-            self.sel.register(client.sock, ev, client)
-        elif ev == 0:
-            self.sel.unregister(client.sock)
-        else:
-            self.sel.modify(client.sock, ev, client)
-        client.events = ev
-
-    @staticmethod
-    def _send_now(client: Client, reply: Reply) -> None:
-        with contextlib.suppress(OSError):
-            client.sock.send(json.dumps(reply).encode() + b"\n")
-
-    def _drop(self, client: Client) -> None:
-        fd = client.sock.fileno()
-        if self.clients.get(fd) is client:
-            del self.clients[fd]
-            if client.events:
-                with contextlib.suppress(KeyError, ValueError):
-                    self.sel.unregister(client.sock)
-        client.events = 0
-        client.closing = client.eof = True
-        self.backlog.discard(client)
-        client.sock.close()
-        client.slots.clear()
-        client.inbuf.clear()
-        client.outbuf.clear()
-
-    def _expire_clients(self) -> None:
-        """Close a connection whose request line has been coming for longer than
-        ``line_timeout`` (one byte at a time holds no slot for ever), or that has asked
-        nothing for ``idle_timeout``."""
-        now = time.monotonic()
-        line_t, idle_t = self.cfg.line_timeout, self.cfg.idle_timeout
-        for client in list(self.clients.values()):
-            if client.linger_until is not None and now > client.linger_until:
-                self._drop(client)
-                continue
-            if client.closing or client.waiting:
-                continue
-            if client.line_started is not None and now - client.line_started > line_t:
-                self._refuse_line(client, f"request line not completed within {line_t:g} s")
-            elif client.line_started is None and now - client.last_active > idle_t:
-                self._drop(client)
-
     # --- requests -----------------------------------------------------------------------
 
     def handle_line(self, line: bytes, answer: Answer | None = None) -> Reply | None:
@@ -553,14 +208,14 @@ class Daemon:
         try:
             req = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError):
-            self.bad_requests += 1
+            self.server.bad_requests += 1
             return {"ok": False, "error": "request is not a JSON line"}
         if not isinstance(req, dict):
-            self.bad_requests += 1
+            self.server.bad_requests += 1
             return {"ok": False, "error": "request must be a JSON object"}
         cmd = req.get("cmd")
         if not isinstance(cmd, str) or cmd not in COMMANDS:
-            self.bad_requests += 1
+            self.server.bad_requests += 1
             return {"ok": False, "error": f"unknown cmd; expected one of {', '.join(COMMANDS)}"}
         try:
             return getattr(self, f"cmd_{cmd}")(req, answer)
@@ -661,7 +316,7 @@ class Daemon:
         self.current_test, self.recovery_log = p.test, None
         self.test_name, self.log_path = p.test.name, str(p.handle.out)
         log(f"test {p.test.name} started, log {p.handle.out}")
-        self._fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
+        self.server.fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
         if self.stopping:  # SIGTERM arrived while the test was being started
             self._stop_test("shutting down")
 
@@ -703,7 +358,7 @@ class Daemon:
     def _refuse_start(self, p: Pending, error: str) -> None:
         """Answer a START that will not run once its logger has removed the empty file."""
         if p.handle is None:
-            self._fill(p.answer, {"ok": False, "error": error})
+            self.server.fill(p.answer, {"ok": False, "error": error})
             return
         self.host.cancel(p.handle)
         self.cancelled.append((p.handle, p.answer, error, time.monotonic() + LOGGER_START_S))
@@ -721,7 +376,7 @@ class Daemon:
                 with contextlib.suppress(OSError):
                     handle.out.unlink()
             self.cancelled.remove(item)
-            self._fill(answer, {"ok": False, "error": error})
+            self.server.fill(answer, {"ok": False, "error": error})
 
     def cmd_stop(self, req: dict, answer: Answer) -> Reply | None:
         return self._to_loop(Command.STOP, "operator", answer)
@@ -740,10 +395,10 @@ class Daemon:
 
         def done(result: Result | None, text: str) -> None:
             if result is None or result != Result.OK:
-                self._fill(answer, {"ok": False, "error": text or "refused"})
+                self.server.fill(answer, {"ok": False, "error": text or "refused"})
             else:
                 state = self.state()
-                self._fill(answer, {"ok": True, "message": text or code.name.lower(),
+                self.server.fill(answer, {"ok": True, "message": text or code.name.lower(),
                                     "state": state})  # fmt: skip
 
         self.requests.append(LoopRequest(code, cause, done))
@@ -798,11 +453,11 @@ class Daemon:
         for w in list(self.estops):
             if self.host is not None and self.host.estop_done(w.n):
                 self.estops.remove(w)
-                self._fill(w.answer, {"ok": True, "message": "e-stop", "state": "estop"})
+                self.server.fill(w.answer, {"ok": True, "message": "e-stop", "state": "estop"})
             elif time.monotonic() > w.deadline:
                 self.estops.remove(w)
                 age = self._heartbeat_age()
-                self._fill(w.answer, {
+                self.server.fill(w.answer, {
                     "ok": False,
                     "error": f"e-stop requested but not confirmed by the loop within "
                     f"{ESTOP_CONFIRM_S:g} s (heartbeat {age:.1f} s old): use the hardware "
@@ -856,17 +511,17 @@ class Daemon:
                 raise HostError(f"no HAL holding within {RESTART_S:g} s")
         except (HostError, TimeoutError) as exc:
             log(f"loop process failed to restart: {exc}")
-            self._fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
+            self.server.fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
             self.restart = None
             for answer in self.estops_after_restart:
-                self._fill(answer, {"ok": False, "error": "no loop process: use the hardware "
+                self.server.fill(answer, {"ok": False, "error": "no loop process: use the hardware "
                                     "e-stop"})  # fmt: skip
             self.estops_after_restart.clear()
             self._loop_lost(f"fault.loop: loop process did not restart: {exc}")
             return
         if st is not None:
             self._last_st = st
-            self._fill(self.restart, {"ok": True, "message": self._reset_message,
+            self.server.fill(self.restart, {"ok": True, "message": self._reset_message,
                                       "state": self.state()})  # fmt: skip
             self.restart = None
             for answer in self.estops_after_restart:
@@ -903,7 +558,7 @@ class Daemon:
 
     def _watch(self) -> None:
         if self.restart is not None:
-            self._expire_clients()
+            self.server.expire()
             self._check_restart()
             return
         host = self.host
@@ -915,7 +570,7 @@ class Daemon:
             return
         self._check_estops()
         self._check_cancelled()
-        self._expire_clients()
+        self.server.expire()
         self._pump()
         if self.pending is not None:
             self._advance_start()
@@ -946,12 +601,12 @@ class Daemon:
         self.stopping = True
         self.loop_lost_at = time.monotonic()
         if self.pending is not None:
-            self._fill(self.pending.answer, {"ok": False, "error": fault})
+            self.server.fill(self.pending.answer, {"ok": False, "error": fault})
             if self.pending.handle is not None:
                 self.pending.handle.logger.kill()
         self.pending = None
         for w in self.estops:
-            self._fill(w.answer, {"ok": False, "error": f"{fault}: use the hardware e-stop"})
+            self.server.fill(w.answer, {"ok": False, "error": f"{fault}: use the hardware e-stop"})
         self.estops.clear()
         if self.inflight is not None:
             self.inflight[1].done(None, fault)
@@ -1062,10 +717,10 @@ class Daemon:
         st = self._st() if live else None
         counters: dict[str, Any] = {
             "tests": self.tests,
-            "clients": len(self.clients),
-            "refused": self.refused,
-            "evicted": self.evicted,
-            "bad_requests": self.bad_requests,
+            "clients": len(self.server.clients),
+            "refused": self.server.refused,
+            "evicted": self.server.evicted,
+            "bad_requests": self.server.bad_requests,
         }
         if st is not None:
             counters.update(
