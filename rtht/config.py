@@ -111,21 +111,68 @@ Substructure = Annotated[ChainSubstructure | MCKSubstructure, Field(discriminato
 # --- controller -------------------------------------------------------------------------------
 
 
-class ControllerConfig(Model):
-    """``direct``: command = model displacement; ``mcs``: demand r1; ``mcsmd``: demand r'."""
+class GainStage(Model):
+    """A stage after the feedback law: ``u' = gain * u + offset`` (a calibration, or the
+    trivial stage that proves the seam; the compensators issue adds delay compensators)."""
 
-    kind: Literal["direct", "mcs", "mcsmd"]
-    a_m: PositiveFloat = 40.0
-    b_m: PositiveFloat = 40.0
+    kind: Literal["gain"]
+    gain: Finite = 1.0
+    offset: Finite = 0.0
+
+
+Stage = Annotated[GainStage, Field(discriminator="kind")]
+
+
+class DirectControl(Model):
+    """``direct``: no compensation, the command is the model's next displacement."""
+
+    kind: Literal["direct"]
+    stages: list[Stage] = []
+
+
+class MCSControl(Model):
+    """``mcs``: substructuring MCS, the numerical model replaces the reference model, demand
+    r1 (paper eqs. 7-9). Adaptive gains K, K_r."""
+
+    kind: Literal["mcs"]
     alpha: NonNegFloat = 5.0
     beta: NonNegFloat | None = None  # default alpha / 10, the paper's ratio
     c_e: NonNegFloat = 400.0
     k0: Finite = 0.0
     kr0: Finite = 0.0
+    stages: list[Stage] = []
 
     @property
     def beta_value(self) -> float:
         return self.alpha / 10.0 if self.beta is None else self.beta
+
+
+class MCSMDControl(MCSControl):
+    """``mcsmd``: MCS with modified demand r' from the reference model b_m/(s + a_m)
+    (paper eqs. 16-24)."""
+
+    kind: Literal["mcsmd"]  # type: ignore[assignment]
+    a_m: PositiveFloat = 40.0
+    b_m: PositiveFloat = 40.0
+
+
+ControllerConfig = Annotated[
+    DirectControl | MCSControl | MCSMDControl, Field(discriminator="kind")
+]
+
+
+def migrate_test_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """A test as a version-1 log's metadata holds it (one flat controller model: every kind
+    carried every MCS field) in today's shape: only the fields its kind has."""
+    ctrl = data.get("controller")
+    if isinstance(ctrl, dict):
+        keep = {
+            "direct": ("kind",),
+            "mcs": ("kind", "alpha", "beta", "c_e", "k0", "kr0"),
+        }.get(ctrl.get("kind"))
+        if keep is not None:
+            data = {**data, "controller": {k: v for k, v in ctrl.items() if k in keep}}
+    return data
 
 
 # --- excitation -------------------------------------------------------------------------------
@@ -454,6 +501,8 @@ def _format_error(path: Path | str, err: ValidationError) -> str:
         if isinstance(p, str) else str(p)
         for p in first["loc"]
     ) or "(top level)"
+    if first["type"] in ("union_tag_invalid", "union_tag_not_found"):  # name the tag's key
+        loc += "." + str(first.get("ctx", {}).get("discriminator", "kind")).strip("'")
     more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
     got = first.get("input")
     got_txt = "" if isinstance(got, dict | list) or got is None else f", got {_short(got)}"

@@ -15,22 +15,41 @@ b_m/(s+a_m) r' = x_num, from the model's own state).
 
 from __future__ import annotations
 
-from rtht.config import ControllerConfig
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+from rtht.config import ControllerConfig, GainStage, Stage
 
 NAN = float("nan")
 
 
-class Controller:
-    """Base: holds the gains and the tracking error that the log records."""
+class Controller(ABC):
+    """A compensator: the feedback law of one ``kind``, then its configured stages.
+
+    Declarations the rest of rtht works from (never from ``kind``):
+    - ``fields``: the values it logs, as attributes of the same name (MCS/MCSMD: ``k``,
+      ``kr``, ``y_e``, ``r_prime``); a field it does not have is logged as NaN;
+    - ``adaptive``: the parameters it adapts online, which the interlocks bound
+      (:meth:`adaptive_bounds`; MCS: K and K_r within ``limits.gain_bound``).
+    """
+
+    fields: ClassVar[tuple[str, ...]] = ()
+    adaptive: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, cfg: ControllerConfig, dt: float) -> None:
         self.cfg, self.dt = cfg, dt
+        self.k = self.kr = self.r_prime = NAN
+        self.y_e = NAN
         self.reset()
 
-    def reset(self) -> None:
-        self.k, self.kr, self.y_e, self.r_prime = NAN, NAN, 0.0, NAN
-        self._ce = self.cfg.c_e
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Back to the configured initial state (gains, integrals, remembered demand)."""
 
+    def adaptive_bounds(self, gain_bound: float) -> dict[str, float]:
+        """The largest magnitude each adaptive parameter may take before the interlocks trip."""
+        return {name: gain_bound for name in self.adaptive}
+
+    @abstractmethod
     def command(
         self,
         x_num: float,
@@ -40,19 +59,46 @@ class Controller:
         x_next: float,
         v_next: float,
     ) -> float:
-        raise NotImplementedError
+        """The interface actuator's command for [t_k, t_k+1], relative to hold: from the
+        model's displacement at t_k (``x_num``, the tracking reference), the measured one
+        (``x_meas``), the base-motion demand at t_k and t_k+1 (``r1``, ``r1_next``) and the
+        model's next displacement and velocity (``x_next``, ``v_next``: what the command
+        should reach). Stages apply after it (:class:`Compensator`)."""
+
+
+class Compensator:
+    """The controller's law followed by its stages: what the cycle calls. With no stage it
+    is the law's own bound method (no call added to the hot path)."""
+
+    def __init__(self, law: Controller, stages: list[Stage]) -> None:
+        self.law = law
+        gains = [(s.gain, s.offset) for s in stages if isinstance(s, GainStage)]
+        if not gains:
+            self.command = law.command
+            return
+        g, o = 1.0, 0.0
+        for gain, offset in gains:  # composed once: u -> g u + o
+            g, o = gain * g, gain * o + offset
+        law_command = law.command
+
+        def command(x_num, x_meas, r1, r1_next, x_next, v_next):
+            return g * law_command(x_num, x_meas, r1, r1_next, x_next, v_next) + o
+
+        self.command = command
 
 
 class DirectController(Controller):
     """No compensation: the command is the numerical model displacement."""
 
     def command(self, x_num, x_meas, r1, r1_next, x_next, v_next):  # noqa: D102
-        self.y_e = self._ce * (x_num - x_meas)
         return x_next
 
 
 class MCSController(Controller):
     """Substructuring MCS: the numerical model replaces the reference model, demand r1."""
+
+    fields = ("k", "kr", "y_e")
+    adaptive = ("k", "kr")
 
     def reset(self) -> None:
         cfg = self.cfg
@@ -83,6 +129,8 @@ class MCSController(Controller):
 class MCSMDController(MCSController):
     """MCS with modified demand r' = (x_num' + a_m x_num) / b_m (paper eqs. 20-24)."""
 
+    fields = ("k", "kr", "y_e", "r_prime")
+
     def reset(self) -> None:
         super().reset()
         self._inv_bm, self._am = 1.0 / self.cfg.b_m, self.cfg.a_m
@@ -102,3 +150,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
 
 def make_controller(cfg: ControllerConfig, dt: float) -> Controller:
     return CONTROLLERS[cfg.kind](cfg, dt)
+
+
+def make_compensator(cfg: ControllerConfig, dt: float) -> Compensator:
+    return Compensator(make_controller(cfg, dt), cfg.stages)

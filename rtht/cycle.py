@@ -14,7 +14,7 @@ from typing import Protocol
 
 from hal import CommandFrame, HardwareInterface
 from rtht.config import RigConfig, TestConfig
-from rtht.control import make_controller
+from rtht.control import make_compensator
 from rtht.excitation import ExcitationTable
 from rtht.model import NumericalModel
 from rtht.safety import Flag, Interlocks, State
@@ -48,9 +48,12 @@ class Cycle:
         self.hal = hal
         self.recorder: Recorder = recorder  # set before the first step
         self.model = NumericalModel(test.substructure, dt)
-        self.controller = make_controller(test.controller, dt)
+        compensator = make_compensator(test.controller, dt)
+        self.controller = compensator.law  # its declared fields are what the record logs
+        self._command = compensator.command  # the law and its stages
         self.excitation = ExcitationTable(test.excitation.r1, test.excitation.r2, dt, self.n_cycles)
-        self.interlocks = Interlocks(rig.limits, dt, adaptive=test.controller.kind != "direct")
+        bounds = self.controller.adaptive_bounds(rig.limits.gain_bound)
+        self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(bounds))
         self.commands = CommandFrame()
         self.state = State.RUNNING
         self.trip_flags = 0
@@ -150,7 +153,7 @@ class Cycle:
         i = k - exc.k0  # the excitation block holds samples k0 .. k0 + last
         r1 = exc.r1[i]
         model.advance(r1, exc.r1_dot[i], f_meas)
-        u = ctrl.command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
+        u = self._command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
         u_r2 = exc.r2[i + 1] + self.hold_u_r2
         gk, gkr = ctrl.k, ctrl.kr
         x_num += h  # logged and checked in rig coordinates, like every position

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from rtht.config import RigConfig, SimRigConfig, TestConfig
+from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_test_v1
 from rtht.log.reader import LogData, SchemaError, open_log
 from rtht.log.schema import CYCLE_FIELDS, SIM_FIELDS
 from rtht.metrics import (
@@ -100,7 +100,12 @@ def _configs(log: LogData) -> tuple[TestConfig | None, RigConfig | None, str]:
     notes = []
     for key, model in (("test", TestConfig), ("rig", RigConfig)):
         try:
-            value = model.model_validate_json(md[key]) if key in md else None
+            value = None
+            if key in md:
+                data = json.loads(md[key])
+                if key == "test" and md.get("config_version") is None:
+                    data = migrate_test_v1(data)  # a version-1 log's flat controller model
+                value = model.model_validate(data)
         except (ValidationError, ValueError):
             value = None
             notes.append(f"metadata {key!r} is not a valid {model.__name__}")

@@ -62,6 +62,7 @@ def config_metadata(test: TestConfig, rig: RigConfig, mode: str) -> dict[str, st
         "rig": rig.model_dump_json(),
         "mode": mode,
         "format": "rtht-log-1",
+        "config_version": "2",  # controllers by kind (version 1: one flat MCS model)
     }
 
 

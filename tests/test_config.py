@@ -56,7 +56,9 @@ BAD_FILES: dict[str, tuple[str, str]] = {
         "test.substructure.chain.masses.0",
     ),
     "nan-mass": (edited("masses: [1.0]", "masses: [.nan]"), "test.substructure.chain.masses.0"),
-    "typo-in-controller": (edited("alpha: 5.0,", "alpah: 5.0,"), "test.controller.alpah"),
+    "typo-in-controller": (
+        edited("alpha: 5.0,", "alpah: 5.0,"), "test.controller.mcsmd.alpah"  # tagged, like
+    ),  # the substructure's kinds
     "wrong-type": (edited("duration: 100.0", "duration: long"), "test.duration"),
     "zero-duration": (edited("duration: 100.0", "duration: 0"), "test.duration"),
     "spring-count": (

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from rtht.config import ControllerConfig
+from rtht.config import DirectControl, MCSControl, MCSMDControl
 from rtht.control import DirectController, MCSController, MCSMDController, make_controller
 from rtht.metrics import nrms_pct
 
@@ -59,7 +59,7 @@ def run_mcs(ctrl, demand, seconds: float):
 
 @pytest.mark.parametrize("demand", [sum_of_sines, square_wave], ids=["sines", "square"])
 def test_mcs_converges_to_the_erzberger_gains(demand):
-    ctrl = MCSController(ControllerConfig(kind="mcs", a_m=A_M, b_m=A_M), DT)
+    ctrl = MCSController(MCSControl(kind="mcs"), DT)
     assert (ctrl.k, ctrl.kr) == (0.0, 0.0)
     ks, krs, err, xs, xms = run_mcs(ctrl, demand, 150.0)
     # Within 5 % of the continuous-time gains (the sampled plant's exact matching gains are
@@ -79,7 +79,7 @@ def test_mcs_converges_to_the_erzberger_gains(demand):
 
 
 def test_mcs_with_erzberger_gains_and_no_adaptation_is_the_fixed_law():
-    cfg = ControllerConfig(kind="mcs", alpha=0.0, beta=0.0, k0=-1.0, kr0=2.0)
+    cfg = MCSControl(kind="mcs", alpha=0.0, beta=0.0, k0=-1.0, kr0=2.0)
     ctrl = make_controller(cfg, DT)
     for x_num, x_meas, r_next in ((0.1, 0.05, 0.2), (-0.3, 0.01, 0.07)):
         u = ctrl.command(x_num, x_meas, 0.0, r_next, 0.0, 0.0)
@@ -90,7 +90,7 @@ def test_mcs_with_erzberger_gains_and_no_adaptation_is_the_fixed_law():
 
 def test_mcs_adaptive_law_increments():
     """One step of eqs. (8)-(9): K = K0 + alpha sum(y_e x dt) + beta y_e x, likewise K_r."""
-    cfg = ControllerConfig(kind="mcs", alpha=5.0, beta=0.5, c_e=400.0, k0=0.3, kr0=0.7)
+    cfg = MCSControl(kind="mcs", alpha=5.0, beta=0.5, c_e=400.0, k0=0.3, kr0=0.7)
     ctrl = MCSController(cfg, DT)
     ctrl.command(0.0, 0.0, 0.0, 0.02, 0.0, 0.0)  # r(t_1) = 0.02 is remembered for next cycle
     x_num, x_meas = 0.011, 0.01
@@ -130,8 +130,8 @@ def test_mcsmd_tracks_the_numerical_model_where_mcs_lags():
     """With the Erzberger gains fixed, MCS makes the plant behave like 40/(s+40) of the demand
     (a lag), while MCSMD's modified demand r' = (x' + a_m x)/b_m cancels that lag."""
     fixed = dict(alpha=0.0, beta=0.0, k0=K_ERZ, kr0=KR_ERZ)
-    xs_mcs, xn = run_tracking(MCSController(ControllerConfig(kind="mcs", **fixed), DT), 10.0)
-    xs_md, _ = run_tracking(MCSMDController(ControllerConfig(kind="mcsmd", **fixed), DT), 10.0)
+    xs_mcs, xn = run_tracking(MCSController(MCSControl(kind="mcs", **fixed), DT), 10.0)
+    xs_md, _ = run_tracking(MCSMDController(MCSMDControl(kind="mcsmd", **fixed), DT), 10.0)
     tail = slice(2000, None)
     lag_mcs = nrms_pct(xs_mcs[tail], xn[tail])
     lag_md = nrms_pct(xs_md[tail], xn[tail])
@@ -141,7 +141,7 @@ def test_mcsmd_tracks_the_numerical_model_where_mcs_lags():
 
 
 def test_mcsmd_adapts_from_zero_gains_and_then_tracks():
-    ctrl = MCSMDController(ControllerConfig(kind="mcsmd"), DT)
+    ctrl = MCSMDController(MCSMDControl(kind="mcsmd"), DT)
     xs, xn = run_tracking(ctrl, 120.0)
     early = nrms_pct(xs[:2000], xn[:2000])
     late = nrms_pct(xs[-10_000:], xn[-10_000:])
@@ -152,7 +152,7 @@ def test_mcsmd_adapts_from_zero_gains_and_then_tracks():
 
 
 def test_mcsmd_records_the_modified_demand_at_t_k():
-    ctrl = MCSMDController(ControllerConfig(kind="mcsmd", a_m=40.0, b_m=20.0), DT)
+    ctrl = MCSMDController(MCSMDControl(kind="mcsmd", a_m=40.0, b_m=20.0), DT)
     ctrl.command(0.0, 0.0, 0.0, 0.0, 0.01, 0.3)
     expected = (0.3 + 40.0 * 0.01) / 20.0  # r' for t_1, computed from x_num(t_1), v_num(t_1)
     ctrl.command(0.01, 0.0, 0.0, 0.0, 0.02, 0.1)
@@ -160,12 +160,82 @@ def test_mcsmd_records_the_modified_demand_at_t_k():
 
 
 def test_direct_controller_sends_the_model_displacement():
-    ctrl = DirectController(ControllerConfig(kind="direct"), DT)
+    ctrl = DirectController(DirectControl(kind="direct"), DT)
     assert ctrl.command(0.01, 0.008, 0.0, 0.0, 0.0123, 0.4) == 0.0123
-    assert ctrl.y_e == pytest.approx(400.0 * 0.002)
-    assert math.isnan(ctrl.k) and math.isnan(ctrl.kr) and math.isnan(ctrl.r_prime)
+    # it declares no fields: k, K_r, y_e (it has no C_e) and r' are logged as NaN
+    assert all(math.isnan(v) for v in (ctrl.k, ctrl.kr, ctrl.y_e, ctrl.r_prime))
 
 
 def test_beta_defaults_to_a_tenth_of_alpha():
-    assert ControllerConfig(kind="mcs", alpha=7.0).beta_value == pytest.approx(0.7)
-    assert ControllerConfig(kind="mcs", alpha=7.0, beta=0.0).beta_value == 0.0
+    assert MCSControl(kind="mcs", alpha=7.0).beta_value == pytest.approx(0.7)
+    assert MCSControl(kind="mcs", alpha=7.0, beta=0.0).beta_value == 0.0
+
+
+# --- the compensator seam ---------------------------------------------------------------
+
+
+def test_controllers_declare_what_they_log_and_adapt():
+    from rtht.control import make_controller
+
+    direct = make_controller(DirectControl(kind="direct"), DT)
+    mcs = make_controller(MCSControl(kind="mcs"), DT)
+    mcsmd = make_controller(MCSMDControl(kind="mcsmd"), DT)
+    assert direct.fields == () and direct.adaptive_bounds(50.0) == {}
+    assert mcs.fields == ("k", "kr", "y_e") and mcsmd.fields == ("k", "kr", "y_e", "r_prime")
+    assert mcs.adaptive_bounds(50.0) == mcsmd.adaptive_bounds(50.0) == {"k": 50.0, "kr": 50.0}
+
+
+def test_each_kind_has_only_its_own_fields():
+    from pydantic import TypeAdapter, ValidationError
+
+    from rtht.config import ControllerConfig
+
+    adapter = TypeAdapter(ControllerConfig)
+    assert isinstance(adapter.validate_python({"kind": "mcs", "alpha": 2.0}), MCSControl)
+    for bad in ({"kind": "direct", "alpha": 5.0}, {"kind": "mcs", "a_m": 40.0}):
+        with pytest.raises(ValidationError, match="Extra inputs"):
+            adapter.validate_python(bad)
+
+
+def test_the_interlocks_bound_what_the_controller_declares_adaptive(tmp_path):
+    """Gains are bounded because MCS declares them adaptive, not because its kind is not
+    direct: a direct test never trips on a gain, an MCS one does past the bound."""
+    import hal
+    from rtht.config import RigConfig, TestConfig
+    from rtht.cycle import Cycle
+    from rtht.runner import backend_settings
+    from rtht.safety import Flag
+
+    rig = RigConfig()
+    backend = hal.create("sim", backend_settings(rig), 1e-3)
+    backend.configure()
+    try:
+        for ctrl, trips in (({"kind": "direct"}, False), ({"kind": "mcs"}, True)):
+            test = TestConfig.model_validate({
+                "name": "t", "duration": 1.0, "controller": ctrl,
+                "substructure": {"kind": "chain", "masses": [1.0], "springs": [100.0],
+                                 "dampers": [1.0]},
+            })  # fmt: skip
+            locks = Cycle(test, rig, backend).interlocks
+            flags = locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3, 1.0, 0)
+            assert bool(flags & Flag.GAIN) == trips, ctrl
+    finally:
+        backend.close()
+
+
+def test_a_gain_stage_follows_the_law():
+    """The seam's trivial stage: u' = g u + o after the law, composed once at configure."""
+    from rtht.control import make_compensator
+
+    law_only = make_compensator(MCSControl(kind="mcs", k0=0.5, kr0=1.5), DT)
+    staged = make_compensator(
+        MCSControl(kind="mcs", k0=0.5, kr0=1.5, stages=[
+            {"kind": "gain", "gain": 2.0, "offset": 0.001}, {"kind": "gain", "gain": 0.5},
+        ]), DT,
+    )  # fmt: skip
+    assert law_only.command == law_only.law.command  # no stage: nothing added per cycle
+    for x_num, x_meas, r_next in ((0.0, 0.0, 0.01), (0.01, 0.008, 0.02), (0.02, 0.019, 0.0)):
+        u = law_only.command(x_num, x_meas, 0.0, r_next, 0.0, 0.0)
+        assert staged.command(x_num, x_meas, 0.0, r_next, 0.0, 0.0) == pytest.approx(
+            0.5 * (2.0 * u + 0.001)
+        )

@@ -11,7 +11,7 @@ test:
     dampers: [0.15]
     dofs: [B]
     interface: B
-  controller: {kind: mcs, a_m: 40.0, b_m: 40.0, alpha: 5.0, beta: 0.5, c_e: 400.0, k0: 0.0, kr0: 0.0}
+  controller: {kind: mcs, alpha: 5.0, beta: 0.5, c_e: 400.0, k0: 0.0, kr0: 0.0}
   excitation:
     r1: {kind: ramped_sine, amplitude: 0.02, frequency_hz: 0.5, ramp: 20.0}
     r2: {kind: none}
