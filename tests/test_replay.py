@@ -177,6 +177,22 @@ def test_fidelity_recomputed_without_sim_topic(runs: dict[str, Path], tmp_path: 
     assert b["fidelity"]["nrms_pct"] == pytest.approx(a["fidelity"]["nrms_pct"], rel=1e-9)
 
 
+def test_importing_replay_does_not_import_matplotlib() -> None:
+    """matplotlib is the plot's alone: reading, analysing and exporting a log never load it
+    (a fresh interpreter, since this one may have drawn a plot already)."""
+    code = (
+        "import sys\n"
+        "import rtht.replay as rp\n"
+        "import rtht.cli\n"
+        "assert callable(rp.plot)\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True
+    )
+    assert proc.stdout.strip() == "[]", proc.stdout
+
+
 def test_plot_is_drawn(runs: dict[str, Path], tmp_path: Path) -> None:
     import matplotlib.image as mpimg
 

@@ -1,0 +1,46 @@
+"""Post-test analysis of one rtht log: metrics, paper-style plots, exports, comparison.
+
+Everything is computed from the log alone (its metadata record holds the resolved config), so a
+log from last year replays the same way. See docs/replay.md for the JSON keys and formulas.
+
+By concern: :mod:`.loader` reads a log into a :class:`Replay`, :mod:`.analysis` computes the
+metrics, :mod:`.text` formats them (summary, comparison, JSON), :mod:`.exports` writes CSV/NPZ
+and :mod:`.plots` draws the figure (the only module that imports matplotlib, when it draws).
+"""
+
+from rtht.replay.analysis import FORMAT, analyse, damage_report
+from rtht.replay.exports import DEFAULT_EXPORT, export, parse_channels
+from rtht.replay.loader import (
+    CHANNELS,
+    EMULATED,
+    SIM_CHANNELS,
+    Replay,
+    ReplayError,
+    emulate,
+    load,
+    parse_window,
+)
+from rtht.replay.plots import plot
+from rtht.replay.text import format_compare, format_damage, format_summary, to_json
+
+__all__ = [
+    "CHANNELS",
+    "DEFAULT_EXPORT",
+    "EMULATED",
+    "FORMAT",
+    "SIM_CHANNELS",
+    "Replay",
+    "ReplayError",
+    "analyse",
+    "damage_report",
+    "emulate",
+    "export",
+    "format_compare",
+    "format_damage",
+    "format_summary",
+    "load",
+    "parse_channels",
+    "parse_window",
+    "plot",
+    "to_json",
+]

@@ -1,0 +1,161 @@
+"""The replay's metrics: one JSON-ready dict with the stable keys of docs/replay.md."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from rtht.log.reader import LogData
+from rtht.metrics import (
+    delay_xcorr,
+    frequency_evaluation_index,
+    longest_run,
+    nrms_pct,
+    peak_abs,
+    peak_pct,
+    settling_time,
+    tracking_indicator,
+)
+from rtht.replay.loader import Replay
+from rtht.safety import Flag, State
+
+FORMAT = "rtht-replay-1"
+
+
+def damage_report(log: LogData, t: np.ndarray) -> list[dict[str, Any]]:
+    """The log's damaged stretches, on the model time axis when the log has cycles (as
+    events are placed: the first cycle's model time ``t[0]`` is its log time ``t0_ns``)."""
+
+    def model(ns: int | None) -> float | None:
+        if ns is None or log.t0_ns is None or not t.size:
+            return None
+        return _num(float(t[0]) + (ns - log.t0_ns) * 1e-9)
+
+    return [
+        {
+            "t_start_s": model(d.start_ns),
+            "t_end_s": model(d.end_ns),
+            "log_start_ns": d.start_ns,
+            "log_end_ns": d.end_ns,
+            "offset": d.offset,
+            "bytes": d.length,
+            "reason": d.reason,
+        }
+        for d in log.damaged
+    ]
+
+
+def _num(v: Any) -> float | None:
+    """JSON-safe float: NaN and infinities become null."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _pct(a: np.ndarray, q: float) -> float | None:
+    a = a[np.isfinite(a)]
+    return _num(np.percentile(a, q)) if a.size else None
+
+
+def analyse(rp: Replay) -> dict[str, Any]:
+    """The summary as one JSON-ready dict with the stable keys of docs/replay.md."""
+    w = rp.window
+    t = w("t")
+    n = int(t.size)
+    test = rp.test
+    t0_ns = rp.log.t0_ns
+    t_first = float(rp.channels["t"][0]) if rp.channels["t"].size else 0.0
+
+    def event_t(e: dict[str, Any]) -> float | None:
+        return None if t0_ns is None else t_first + (e["t_ns"] - t0_ns) * 1e-9
+
+    t_lo, t_hi = (float(t[0]), float(t[-1])) if n else (0.0, 0.0)
+    windowed = rp.i0 > 0 or rp.i1 < rp.channels["t"].size
+    events = []
+    for e in rp.log.events:
+        te = event_t(e)
+        if windowed and te is not None and not t_lo - rp.dt <= te <= t_hi + rp.dt:
+            continue
+        events.append({"t_s": _num(te), "level": e["level"], "name": e["name"], "text": e["text"]})
+    out: dict[str, Any] = {
+        "format": FORMAT,
+        "file": str(rp.path),
+        "complete": rp.log.complete,
+        "truncation": None if rp.log.complete else rp.log.error,
+        "damaged": damage_report(rp.log, rp.channels["t"]),
+        "test": {
+            "name": test.name if test else None,
+            "description": test.description if test else None,
+            "controller": test.controller.kind if test else None,
+            "rig": rp.rig.name if rp.rig else None,
+            "backend": rp.rig.backend if rp.rig else None,
+        },
+        "cycles": n,
+        "duration_s": n * rp.dt,
+        "dt_s": rp.dt,
+        "t_start_s": _num(t_lo) if n else None,
+        "t_end_s": _num(t_hi) if n else None,
+        "window_s": [_num(t_lo), _num(t_hi)] if windowed else None,
+    }
+    states = w("state")
+    out["states"] = {
+        State(s).label if s in State._value2member_map_ else str(int(s)): int(c)
+        for s, c in zip(*np.unique(states, return_counts=True), strict=True)
+    }
+    out["events"] = events
+    out["faults"] = [e for e in events if e["name"].startswith("fault")]
+    late = (w("flags") & int(Flag.LATE)) != 0
+    lateness, compute = w("lateness"), w("compute")
+    out["timing"] = {
+        "lateness_p50_s": _pct(lateness, 50),
+        "lateness_p99_s": _pct(lateness, 99),
+        "lateness_p999_s": _pct(lateness, 99.9),
+        "lateness_max_s": _pct(lateness, 100),
+        "compute_p50_s": _pct(compute, 50),
+        "compute_p99_s": _pct(compute, 99),
+        "compute_p999_s": _pct(compute, 99.9),
+        "compute_max_s": _pct(compute, 100),
+        "missed_deadlines": int(late.sum()),
+        "max_consecutive_misses": longest_run(late),
+    }
+    x_num, x_meas = w("x_num"), w("x_meas")
+    ti = tracking_indicator(x_num, x_meas)
+    fei = frequency_evaluation_index(x_num, x_meas, rp.dt)
+    out["tracking"] = {
+        "nrms_pct": _num(nrms_pct(x_meas, x_num)),
+        "peak_pct": _num(peak_pct(x_meas, x_num)),
+        "peak_m": _num(peak_abs(x_meas, x_num)),
+        "delay_s": _num(delay_xcorr(x_num, x_meas, rp.dt)),
+        "ti_m2": _num(ti[-1]) if ti.size else None,
+        "ti_max_abs_m2": _num(np.max(np.abs(ti))) if ti.size else None,
+        "fei_frequency_hz": _num(fei["f_eq_hz"]),
+        "dominant_hz": _num(fei["peak_hz"]),
+        "amplitude_ratio": _num(fei["amplitude"]),
+        "amplitude_error_pct": _num(100.0 * (fei["amplitude"] - 1.0)),
+        "phase_error_deg": _num(math.degrees(fei["phase_rad"])),
+        "fei_delay_s": _num(fei["delay_s"]),
+    }
+    fid: dict[str, Any] = {"source": rp.emulated_source, "note": rp.emulated_note}
+    if rp.emulated_source is not None:
+        emu = w("emu_x1")
+        fid.update(
+            nrms_pct=_num(nrms_pct(x_num, emu)),
+            peak_pct=_num(peak_pct(x_num, emu)),
+            peak_m=_num(peak_abs(x_num, emu)),
+        )
+    else:
+        fid.update(nrms_pct=None, peak_pct=None, peak_m=None)
+    out["fidelity"] = fid
+    k, kr = w("k"), w("kr")
+    out["gains"] = {
+        "k_start": _num(k[0]) if n else None,
+        "kr_start": _num(kr[0]) if n else None,
+        "k_final": _num(k[-1]) if n else None,
+        "kr_final": _num(kr[-1]) if n else None,
+        "k_settling_s": _num(settling_time(t, k)) if n else None,
+        "kr_settling_s": _num(settling_time(t, kr)) if n else None,
+    }
+    return out
