@@ -8,14 +8,18 @@ unit is not SI spells it (``rate_hz``).
 
 from __future__ import annotations
 
-import os
-import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+# The YAML guards live in rtht.yamlsafe; the names other modules import from here stay here.
+from rtht.yamlsafe import MAX_YAML_BYTES as MAX_YAML_BYTES
+from rtht.yamlsafe import MAX_YAML_NODES as MAX_YAML_NODES
+from rtht.yamlsafe import ConfigError as ConfigError
+from rtht.yamlsafe import load_yaml as load_yaml
+from rtht.yamlsafe import parse_yaml as parse_yaml
+from rtht.yamlsafe import read_regular as read_regular
 from sims import reference as ref  # the reference rig's parameters: plain numbers, no imports
 
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -28,13 +32,7 @@ MAX_TEST_DURATION = 86_400.0  # s, one day
 MAX_RATE_HZ = 20_000.0
 FilePath = Annotated[str, Field(min_length=1, pattern=r"^[^\x00]*$")]  # no NUL: open() refuses it
 
-MAX_YAML_BYTES = 4 << 20  # a rig or test file is kilobytes; this bounds what is read at all
 MAX_HISTORY_BYTES = 64 << 20  # a recorded motion: a day at 100 Hz is ~20 MB of CSV
-MAX_YAML_NODES = 1_000_000  # nodes after alias expansion (a "billion laughs" has 10**9)
-
-
-class ConfigError(Exception):
-    """A configuration file that cannot be used; the message is one line for the operator."""
 
 
 class Model(BaseModel):
@@ -476,98 +474,6 @@ def check_duration(value: Any, what: str = "duration") -> float:
             f"{what} must be a number of seconds in (0, {MAX_TEST_DURATION:g}], got {value!r}"
         )
     return float(value)
-
-
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping, turning every failure into a one-line :class:`ConfigError`."""
-    p = Path(path)
-    raw = read_regular(p, MAX_YAML_BYTES, "a config file")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc}") from None
-    return parse_yaml(text, p)
-
-
-def read_regular(path: Path, limit: int, what: str) -> bytes:
-    """The bytes of a regular file of at most ``limit`` bytes, or a one-line ConfigError.
-    Opened without blocking (a FIFO must not wait for a writer) and read with a bounded
-    read (``/dev/zero`` is no file either)."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-        with os.fdopen(fd, "rb") as fh:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise ConfigError(f"{path}: not a regular file")
-            raw = fh.read(limit + 1)
-    except (OSError, ValueError) as exc:  # ValueError: NUL in the path
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    if len(raw) > limit:
-        raise ConfigError(f"{path}: too large for {what} (over {limit} bytes)")
-    return raw
-
-
-class _AliasLoop(Exception):
-    pass
-
-
-def _expanded_size(node: yaml.Node, sizes: dict[int, int], open_: set[int]) -> int:
-    """Nodes the constructed data holds once aliases are expanded (saturating past the cap).
-
-    PyYAML shares aliased objects, so loading a "billion laughs" is cheap, but whatever walks
-    the data afterwards (validation, model_dump, JSON metadata) pays the full expansion.
-    """
-    key = id(node)
-    if key in sizes:
-        return sizes[key]
-    if key in open_:
-        raise _AliasLoop
-    open_.add(key)
-    if isinstance(node, yaml.SequenceNode):
-        children = node.value
-    elif isinstance(node, yaml.MappingNode):
-        children = [n for pair in node.value for n in pair]
-    else:
-        children = []
-    n = 1 + (len(node.value) // 64 if isinstance(node, yaml.ScalarNode) else 0)
-    for child in children:
-        n += _expanded_size(child, sizes, open_)
-        if n > MAX_YAML_NODES:
-            break
-    open_.discard(key)
-    sizes[key] = n
-    return n
-
-
-def parse_yaml(text: str, origin: str | Path = "<inline>") -> dict[str, Any]:
-    if len(text) > MAX_YAML_BYTES:
-        raise ConfigError(f"{origin}: too large for a config file (over {MAX_YAML_BYTES} bytes)")
-    loader = None
-    try:
-        loader = yaml.SafeLoader(text)  # the reader already refuses unprintable characters
-        node = loader.get_single_node()
-        if node is not None and _expanded_size(node, {}, set()) > MAX_YAML_NODES:
-            raise ConfigError(
-                f"{origin}: not valid YAML: aliases expand past {MAX_YAML_NODES} nodes"
-            )
-        data = loader.construct_document(node) if node is not None else None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or exc
-        if isinstance(exc, yaml.reader.ReaderError):
-            problem = f"unacceptable character #x{exc.character:04x} at position {exc.position}"
-        problem = " ".join(str(problem).split())  # one line, whatever the exception says
-        raise ConfigError(f"{origin}: not valid YAML{where}: {problem}") from None
-    except RecursionError:
-        raise ConfigError(f"{origin}: not valid YAML: nested too deeply") from None
-    except _AliasLoop:
-        raise ConfigError(f"{origin}: not valid YAML: an alias refers to itself") from None
-    finally:
-        if loader is not None:
-            loader.dispose()
-    if not isinstance(data, dict):
-        raise ConfigError(f"{origin}: expected a mapping at the top level")
-    return data
 
 
 def validate(model: type[Model], data: Any, origin: str | Path) -> Any:
