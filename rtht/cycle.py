@@ -21,9 +21,11 @@ from rtht.safety import Flag, Interlocks, State
 
 
 class Recorder(Protocol):
-    """Where cycle records go: an MCAP writer directly, or the shared-memory log ring."""
+    """Where cycle records go: an MCAP writer directly, or the shared-memory log ring.
+    ``cycle`` takes the /rtht/cycle fields by name (rtht.log.schema.CYCLE_FIELDS), keyword
+    only: a missing, unknown or misspelt field is a TypeError at the first cycle."""
 
-    def cycle(self, *fields: float) -> None: ...
+    def cycle(self, **fields: float) -> None: ...
 
     def sim(self, seq: int, truth: tuple[float, ...]) -> None: ...
 
@@ -118,25 +120,25 @@ class Cycle:
         compute = (perf_counter_ns() - t_wake_ns) * 1e-9
         self._u_prev, self._u_r2_prev = u, u_r2
         self.recorder.cycle(
-            seq,
-            k * self.dt,
-            lateness,
-            compute,
-            state,
-            flags,
-            r1,
-            u_r2 - self.hold_u_r2,
-            model.x + self.hold_u,
-            model.v,
-            ctrl.r_prime,
-            s.x1,
-            s.f,
-            s.x2,
-            u,
-            u_r2,
-            ctrl.k,
-            ctrl.kr,
-            ctrl.y_e,
+            seq=seq,
+            t=k * self.dt,
+            lateness=lateness,
+            compute=compute,
+            state=state,
+            flags=flags,
+            r1=r1,
+            r2=u_r2 - self.hold_u_r2,
+            x_num=model.x + self.hold_u,
+            v_num=model.v,
+            r_prime=ctrl.r_prime,
+            x_meas=s.x1,
+            f_meas=s.f,
+            x2_meas=s.x2,
+            u=u,
+            u_r2=u_r2,
+            k=ctrl.k,
+            kr=ctrl.kr,
+            y_e=ctrl.y_e,
         )
         return flags
 
@@ -173,25 +175,25 @@ class Cycle:
         compute = (perf_counter_ns() - t_wake_ns) * 1e-9
         self._u_prev, self._u_r2_prev = u, u_r2
         self.recorder.cycle(
-            seq,
-            k * self.dt,
-            lateness,
-            compute,
-            int(self.state),
-            flags,
-            r1,
-            exc.r2[i],
-            x_num,
-            v_num,
-            ctrl.r_prime,
-            x_abs,
-            f_meas,
-            s.x2,
-            u,
-            u_r2,
-            gk,
-            gkr,
-            ctrl.y_e,
+            seq=seq,
+            t=k * self.dt,
+            lateness=lateness,
+            compute=compute,
+            state=int(self.state),
+            flags=flags,
+            r1=r1,
+            r2=exc.r2[i],
+            x_num=x_num,
+            v_num=v_num,
+            r_prime=ctrl.r_prime,
+            x_meas=x_abs,
+            f_meas=f_meas,
+            x2_meas=s.x2,
+            u=u,
+            u_r2=u_r2,
+            k=gk,
+            kr=gkr,
+            y_e=ctrl.y_e,
         )
         if i + 2 > exc.last:  # the next cycle needs samples k+1, k+2: after the write
             exc.fill(k + 1)

@@ -16,7 +16,15 @@ from pathlib import Path
 import hal
 from rtht.config import RigConfig, Scenario, TestConfig
 from rtht.cycle import Cycle
-from rtht.log.schema import CYCLE_STRUCT, LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, SIM_STRUCT
+from rtht.log.schema import (
+    CYCLE_FIELDS,
+    CYCLE_STRUCT,
+    LEVEL_ERROR,
+    LEVEL_INFO,
+    LEVEL_WARNING,
+    SIM_STRUCT,
+    keyword_method,
+)
 from rtht.log.writer import LogWriter
 from rtht.safety import Flag, State
 
@@ -44,10 +52,12 @@ class LogRecorder:
         self._t0, self._dt_ns = t0_ns, dt * 1e9
         self._header = b"\x00\x01\x00\x00"
 
-    def cycle(self, *fields: float) -> None:
+    def _cycle(self, *fields: float) -> None:
         self._write_cycle(
             self._t0 + int(fields[0] * self._dt_ns), self._pack_cycle(self._header, *fields)
         )
+
+    cycle = keyword_method(CYCLE_FIELDS, "_cycle")  # the record by name (Cycle.step)
 
     def sim(self, seq: int, truth: tuple[float, ...]) -> None:
         self._write_sim(

@@ -46,6 +46,7 @@ __all__ = [
     "decode_event",
     "decode_event_details",
     "encode_event",
+    "keyword_method",
     "format_event_message",
 ]
 
@@ -146,6 +147,18 @@ _check_aligned(_CYCLE_SPEC)
 _check_aligned(_SIM_SPEC)
 
 CYCLE_FIELDS: tuple[str, ...] = tuple(name for name, _, _ in _CYCLE_SPEC)
+
+
+def keyword_method(fields: tuple[str, ...], target: str):
+    """A method ``m(self, *, f1, ..., fn)`` that calls ``self.<target>(f1, ..., fn)``: the
+    schema's field names become keyword-only parameters, so a record is written by name and
+    Python checks every call against the field list (a missing, unknown or misspelt name is
+    a TypeError), with no per-call dict. Generated once, at import."""
+    names = ", ".join(fields)
+    src = f"def method(self, *, {names}):\n    return self.{target}({names})\n"
+    namespace: dict[str, Any] = {}
+    exec(compile(src, f"<{target} by name>", "exec"), namespace)  # noqa: S102 - our own names
+    return namespace["method"]
 SIM_FIELDS: tuple[str, ...] = tuple(name for name, _, _ in _SIM_SPEC)
 
 CYCLE_SCHEMA = _schema_text("rtht: one control cycle (1 per deadline). SI units.", _CYCLE_SPEC)

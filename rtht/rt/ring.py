@@ -22,7 +22,7 @@ import json
 import struct
 from typing import Any
 
-from rtht.log.schema import CYCLE_STRUCT, SIM_STRUCT
+from rtht.log.schema import CYCLE_FIELDS, CYCLE_STRUCT, SIM_STRUCT, keyword_method
 from rtht.safety import Flag
 
 from .shm import RING_HEADER_WORDS, SharedBlock
@@ -113,7 +113,7 @@ class RingRecorder:
         if off >= 0:
             self._pack_sim(self._buf, off + CYCLE_SIZE, _CDR, seq, *truth)
 
-    def cycle(self, *fields: float) -> None:
+    def _cycle(self, *fields: float) -> None:
         off = self._off
         self._off = _UNCLAIMED
         if off == _UNCLAIMED:
@@ -129,6 +129,8 @@ class RingRecorder:
         self._pack_cycle(self._buf, off, _CDR, *fields)
         self._head += 1
         self._hdr[HEAD] = self._head
+
+    cycle = keyword_method(CYCLE_FIELDS, "_cycle")  # the record by name (Cycle.step)
 
 
 class EventWriter:
