@@ -44,7 +44,7 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     phi_h, gam_h = zoh(a_rig, b_rig, dt / rig.substeps)
     sp = rig.specimen
     a_m, b_mat, idx = continuous_state_space(test.substructure)
-    ad, bd, *_ = cont2discrete((a_m, b_mat, np.eye(2), np.zeros((2, 3))), dt, method="zoh")
+    ad, bd, *_ = cont2discrete((a_m, b_mat, np.eye(2), np.zeros((2, 4))), dt, method="zoh")
     c = test.controller
     t = np.arange(n + 1) * dt  # the baseline holds whole-test tables
     (r1, r1d), (r2, _) = sample(test.excitation.r1, t), sample(test.excitation.r2, t)
@@ -61,7 +61,7 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
         f = sp.k_c * (s[2] - s[0]) + sp.c_c * (s[3] - dxb)
         writer.write_sim(k, SIM_STRUCT.pack(CDR_HEADER, k, s[0], s[2], f, s[1], s[4], s[6], f))
         x_num = z[0]
-        z = ad @ z + bd @ np.array([r1[k], r1d[k], f])
+        z = ad @ z + bd @ np.array([r1[k], r1d[k], 0.0, f])
         y_e = c.c_e * (x_num - x_meas)
         int_k += y_e * x_meas * dt
         int_kr += y_e * r_prev * dt

@@ -53,13 +53,14 @@ class ChainSubstructure(Model):
     dampers: list[NonNegFloat]
     dofs: list[str] | None = None
     interface: str | int = -1
+    ground_influence: list[Finite] | None = None  # ι of -M ι ẍg; all ones when not given
 
     @model_validator(mode="after")
     def _lengths(self) -> ChainSubstructure:
         n = len(self.masses)
         if len(self.springs) != n or len(self.dampers) != n:
             raise ValueError(f"springs and dampers need one entry per mass ({n})")
-        _check_dofs(self.dofs, n, self.interface)
+        _check_dofs(self, n)
         return self
 
 
@@ -74,6 +75,7 @@ class MCKSubstructure(Model):
     base_damping: list[Finite] | None = None
     dofs: list[str] | None = None
     interface: str | int = -1
+    ground_influence: list[Finite] | None = None  # ι of -M ι ẍg; all ones when not given
 
     @model_validator(mode="after")
     def _shapes(self) -> MCKSubstructure:
@@ -91,11 +93,15 @@ class MCKSubstructure(Model):
             vec = getattr(self, name)
             if vec is not None and len(vec) != n:
                 raise ValueError(f"{name} needs {n} entries")
-        _check_dofs(self.dofs, n, self.interface)
+        _check_dofs(self, n)
         return self
 
 
-def _check_dofs(dofs: list[str] | None, n: int, interface: str | int) -> None:
+def _check_dofs(sub: ChainSubstructure | MCKSubstructure, n: int) -> None:
+    """The checks both substructure kinds share: DOF names, interface, ground influence."""
+    dofs, interface = sub.dofs, sub.interface
+    if sub.ground_influence is not None and len(sub.ground_influence) != n:
+        raise ValueError(f"ground_influence needs {n} entries")
     if dofs is not None and len(dofs) != n:
         raise ValueError(f"dofs needs {n} names")
     if isinstance(interface, str):

@@ -16,7 +16,7 @@ from hal import CommandFrame, HardwareInterface
 from rtht.config import RigConfig, TestConfig
 from rtht.control import make_controller
 from rtht.excitation import ExcitationTable
-from rtht.model import NumericalModel
+from rtht.model import NumericalModel, NumericalSubstructure
 from rtht.safety import Flag, Interlocks, State
 
 
@@ -47,7 +47,7 @@ class Cycle:
         self.n_cycles = cycle_count(duration if duration is not None else test.duration, dt)
         self.hal = hal
         self.recorder: Recorder = recorder  # set before the first step
-        self.model = NumericalModel(test.substructure, dt)
+        self.model: NumericalSubstructure = NumericalModel(test.substructure, dt)
         self.controller = make_controller(test.controller, dt)
         self.excitation = ExcitationTable(test.excitation.r1, test.excitation.r2, dt, self.n_cycles)
         self.interlocks = Interlocks(rig.limits, dt, adaptive=test.controller.kind != "direct")
@@ -149,7 +149,7 @@ class Cycle:
         x_num, v_num = model.x, model.v
         i = k - exc.k0  # the excitation block holds samples k0 .. k0 + last
         r1 = exc.r1[i]
-        model.advance(r1, exc.r1_dot[i], f_meas)
+        model.advance(r1, exc.r1_dot[i], 0.0, f_meas)  # no ground motion until it has a channel
         u = ctrl.command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
         u_r2 = exc.r2[i + 1] + self.hold_u_r2
         gk, gkr = ctrl.k, ctrl.kr

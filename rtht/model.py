@@ -1,22 +1,59 @@
-"""The numerical substructure: a linear M, C, K model with a named interface DOF.
+"""The numerical substructure: a linear M, C, K model with named DOFs and one interface DOF.
 
-Equations: M x'' + C x' + K x = k_r r1 + c_r r1' + e_i F, where F is the measured force that
-the physical substructure exerts on the interface DOF i. The model is discretized once at
-configure time (zero-order hold on r1, r1' and F over each cycle) into plain float rows, so the
-per-cycle update is a few multiply-adds.
+Equations: M x'' + C x' + K x = k_r r1 + c_r r1' − M ι ẍg + e_i F, where r1 is the base motion
+at the numerical end, ẍg the ground acceleration (ι its influence vector, all ones unless the
+substructure gives ``ground_influence``) and F the measured force that the physical substructure
+exerts on the interface DOF i. The model is discretized once at configure time (zero-order hold
+on the inputs over each cycle) into one map of the state z = [x, x'] and the inputs, and the
+per-cycle update runs on one of two kernels chosen by size (:data:`UNROLLED_MAX_DOF`).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from rtht.config import ChainSubstructure, MCKSubstructure
 
+INPUTS = ("r1", "r1_dot", "xg_ddot", "force")  # the held inputs, in this order
+
+# Models of up to this many DOFs run the unrolled kernel, larger ones the numpy kernel.
+# bench/model_kernels.py, per step (this 2-core machine, Python 3.11, numpy plain loop as 1.00):
+# FILLED IN FROM THE BENCH
+UNROLLED_MAX_DOF = 4
+
+
+@runtime_checkable
+class NumericalSubstructure(Protocol):
+    """What the cycle and the controllers need of a numerical substructure.
+
+    ``x``, ``v`` and ``a`` are the interface DOF's displacement, velocity and acceleration at
+    the current sample (the acceleration is the left limit, with the inputs held over the cycle
+    that ended there). ``dofs`` names every DOF, in the order of :meth:`displacements`.
+    """
+
+    dofs: tuple[str, ...]
+    x: float
+    v: float
+    a: float
+
+    def advance(self, r1: float, r1_dot: float, xg_ddot: float, force: float) -> None:
+        """Advance one cycle with the inputs held at these values over it: base motion r1 and
+        its rate at the numerical end, ground acceleration ẍg, measured interface force F."""
+        ...
+
+    def displacements(self) -> dict[str, float]:
+        """Every DOF's displacement at the current sample, by DOF name."""
+        ...
+
 
 def mck_matrices(
     sub: ChainSubstructure | MCKSubstructure,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Return M, C, K, base stiffness and damping vectors, and the interface index."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Return M, C, K, base stiffness and damping vectors, ground influence ι, and the
+    interface index."""
     if isinstance(sub, ChainSubstructure):
         n = len(sub.masses)
         m = np.diag(sub.masses)
@@ -40,15 +77,22 @@ def mck_matrices(
         m, c, k = (np.array(x, dtype=float) for x in (sub.m, sub.c, sub.k))
         kr = np.array(sub.base_stiffness if sub.base_stiffness is not None else np.zeros(n))
         cr = np.array(sub.base_damping if sub.base_damping is not None else np.zeros(n))
+    iota = np.array(sub.ground_influence if sub.ground_influence is not None else np.ones(n))
     idx = sub.dofs.index(sub.interface) if isinstance(sub.interface, str) else sub.interface
-    return m, c, k, kr, cr, idx % n
+    return m, c, k, kr, cr, iota, idx % n
+
+
+def dof_names(sub: ChainSubstructure | MCKSubstructure) -> tuple[str, ...]:
+    """The substructure's DOF names: its ``dofs``, or dof0, dof1, ... when it gives none."""
+    n = len(sub.masses) if isinstance(sub, ChainSubstructure) else len(sub.m)
+    return tuple(sub.dofs) if sub.dofs is not None else tuple(f"dof{i}" for i in range(n))
 
 
 def continuous_state_space(
     sub: ChainSubstructure | MCKSubstructure,
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """A, B for the state z = [x, x'] and inputs [r1, r1', F]; plus the interface index."""
-    m, c, k, kr, cr, idx = mck_matrices(sub)
+    """A, B for the state z = [x, x'] and the inputs :data:`INPUTS`; plus the interface index."""
+    m, c, k, kr, cr, iota, idx = mck_matrices(sub)
     n = m.shape[0]
     minv = np.linalg.inv(m)
     a = np.zeros((2 * n, 2 * n))
@@ -57,55 +101,111 @@ def continuous_state_space(
     a[n:, n:] = -minv @ c
     e = np.zeros(n)
     e[idx] = 1.0
-    b = np.zeros((2 * n, 3))
+    b = np.zeros((2 * n, len(INPUTS)))
     b[n:, 0] = minv @ kr
     b[n:, 1] = minv @ cr
-    b[n:, 2] = minv @ e
+    b[n:, 2] = -iota  # M^-1 (-M ι ẍg), exactly
+    b[n:, 3] = minv @ e
     return a, b, idx
 
 
-class NumericalModel:
-    """Discrete-time numerical substructure advanced once per cycle.
+def discrete_map(sub: ChainSubstructure | MCKSubstructure, dt: float) -> tuple[np.ndarray, int]:
+    """The cycle's map G of [z_k, u_k] to [z_k+1, a_k+1] (a: the interface acceleration at the
+    end of the cycle, inputs still held), shape (2n + 1, 2n + 4); plus the interface index."""
+    from sims.linear import zoh  # scipy: only when a test is built
 
-    ``x`` and ``v`` are the interface DOF's displacement and velocity at the current sample.
+    a, b, idx = continuous_state_space(sub)
+    n2 = a.shape[0]
+    phi, gamma = zoh(a, b, dt)
+    acc = n2 // 2 + idx  # the interface's row of z' = A z + B u is its acceleration
+    g = np.zeros((n2 + 1, n2 + len(INPUTS)))
+    g[:n2, :n2], g[:n2, n2:] = phi, gamma
+    g[n2, :n2] = a[acc] @ phi
+    g[n2, n2:] = a[acc] @ gamma + b[acc]
+    return g, idx
+
+
+def unrolled_kernel(g: np.ndarray, ix: int, iv: int, z: list[float], model) -> Callable:
+    """``advance`` as straight-line float code with G's coefficients folded in: it updates the
+    list ``z`` in place and sets ``model.x``, ``model.v``, ``model.a``; no loop, no allocation.
+    The inputs come first in each sum (the summation order of the paper scenarios' pins)."""
+    from sims.linear import affine_source, define
+
+    n2 = len(z)
+    z_names = [f"z{j}" for j in range(n2)]
+    names = [*INPUTS, *z_names]
+    lines = [f"def advance({', '.join(INPUTS)}):", f"    {', '.join(z_names)} = z"]
+    for i in range(n2 + 1):
+        target = "model.a" if i == n2 else f"z[{i}]"
+        target += " = model.x" if i == ix else " = model.v" if i == iv else ""
+        lines.append(f"    {target} = {affine_source([*g[i, n2:], *g[i, :n2]], names)}")
+    return define("advance", lines, "rtht.model", {"z": z, "model": model})
+
+
+def numpy_kernel(g: np.ndarray, ix: int, iv: int, w: np.ndarray, model) -> Callable:
+    """``advance`` as one matrix-vector product into preallocated buffers: ``w`` holds
+    [z, u] (z in place), G @ w goes to ``out`` and z is copied back."""
+    n2 = g.shape[0] - 1
+    out = np.zeros(n2 + 1)
+    head = w[: n2 + 1]  # z and one input slot, rewritten by the next cycle's input
+    i0, i1, i2, i3 = range(n2, n2 + len(INPUTS))
+    dot, copyto, item = np.dot, np.copyto, out.item
+
+    def advance(r1: float, r1_dot: float, xg_ddot: float, force: float) -> None:
+        w[i0], w[i1], w[i2], w[i3] = r1, r1_dot, xg_ddot, force
+        dot(g, w, out)
+        copyto(head, out)
+        model.x, model.v, model.a = item(ix), item(iv), item(n2)
+
+    return advance
+
+
+KERNELS = {"unrolled": unrolled_kernel, "numpy": numpy_kernel}
+
+
+class NumericalModel:
+    """The linear numerical substructure (:class:`NumericalSubstructure`), discretized once.
+
+    ``kernel`` is chosen by size unless given: ``unrolled`` up to :data:`UNROLLED_MAX_DOF`
+    DOFs, ``numpy`` above. ``state`` is the full [x, x'] at the current sample.
     """
 
-    def __init__(self, sub: ChainSubstructure | MCKSubstructure, dt: float) -> None:
-        from scipy.signal import cont2discrete  # heavy import: only when a test is built
+    advance: Callable[[float, float, float, float], None]  # the kernel, set per instance
 
-        a, b, idx = continuous_state_space(sub)
-        n2 = a.shape[0]
-        phi, gamma, *_ = cont2discrete((a, b, np.eye(n2), np.zeros((n2, 3))), dt, method="zoh")
-        self.n_states = n2
-        self._rows = tuple(
-            (
-                tuple(float(v) for v in phi[i]),
-                float(gamma[i, 0]),
-                float(gamma[i, 1]),
-                float(gamma[i, 2]),
-            )
-            for i in range(n2)
-        )
-        self._ix, self._iv = idx, idx + n2 // 2
-        self._z = [0.0] * n2
-        self._znew = [0.0] * n2
-        self.x = self.v = 0.0
+    def __init__(
+        self, sub: ChainSubstructure | MCKSubstructure, dt: float, kernel: str | None = None
+    ) -> None:
+        g, idx = discrete_map(sub, dt)
+        self.dofs = dof_names(sub)
+        n = len(self.dofs)
+        self.n_states = n2 = 2 * n
+        self.kernel = kernel or ("unrolled" if n <= UNROLLED_MAX_DOF else "numpy")
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel {self.kernel!r} is not one of {sorted(KERNELS)}")
+        self._ix, self._iv = idx, idx + n
+        a, _, _ = continuous_state_space(sub)
+        self._acc_row = a[n + idx]  # the interface acceleration of a state at rest inputs
+        if self.kernel == "unrolled":
+            self._z: list[float] | np.ndarray = [0.0] * n2
+            self.advance = unrolled_kernel(g, idx, idx + n, self._z, self)
+        else:
+            w = np.zeros(n2 + len(INPUTS))
+            self._z = w[:n2]
+            self.advance = numpy_kernel(g, idx, idx + n, w, self)
+        self.x = self.v = self.a = 0.0
 
     def reset(self, state: list[float] | None = None) -> None:
-        self._z[:] = state if state is not None else [0.0] * self.n_states
-        self.x, self.v = self._z[self._ix], self._z[self._iv]
+        """Set the full state [x, x'] (rest when None); ``a`` is then that of zero inputs."""
+        state = [0.0] * self.n_states if state is None else [float(s) for s in state]
+        if len(state) != self.n_states:
+            raise ValueError(f"state needs {self.n_states} values, got {len(state)}")
+        self._z[:] = state
+        self.x, self.v = state[self._ix], state[self._iv]
+        self.a = float(self._acc_row @ np.array(state))
 
     @property
     def state(self) -> list[float]:
-        return list(self._z)
+        return [float(s) for s in self._z]
 
-    def advance(self, r1: float, r1_dot: float, force: float) -> None:
-        """Advance one cycle with the inputs held at their current values."""
-        z, znew = self._z, self._znew
-        for i, (row, g0, g1, g2) in enumerate(self._rows):
-            acc = g0 * r1 + g1 * r1_dot + g2 * force
-            for p, zj in zip(row, z, strict=True):
-                acc += p * zj
-            znew[i] = acc
-        self._z, self._znew = znew, z
-        self.x, self.v = znew[self._ix], znew[self._iv]
+    def displacements(self) -> dict[str, float]:
+        return dict(zip(self.dofs, self.state, strict=False))

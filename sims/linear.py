@@ -30,6 +30,22 @@ def compose_substeps(
     return phi_n, gamma_n
 
 
+def affine_source(coefficients, names) -> str:
+    """``c0 * n0 + c1 * n1 + ...``: one output of an unrolled linear map, the coefficients
+    folded in as exact float literals and summed in the given order, exact zeros skipped
+    (``0.0`` when every coefficient is zero)."""
+    terms = [f"{float(c)!r} * {x}" for c, x in zip(coefficients, names, strict=True) if c != 0.0]
+    return " + ".join(terms) if terms else "0.0"
+
+
+def define(name: str, lines: list[str], origin: str, namespace: dict | None = None):
+    """Compile generated source ``lines`` that define function ``name``; its globals are
+    ``namespace`` (the objects the generated code works on)."""
+    namespace = {} if namespace is None else namespace
+    exec(compile("\n".join(lines), f"<{origin}.{name}>", "exec"), namespace)  # noqa: S102
+    return namespace[name]
+
+
 def compile_update(phi: np.ndarray, gamma: np.ndarray, name: str = "update"):
     """Build ``update(s, w)`` that does ``s[:] = Phi s + Gamma w`` in place, unrolled.
 
@@ -38,16 +54,11 @@ def compile_update(phi: np.ndarray, gamma: np.ndarray, name: str = "update"):
     this is what lets the simulated rig keep up with a loop that runs far faster than real time.
     """
     n, m = gamma.shape
+    s_names, w_names = [f"s{i}" for i in range(n)], [f"w{j}" for j in range(m)]
     lines = [f"def {name}(s, w):"]
-    lines.append("    " + ", ".join(f"s{i}" for i in range(n)) + " = s")
+    lines.append("    " + ", ".join(s_names) + " = s")
     if m:
-        lines.append(
-            "    " + ", ".join(f"w{j}" for j in range(m)) + (", = w" if m == 1 else " = w")
-        )
+        lines.append("    " + ", ".join(w_names) + (", = w" if m == 1 else " = w"))
     for i in range(n):
-        terms = [f"{float(phi[i, j])!r} * s{j}" for j in range(n) if phi[i, j] != 0.0]
-        terms += [f"{float(gamma[i, j])!r} * w{j}" for j in range(m) if gamma[i, j] != 0.0]
-        lines.append(f"    s[{i}] = " + (" + ".join(terms) if terms else "0.0"))
-    namespace: dict = {}
-    exec(compile("\n".join(lines), f"<sims.linear.{name}>", "exec"), namespace)  # noqa: S102
-    return namespace[name]
+        lines.append(f"    s[{i}] = " + affine_source([*phi[i], *gamma[i]], [*s_names, *w_names]))
+    return define(name, lines, "sims.linear")

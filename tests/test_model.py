@@ -55,7 +55,7 @@ def run_model(model: NumericalModel, u: np.ndarray) -> np.ndarray:
     out = [model.state]
     xs = [model.x]
     for r1, r1d, f in u:
-        model.advance(float(r1), float(r1d), float(f))
+        model.advance(float(r1), float(r1d), 0.0, float(f))
         out.append(model.state)
         xs.append(model.x)
     return np.array(out), np.array(xs)
@@ -121,7 +121,7 @@ def test_interface_name_selects_where_the_force_enters():
         )
         model.reset([*static, 0.0, 0.0, 0.0])
         for _ in range(2000):
-            model.advance(0.0, 0.0, 5.0)
+            model.advance(0.0, 0.0, 0.0, 5.0)
         np.testing.assert_allclose(model.state, [*static, 0.0, 0.0, 0.0], atol=1e-13)
         assert model.x == pytest.approx(static[i], rel=1e-12)
 
@@ -184,7 +184,7 @@ def test_single_mass_free_response_is_the_damped_oscillation():
     xs, vs = np.empty(n + 1), np.empty(n + 1)
     xs[0], vs[0] = x0, v0
     for i in range(n):
-        model.advance(0.0, 0.0, 0.0)
+        model.advance(0.0, 0.0, 0.0, 0.0)
         xs[i + 1], vs[i + 1] = model.x, model.v
     t = np.arange(n + 1) * DT
     wn = math.sqrt(k / m)
@@ -234,7 +234,7 @@ def test_smooth_inputs_converge_to_the_continuous_response():
 def test_reset_clears_the_state():
     model = NumericalModel(shear_frame("roof"), DT)
     for _ in range(100):
-        model.advance(0.01, 0.0, 1.0)
+        model.advance(0.01, 0.0, 0.0, 1.0)
     assert model.x != 0.0
     model.reset()
     assert model.state == [0.0] * 4 and model.x == 0.0 and model.v == 0.0
