@@ -22,7 +22,7 @@ INPUTS = ("r1", "r1_dot", "xg_ddot", "force")  # the held inputs, in this order
 # Models of up to this many DOFs run the unrolled kernel, larger ones the numpy kernel.
 # bench/model_kernels.py, per step (this 2-core machine, Python 3.11, numpy plain loop as 1.00):
 # FILLED IN FROM THE BENCH
-UNROLLED_MAX_DOF = 4
+UNROLLED_MAX_DOF = 2
 
 
 @runtime_checkable
@@ -149,12 +149,12 @@ def numpy_kernel(g: np.ndarray, ix: int, iv: int, w: np.ndarray, model) -> Calla
     out = np.zeros(n2 + 1)
     head = w[: n2 + 1]  # z and one input slot, rewritten by the next cycle's input
     i0, i1, i2, i3 = range(n2, n2 + len(INPUTS))
-    dot, copyto, item = np.dot, np.copyto, out.item
+    dot, item = np.dot, out.item
 
     def advance(r1: float, r1_dot: float, xg_ddot: float, force: float) -> None:
         w[i0], w[i1], w[i2], w[i3] = r1, r1_dot, xg_ddot, force
         dot(g, w, out)
-        copyto(head, out)
+        head[...] = out  # a third of np.copyto's cost
         model.x, model.v, model.a = item(ix), item(iv), item(n2)
 
     return advance
