@@ -20,8 +20,15 @@ from rtht.config import ChainSubstructure, MCKSubstructure
 INPUTS = ("r1", "r1_dot", "xg_ddot", "force")  # the held inputs, in this order
 
 # Models of up to this many DOFs run the unrolled kernel, larger ones the numpy kernel.
-# bench/model_kernels.py, per step (this 2-core machine, Python 3.11, numpy plain loop as 1.00):
-# FILLED IN FROM THE BENCH
+# bench/model_kernels.py, µs per step, best of 9-15 (2-core machine, Python 3.11, shared load):
+#   DOF   plain numpy   unrolled (speed-up)   numpy kernel (speed-up)
+#     1      2.42         0.51 (4.77x)          1.73 (1.40x)
+#     2      2.51         0.83 (3.03x)          1.59 (1.58x)
+#     3      2.90         1.54 (1.88x)          1.38 (2.10x)
+#    10      3.03         8.54 (0.35x)          1.61 (1.88x)
+#    40      3.79        94.55 (0.04x)          2.75 (1.38x)
+# The unrolled cost grows as (2n + 1)(2n + 4) multiply-adds, the numpy kernel's is ~1.4 µs of
+# call overhead up to tens of DOFs: they cross between 2 and 3 DOFs.
 UNROLLED_MAX_DOF = 2
 
 
