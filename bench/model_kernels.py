@@ -18,7 +18,14 @@ import time
 import numpy as np
 
 from rtht.config import ChainSubstructure
-from rtht.model import INPUTS, KERNELS, UNROLLED_MAX_DOF, NumericalModel, discrete_map
+from rtht.model import (
+    INPUTS,
+    KERNELS,
+    UNROLLED_MAX_DOF,
+    NumericalModel,
+    continuous_state_space,
+    discrete_map,
+)
 
 DT = 1e-3
 
@@ -49,7 +56,7 @@ def run_kernel(sub: ChainSubstructure, kernel: str, u: list) -> tuple[float, lis
 
 
 def run_baseline(sub: ChainSubstructure, u: list) -> tuple[float, list[float]]:
-    g, _ = discrete_map(sub, DT)
+    g = discrete_map(*continuous_state_space(sub), DT)
     n2 = g.shape[0] - 1
     phi, gamma = g[:n2, :n2].copy(), g[:n2, n2:].copy()
     z = np.zeros(n2)

@@ -116,12 +116,12 @@ def continuous_state_space(
     return a, b, idx
 
 
-def discrete_map(sub: ChainSubstructure | MCKSubstructure, dt: float) -> tuple[np.ndarray, int]:
-    """The cycle's map G of [z_k, u_k] to [z_k+1, a_k+1] (a: the interface acceleration at the
-    end of the cycle, inputs still held), shape (2n + 1, 2n + 4); plus the interface index."""
+def discrete_map(a: np.ndarray, b: np.ndarray, idx: int, dt: float) -> np.ndarray:
+    """The cycle's map G of [z_k, u_k] to [z_k+1, a_k+1] for the continuous (A, B) of
+    :func:`continuous_state_space`, a being the interface acceleration at the end of the cycle
+    (inputs still held); shape (2n + 1, 2n + 4)."""
     from sims.linear import zoh  # scipy: only when a test is built
 
-    a, b, idx = continuous_state_space(sub)
     n2 = a.shape[0]
     phi, gamma = zoh(a, b, dt)
     acc = n2 // 2 + idx  # the interface's row of z' = A z + B u is its acceleration
@@ -129,16 +129,18 @@ def discrete_map(sub: ChainSubstructure | MCKSubstructure, dt: float) -> tuple[n
     g[:n2, :n2], g[:n2, n2:] = phi, gamma
     g[n2, :n2] = a[acc] @ phi
     g[n2, n2:] = a[acc] @ gamma + b[acc]
-    return g, idx
+    return g
 
 
-def unrolled_kernel(g: np.ndarray, ix: int, iv: int, z: list[float], model) -> Callable:
-    """``advance`` as straight-line float code with G's coefficients folded in: it updates the
-    list ``z`` in place and sets ``model.x``, ``model.v``, ``model.a``; no loop, no allocation.
-    The inputs come first in each sum (the summation order of the paper scenarios' pins)."""
+def unrolled_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, list[float]]:
+    """``advance`` as straight-line float code with G's coefficients folded in, and the state
+    list z it updates in place; it sets ``model.x``, ``model.v``, ``model.a``. No loop, no
+    allocation. The inputs come first in each sum (the summation order of the paper scenarios'
+    pins)."""
     from sims.linear import affine_source, define
 
-    n2 = len(z)
+    n2 = g.shape[0] - 1
+    z = [0.0] * n2
     z_names = [f"z{j}" for j in range(n2)]
     names = [*INPUTS, *z_names]
     lines = [f"def advance({', '.join(INPUTS)}):", f"    {', '.join(z_names)} = z"]
@@ -146,13 +148,14 @@ def unrolled_kernel(g: np.ndarray, ix: int, iv: int, z: list[float], model) -> C
         target = "model.a" if i == n2 else f"z[{i}]"
         target += " = model.x" if i == ix else " = model.v" if i == iv else ""
         lines.append(f"    {target} = {affine_source([*g[i, n2:], *g[i, :n2]], names)}")
-    return define("advance", lines, "rtht.model", {"z": z, "model": model})
+    return define("advance", lines, "rtht.model", {"z": z, "model": model}), z
 
 
-def numpy_kernel(g: np.ndarray, ix: int, iv: int, w: np.ndarray, model) -> Callable:
-    """``advance`` as one matrix-vector product into preallocated buffers: ``w`` holds
-    [z, u] (z in place), G @ w goes to ``out`` and z is copied back."""
+def numpy_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, np.ndarray]:
+    """``advance`` as one matrix-vector product into preallocated buffers, and the state view
+    z it updates: ``w`` holds [z, u], G @ w goes to ``out`` and z is copied back."""
     n2 = g.shape[0] - 1
+    w = np.zeros(n2 + len(INPUTS))
     out = np.zeros(n2 + 1)
     head = w[: n2 + 1]  # z and one input slot, rewritten by the next cycle's input
     i0, i1, i2, i3 = range(n2, n2 + len(INPUTS))
@@ -164,7 +167,7 @@ def numpy_kernel(g: np.ndarray, ix: int, iv: int, w: np.ndarray, model) -> Calla
         head[...] = out  # a third of np.copyto's cost
         model.x, model.v, model.a = item(ix), item(iv), item(n2)
 
-    return advance
+    return advance, w[:n2]
 
 
 KERNELS = {"unrolled": unrolled_kernel, "numpy": numpy_kernel}
@@ -182,23 +185,19 @@ class NumericalModel:
     def __init__(
         self, sub: ChainSubstructure | MCKSubstructure, dt: float, kernel: str | None = None
     ) -> None:
-        g, idx = discrete_map(sub, dt)
         self.dofs = dof_names(sub)
         n = len(self.dofs)
-        self.n_states = n2 = 2 * n
+        self.n_states = 2 * n
         self.kernel = kernel or ("unrolled" if n <= UNROLLED_MAX_DOF else "numpy")
         if self.kernel not in KERNELS:
             raise ValueError(f"kernel {self.kernel!r} is not one of {sorted(KERNELS)}")
+        a, b, idx = continuous_state_space(sub)
         self._ix, self._iv = idx, idx + n
-        a, _, _ = continuous_state_space(sub)
-        self._acc_row = a[n + idx]  # the interface acceleration of a state at rest inputs
-        if self.kernel == "unrolled":
-            self._z: list[float] | np.ndarray = [0.0] * n2
-            self.advance = unrolled_kernel(g, idx, idx + n, self._z, self)
-        else:
-            w = np.zeros(n2 + len(INPUTS))
-            self._z = w[:n2]
-            self.advance = numpy_kernel(g, idx, idx + n, w, self)
+        self._acc_row = a[n + idx]  # the interface acceleration of a state, inputs at zero
+        self._z: list[float] | np.ndarray
+        self.advance, self._z = KERNELS[self.kernel](
+            discrete_map(a, b, idx, dt), idx, idx + n, self
+        )
         self.x = self.v = self.a = 0.0
 
     def reset(self, state: list[float] | None = None) -> None:
