@@ -23,8 +23,7 @@ can:
   commands:
     u: {signal: IF_Command.Position}
     u_r2: {signal: EX_Command.Position}
-  emulator:
-    in_process: false        # rtht emulate-rig runs it
+  emulator:                  # what rtht emulate-rig plays (backend can never runs one)
     load_cell_sign: -1
 limits: {stroke: 0.1, velocity: 5.0, force: 200.0, gain_bound: 50.0, stale_cycles: 5}
 log_dir: logs

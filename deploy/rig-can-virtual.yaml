@@ -1,9 +1,10 @@
 # Any scenario on the CAN backend over python-can's virtual bus, with the CAN rig emulator
 # (sims/can_emulator.py) playing the scenario's simulated rig in the same process, stepped once
-# per cycle: `rtht sim SCENARIO.yaml --rig deploy/rig-can-virtual.yaml`. The scenario's
-# rig.sim section is what the emulator plays; everything else about the rig comes from here.
+# per cycle after each write (backend can-emulated: the can backend plus the emulator beside
+# it): `rtht sim SCENARIO.yaml --rig deploy/rig-can-virtual.yaml`. The scenario's rig.sim
+# section is what the emulator plays; everything else about the rig comes from here.
 name: can-virtual
-backend: can
+backend: can-emulated
 can:
   interface: virtual
   channel: rtht-can-virtual
@@ -20,8 +21,7 @@ can:
   commands:
     u: {signal: IF_Command.Position}
     u_r2: {signal: EX_Command.Position}
-  emulator:
-    in_process: true
+  emulator:                  # how the emulated devices behave (faults: docs/can.md)
     load_cell_sign: -1
 limits: {stroke: 0.1, velocity: 5.0, force: 200.0, gain_bound: 50.0, stale_cycles: 5,
          tracking_error: 0.025}  # a sensor or actuator that stops following trips

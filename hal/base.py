@@ -4,13 +4,35 @@ Lifecycle: ``configure`` (open communication, check the devices) -> ``activate``
 commands accepted) -> ``deactivate`` -> ``close``. ``read`` returns the same preallocated
 :class:`SensorFrame` every cycle, updated in place, and ``write`` takes a
 :class:`CommandFrame`; neither allocates, so they fit the hard loop.
+
+``estop`` is one final method for every backend: from INACTIVE or ACTIVE it calls the
+backend's ``on_estop`` hook (hydraulics off), and the backend is then INACTIVE, e-stopped:
+``activate`` is refused until it is closed (a new instance must be configured to run again).
+From UNCONFIGURED or FINALIZED nothing is open, so nothing is sent and the state stays.
+
+A backend class declares what rtht needs to know without instantiating it:
+
+- ``settings_model``: the pydantic model (built on :class:`hal.settings.Settings`) of its
+  section in the rig file;
+- ``section``: the name of that section, by default the backend's own registry name; two
+  backends may share one (``can`` and ``can-emulated`` both read ``can``);
+- ``uses``: other sections it needs (``can-emulated`` plays the ``sim`` rig);
+- ``provides_truth``: whether :meth:`truth` gives the simulated rig's truth every cycle (the
+  log's ``/rtht/sim`` topic is written exactly when this is true, in every mode).
+
+``settings`` is the validated section as a plain mapping with every default filled in, plus
+``limits`` (the rig's software limits, also filled in) and one entry per name in ``uses``.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from enum import IntEnum, IntFlag
-from typing import Any
+from typing import Any, ClassVar, final
+
+from pydantic import BaseModel
+
+from hal.settings import NoSettings
 
 NAN = float("nan")
 
@@ -64,14 +86,22 @@ class CommandFrame:
 class HardwareInterface(ABC):
     """Base of every backend; subclasses implement the ``on_*`` hooks, read and write."""
 
+    settings_model: ClassVar[type[BaseModel]] = NoSettings
+    section: ClassVar[str | None] = None  # None: the backend's registry name
+    uses: ClassVar[tuple[str, ...]] = ()
+    provides_truth: ClassVar[bool] = False
+
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         self.settings, self.dt = settings, dt
         self.state = Lifecycle.UNCONFIGURED
+        self.estopped = False
         self.sensors = SensorFrame()
 
     def _move(self, allowed: tuple[Lifecycle, ...], target: Lifecycle, hook) -> None:
         if self.state not in allowed:
             raise HalError(f"cannot go from {self.state.name} to {target.name}")
+        if target == Lifecycle.ACTIVE and self.estopped:
+            raise HalError("e-stopped: close the backend and configure a new one to run again")
         hook()
         self.state = target
 
@@ -118,12 +148,22 @@ class HardwareInterface(ABC):
     def write(self, commands: CommandFrame) -> None:
         """Send this cycle's commands; they are held until the next write."""
 
+    @final
     def estop(self) -> None:
-        """Emergency stop: hydraulics off at once. Backends override with the real action;
-        one that does not at least stops accepting commands (deactivate), never nothing."""
-        if self.state == Lifecycle.ACTIVE:
-            self.on_deactivate()
+        """Emergency stop: hydraulics off at once, from any state; INACTIVE and e-stopped after
+        it (see the module docstring). Backends implement :meth:`on_estop`, never this."""
+        if self.state not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
+            return
+        try:
+            self.on_estop()
+        finally:
+            self.estopped = True
             self.state = Lifecycle.INACTIVE
+
+    def on_estop(self) -> None:
+        """The e-stop action. The default stops accepting commands (``on_deactivate``), never
+        nothing; a backend with a real e-stop (hydraulics off) overrides it."""
+        self.on_deactivate()
 
     def health_text(self) -> str:
         """Which sensor or frame made the health bad, for the fault event; "" if unknown."""
@@ -135,5 +175,6 @@ class HardwareInterface(ABC):
         return []
 
     def truth(self) -> tuple[float, float, float, float, float, float, float] | None:
-        """Simulated rigs only: (x1, x2, f, x_r2, emu_x1, emu_x2, emu_f) for /rtht/sim."""
+        """With ``provides_truth`` (after configure): (x1, x2, f, x_r2, emu_x1, emu_x2, emu_f)
+        for /rtht/sim; None otherwise."""
         return None

@@ -1,7 +1,7 @@
 """The ``can`` backend: actuators and load cell on a CAN bus, via python-can and a DBC file.
 
-``settings`` is the rig file's ``can`` section as a plain mapping (validated by
-:class:`rtht.config.CanConfig`), plus ``limits`` and ``sim`` from the rig (see
+Its settings model is :class:`CanConfig`, the rig file's ``can`` section; ``settings`` is that
+section validated and dumped to a plain mapping, plus the rig's ``limits`` (see
 ``rtht.runner.backend_settings``). At configure time the DBC is loaded with cantools and every
 mapped frame gets a precomputed integer codec (:class:`FrameCodec`), checked against cantools in
 the tests; the cycle then does a handful of shifts and multiplies per frame, no dict, no
@@ -14,6 +14,11 @@ arrival, or by the command counter it echoes) sets STALE; a status heartbeat old
 as malformed (MALFORMED beyond ``malformed_tolerance``); an error frame or a failed send sets
 BUS_ERROR; a device status in fault sets DEVICE_FAULT; a value that stops changing for its
 ``frozen_cycles`` sets FROZEN. The loop's interlock (``Flag.SENSOR_HEALTH``) trips on any bit.
+
+``can-emulated`` (:class:`EmulatedCanBackend`) is the same backend with the CAN rig emulator
+(:mod:`sims.can_emulator`) beside it in the process, playing the rig's ``sim`` section and
+stepped once after each write: deterministic offline runs of the whole CAN path. The real
+backend's ``write`` knows nothing of it.
 """
 
 from __future__ import annotations
@@ -21,17 +26,121 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 import can
 import cantools
+from pydantic import Field, model_validator
 
 from hal.base import CommandFrame, HalError, HardwareInterface, Health, SensorFrame
+from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
 
 SENSOR_CHANNELS = ("x1", "f", "x2", "x_r2")
 STATE_FAULT = 3  # device State values >= this are a fault (3 fault, 4 estop)
 MAX_DRAIN = 256  # frames handled per read; a babbling node cannot stall the cycle
-DEFAULT_FD_DATA_BITRATE = 5_000_000
+
+# --- settings: the rig file's ``can`` section --------------------------------------------------
+
+
+class CanSignalMap(Settings):
+    """One HAL channel on one DBC signal: ``hal = sign * scale * dbc + offset`` (SI units).
+
+    The load cell's sign convention lives here (``sign: -1`` for a compression-positive cell).
+    ``frozen_cycles`` flags a sensor whose value stops changing for that many cycles (a stuck
+    transducer); leave it unset for noise-free simulated sensors, which repeat at rest.
+    """
+
+    signal: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
+    scale: Finite = 1.0
+    offset: Finite = 0.0
+    sign: Literal[1, -1] = 1
+    frozen_cycles: int | None = Field(default=None, ge=2)
+
+    @model_validator(mode="after")
+    def _nonzero(self) -> CanSignalMap:
+        if self.scale == 0.0:
+            raise ValueError("scale must not be zero")
+        return self
+
+
+class CanFaultsConfig(Settings):
+    """Faults the CAN rig emulator injects (times in s from the emulator's first cycle)."""
+
+    frame_loss_pct: float = Field(default=0.0, ge=0.0, le=100.0)
+    seed: int = 0
+    latency_cycles: int = Field(default=0, ge=0, le=1000)
+    stuck_signal: (
+        Literal["IF_Feedback.Position", "EX_Feedback.Position", "LC_Force.Force"] | None
+    ) = None
+    stuck_after: NonNegFloat = 0.0
+    silence_after: NonNegFloat | None = None
+    bus_off_after: NonNegFloat | None = None
+
+
+class CanEmulatorConfig(Settings):
+    """The CAN rig emulator (sims.can_emulator) playing the rig's ``sim`` section: in the
+    controller's process with backend ``can-emulated``, or standalone (``rtht emulate-rig``)."""
+
+    heartbeat_cycles: int = Field(default=10, ge=1)
+    controller_timeout_cycles: int = Field(default=100, ge=1)
+    load_cell_sign: Literal[1, -1] = -1  # the emulated cell reads compression positive
+    faults: CanFaultsConfig = CanFaultsConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "in_process" in data:
+            raise ValueError(
+                "'in_process' is gone: backend 'can-emulated' runs the emulator in the "
+                "controller's process, backend 'can' never does (rtht emulate-rig runs one apart)"
+            )
+        return data
+
+
+class CanConfig(Settings):
+    """The ``can`` backend: python-can bus, DBC file, signal map and health thresholds."""
+
+    interface: str = Field(default="socketcan", min_length=1)
+    channel: str | int = "can0"
+    bitrate: int = Field(default=1_000_000, gt=0)
+    fd: bool = False
+    data_bitrate: int = Field(default=5_000_000, gt=0)  # CAN FD data phase (with fd only)
+    options: dict[str, Any] = {}  # extra keyword arguments for can.Bus
+    dbc: FilePath  # relative to the file that names it
+    sync: bool = False
+    heartbeat_cycles: int = Field(default=10, ge=1)
+    heartbeat_timeout_cycles: int = Field(default=30, ge=1)
+    answer_timeout: PositiveFloat = 1.0
+    malformed_tolerance: int = Field(default=0, ge=0)
+    sensors: dict[Literal["x1", "f", "x2", "x_r2"], CanSignalMap]
+    commands: dict[Literal["u", "u_r2"], CanSignalMap]
+    status: list[str] = ["IF_Status", "EX_Status", "LC_Status"]
+    emulator: CanEmulatorConfig = CanEmulatorConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_emulator(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("emulator", 0) is None:
+            return {k: v for k, v in data.items() if k != "emulator"}  # null: the defaults
+        return data
+
+    @model_validator(mode="after")
+    def _channels(self) -> CanConfig:
+        missing = [c for c in ("x1", "f") if c not in self.sensors]
+        missing += [c for c in ("u", "u_r2") if c not in self.commands]
+        if missing:
+            raise ValueError(f"map needs channels {missing}")
+        return self
+
+    def resolved(self, base: Path) -> CanConfig:
+        """The DBC path made absolute, relative to ``base`` (the directory of the file)."""
+        if Path(self.dbc).is_absolute():
+            return self
+        return self.model_copy(update={"dbc": str((Path(base) / self.dbc).resolve())})
+
+
+# --- the backend -------------------------------------------------------------------------------
 
 
 def load_dbc(path: str) -> cantools.database.can.Database:
@@ -158,10 +267,12 @@ def _split(ref: str) -> tuple[str, str]:
 class CanBackend(HardwareInterface):
     """HAL backend over python-can; see the module docstring for the health rules."""
 
+    settings_model = CanConfig
+    section = "can"
+
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)
         self.bus: can.BusABC | None = None
-        self.emulator = None
         self.counters = {
             "malformed": 0,
             "unknown_id": 0,
@@ -177,7 +288,7 @@ class CanBackend(HardwareInterface):
     def _build(self) -> None:
         st = self.settings
         self.db = db = load_dbc(st["dbc"])
-        self.fd = bool(st.get("fd", False))
+        self.fd = bool(st["fd"])
         codecs: dict[str, FrameCodec] = {}
 
         def codec(name: str) -> FrameCodec:
@@ -195,9 +306,9 @@ class CanBackend(HardwareInterface):
                 raise HalError(f"{st['dbc']}: message {msg} has no signal {sig!r}")
             return c, sig
 
-        limits = st.get("limits") or {}
-        self.stale = int(limits.get("stale_cycles", 5))
-        stroke = float(limits.get("stroke", 0.0))
+        limits = st["limits"]
+        self.stale = int(limits["stale_cycles"])
+        stroke = float(limits["stroke"])
         self.values = [math.nan] * len(SENSOR_CHANNELS)
         rx: dict[int, _Rx] = {}
         slots: dict[int, list] = {}
@@ -214,7 +325,7 @@ class CanBackend(HardwareInterface):
             if cal.get("frozen_cycles"):
                 self.frozen.append((i, int(cal["frozen_cycles"])))
         self.status_slots: list[tuple[_Rx, int, int]] = []
-        for name in st.get("status", []):
+        for name in st["status"]:
             c = codec(name)
             for need in ("State", "Fault"):
                 if need not in c.index:
@@ -247,7 +358,7 @@ class CanBackend(HardwareInterface):
                     )
             self.tx.append(_Tx(c, sig, cal, self.fd))
         self.tx = tuple(self.tx)
-        self.sync = codec("SYNC") if st.get("sync") else None
+        self.sync = codec("SYNC") if st["sync"] else None
         self.ctrl = codec("CTRL_Enable")
         self._ctrl_cshift = self.ctrl.fields[self.ctrl.index["Counter"]][1]
         self._ctrl_state: tuple[int, int] | None = None
@@ -255,16 +366,16 @@ class CanBackend(HardwareInterface):
         self._ctrl_msg = self.ctrl.message(self.fd)
         # built once; each cycle only its counter byte changes
         self._sync_msg = self.sync.message(self.fd) if self.sync is not None else None
-        self.hb_cycles = int(st.get("heartbeat_cycles", 10))
-        self.hb_timeout = int(st.get("heartbeat_timeout_cycles", 30))
-        self.tolerance = int(st.get("malformed_tolerance", 0))
+        self.hb_cycles = int(st["heartbeat_cycles"])
+        self.hb_timeout = int(st["heartbeat_timeout_cycles"])
+        self.tolerance = int(st["malformed_tolerance"])
 
     def _open_bus(self) -> can.BusABC:
         st = self.settings
-        kwargs: dict[str, Any] = dict(st.get("options") or {})
+        kwargs: dict[str, Any] = dict(st["options"])
         kwargs.update(interface=st["interface"], channel=st["channel"], bitrate=st["bitrate"])
         if self.fd:
-            kwargs.update(fd=True, data_bitrate=st.get("data_bitrate") or DEFAULT_FD_DATA_BITRATE)
+            kwargs.update(fd=True, data_bitrate=st["data_bitrate"])
         try:
             return can.Bus(**kwargs)
         except (
@@ -289,21 +400,15 @@ class CanBackend(HardwareInterface):
         self._estop = 0
         self._same = [0] * len(SENSOR_CHANNELS)
         self._prev = [math.nan] * len(SENSOR_CHANNELS)
-        emu = self.settings.get("emulator")
-        if emu and emu.get("in_process"):
-            from sims.can_emulator import CanRigEmulator
-
-            sim = self.settings.get("sim")
-            if not sim:
-                self.close_bus()
-                raise HalError("the in-process CAN emulator needs the rig's 'sim' section")
-            self.emulator = CanRigEmulator(self.settings, sim, self.dt)
-            self.emulator.start()
+        self._power_on_devices()
         self._await_devices()
+
+    def _power_on_devices(self) -> None:
+        """The devices on the bus are powered already; an emulated rig starts here."""
 
     def _await_devices(self) -> None:
         """Configure's check that the devices answer: every mapped frame arrives once."""
-        deadline = time.monotonic() + float(self.settings.get("answer_timeout", 1.0))
+        deadline = time.monotonic() + float(self.settings["answer_timeout"])
         while True:
             waiting = [e.name for e in self.rx.values() if e.frames == 0]
             if not waiting:
@@ -312,7 +417,7 @@ class CanBackend(HardwareInterface):
             if left <= 0:
                 self.close_bus()
                 raise HalError(
-                    f"CAN devices did not answer within {self.settings.get('answer_timeout', 1.0)}"
+                    f"CAN devices did not answer within {self.settings['answer_timeout']}"
                     f" s on {self.settings['interface']}:{self.settings['channel']}: "
                     f"no {', '.join(waiting)}"
                 )
@@ -348,7 +453,7 @@ class CanBackend(HardwareInterface):
         self._enable = 0
         self._send_ctrl()
 
-    def estop(self) -> None:
+    def on_estop(self) -> None:
         """Tell every device to drop hydraulics now; the EStop bit stays set from here on."""
         if self.bus is None:
             return
@@ -357,9 +462,6 @@ class CanBackend(HardwareInterface):
             self._send_ctrl()
 
     def close_bus(self) -> None:
-        if self.emulator is not None:
-            self.emulator.close()
-            self.emulator = None
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
@@ -480,8 +582,6 @@ class CanBackend(HardwareInterface):
         self._writes = k + 1
         if not k % self.hb_cycles:
             self._send_ctrl()
-        if self.emulator is not None:
-            self.emulator.step(commands.r1, commands.r1_dot)
 
     def _send_sync(self, counter: int) -> None:
         msg = self._sync_msg
@@ -490,9 +590,6 @@ class CanBackend(HardwareInterface):
             self._send(msg, 0.0)
         except can.CanError:
             self.counters["send_errors"] += 1
-
-    def truth(self):
-        return self.emulator.truth() if self.emulator is not None else None
 
     def health_text(self) -> str:
         """Which frames made the health bad, as first seen (the cause of a trip)."""
@@ -566,7 +663,7 @@ def frame_bits(
 def bus_load_lines(backend: CanBackend, dt: float) -> list[str]:
     st = backend.settings
     nominal = int(st["bitrate"])
-    data = int(st.get("data_bitrate") or DEFAULT_FD_DATA_BITRATE) if backend.fd else nominal
+    data = int(st["data_bitrate"]) if backend.fd else nominal
     rows: list[tuple[str, int, float]] = []  # name, length, frames per cycle
     for tx in backend.tx:
         rows.append((backend.db.get_message_by_frame_id(tx.msg.arbitration_id).name, tx.length, 1))
@@ -597,3 +694,42 @@ def bus_load_lines(backend: CanBackend, dt: float) -> list[str]:
         f"({100 * worst / cycle_bits:.1f} % with worst-case bit stuffing)"
     )
     return [head, *lines]
+
+
+class EmulatedCanBackend(CanBackend):
+    """``can-emulated``: :class:`CanBackend` with the CAN rig emulator in lock step beside it.
+
+    The emulator (``sims.can_emulator``) plays the rig's ``sim`` section on the same bus (use
+    python-can's ``virtual`` interface) and is stepped once after each write, so a run is
+    deterministic; its rig's truth is this backend's :meth:`truth` (``/rtht/sim``).
+    """
+
+    uses = ("sim",)
+    provides_truth = True
+
+    def __init__(self, settings: dict[str, Any], dt: float) -> None:
+        super().__init__(settings, dt)
+        self.emulator = None
+
+    def _power_on_devices(self) -> None:
+        from sims.can_emulator import CanRigEmulator
+
+        try:
+            self.emulator = CanRigEmulator(self.settings, self.settings["sim"], self.dt)
+        except BaseException:
+            self.close_bus()
+            raise
+        self.emulator.start()
+
+    def write(self, commands: CommandFrame) -> None:
+        super().write(commands)
+        self.emulator.step(commands.r1, commands.r1_dot)
+
+    def truth(self):
+        return self.emulator.truth() if self.emulator is not None else None
+
+    def close_bus(self) -> None:
+        if self.emulator is not None:
+            self.emulator.close()
+            self.emulator = None
+        super().close_bus()

@@ -1,8 +1,10 @@
 """The ``sim`` backend: the simulated hydraulic rig from :mod:`sims` behind the HAL contract.
 
-``settings`` is the rig file's ``sim`` section as a plain mapping (validated by rtht before it
-gets here), plus the rig's ``limits``. The rig is integrated in ``write``, so ``read`` at the
-next cycle returns the sensors at that cycle's deadline.
+Its settings model is :class:`SimRigConfig`, the rig file's ``sim`` section (also what the CAN
+rig emulator plays, and what replay recomputes the emulated system from). ``settings`` is that
+section validated and dumped to a plain mapping, plus the rig's ``limits``. The rig is
+integrated in ``write``, so ``read`` at the next cycle returns the sensors at that cycle's
+deadline.
 
 Faults (``settings["faults"]``) are injected here, not in :mod:`sims`, which stays pure physics.
 Each is scheduled at a cycle counted from :meth:`activate` (test time ``t`` -> cycle
@@ -25,10 +27,115 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import Field
 
 from hal.base import CommandFrame, HardwareInterface, Health, SensorFrame
-from sims import build_rig
+from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
+from sims import reference as ref
+from sims.rig import SUBSTEPS, Actuator, Noise, build_rig
+
+# --- settings: the rig file's ``sim`` section --------------------------------------------------
+# Physical defaults come from sims (the reference rig, the paper's actuators): one source.
+
+
+class ActuatorConfig(Settings):
+    bandwidth: PositiveFloat = Actuator.bandwidth
+    ideal: bool = Actuator.ideal
+
+
+class SpecimenConfig(Settings):
+    """The simulated specimen; the defaults are the reference rig's (``sims.reference``)."""
+
+    m_a: PositiveFloat = ref.M_A
+    k_a: NonNegFloat = ref.K_A
+    c_a: NonNegFloat = ref.C_A
+    k_c: NonNegFloat = ref.K_C
+    c_c: NonNegFloat = ref.C_C
+
+
+class EmulatedConfig(Settings):
+    """The emulated system's mass B part; the defaults are the reference rig's."""
+
+    m_b: PositiveFloat = ref.M_B
+    k_b: NonNegFloat = ref.K_B
+    c_b: NonNegFloat = ref.C_B
+
+
+class NoiseConfig(Settings):
+    """Peak amplitudes of uniform white noise added to the displacement and force sensors."""
+
+    displacement: NonNegFloat = Noise.displacement
+    force: NonNegFloat = Noise.force
+    seed: int = Noise.seed
+
+
+class StallFault(Settings):
+    """Block the backend's ``read`` for ``duration`` seconds in the cycle at test time ``t``:
+    a hung sensor read, to exercise deadline handling. ``repeat`` stalls, ``period`` seconds
+    apart (default one cycle: back to back), make a burst of missed deadlines."""
+
+    kind: Literal["stall"]
+    t: NonNegFloat
+    duration: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)]
+    repeat: int = Field(default=1, ge=1, le=100_000)
+    period: PositiveFloat | None = None
+
+
+class NanForceFault(Settings):
+    """The force reading is NaN from ``t`` for ``duration`` seconds (unset: to the end)."""
+
+    kind: Literal["nan_force"]
+    t: NonNegFloat
+    duration: PositiveFloat | None = None
+
+
+class ForceSpikeFault(Settings):
+    """The force reading is replaced by ``value`` (N, not added to it) for ``duration`` s."""
+
+    kind: Literal["force_spike"]
+    t: NonNegFloat
+    duration: PositiveFloat
+    value: Finite
+
+
+class StaleSensorFault(Settings):
+    """The channel's reading stops updating at ``t`` (``all``: every sensor); the health gets
+    STALE once the value is older than ``limits.stale_cycles``, as a real backend reports it."""
+
+    kind: Literal["stale_sensor"]
+    t: NonNegFloat
+    channel: Literal["x1", "f", "all"]
+
+
+class StuckActuatorFault(Settings):
+    """The actuator's rod freezes where it is at ``t`` (a seized servo valve), to the end."""
+
+    kind: Literal["stuck_actuator"]
+    t: NonNegFloat
+    actuator: Literal["interface"]
+
+
+SimFault = Annotated[
+    StallFault | NanForceFault | ForceSpikeFault | StaleSensorFault | StuckActuatorFault,
+    Field(discriminator="kind"),
+]
+
+
+class SimRigConfig(Settings):
+    """The simulated rig: the sim backend's settings, and what the CAN rig emulator plays."""
+
+    specimen: SpecimenConfig = SpecimenConfig()
+    emulated: EmulatedConfig | None = EmulatedConfig()
+    interface_actuator: ActuatorConfig = ActuatorConfig()
+    excitation_actuator: ActuatorConfig = ActuatorConfig()
+    substeps: int = Field(default=SUBSTEPS, ge=1, le=1000)
+    noise: NoiseConfig = NoiseConfig()
+    faults: list[SimFault] = []  # injected by the sim backend (here), never by sims
+
+
+# --- the backend -------------------------------------------------------------------------------
 
 _NEVER = 1 << 62
 _CHANNELS = {"x1": ("x1",), "f": ("f",), "all": ("x1", "f", "x2", "x_r2")}
@@ -69,9 +176,12 @@ def fault_schedule(settings: dict[str, Any], dt: float) -> list[tuple[int, int, 
 
 
 class SimBackend(HardwareInterface):
+    settings_model = SimRigConfig
+    provides_truth = True
+
     def on_configure(self) -> None:
         self.rig = build_rig(self.settings, self.dt)
-        self.stale_cycles = int((self.settings.get("limits") or {}).get("stale_cycles", 5))
+        self.stale_cycles = int(self.settings["limits"]["stale_cycles"])
         self._schedule = fault_schedule(self.settings, self.dt)
         self._sample()
         self.on_activate()
@@ -142,7 +252,7 @@ class SimBackend(HardwareInterface):
         """The stale channels, as first seen (the cause of a trip); "" while healthy."""
         return self._detail
 
-    def estop(self) -> None:
+    def on_estop(self) -> None:
         """Hydraulics off: both rods lock where they are; later commands move nothing."""
         self.rig.hydraulics_off()
 

@@ -111,7 +111,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_emulate_rig(args: argparse.Namespace) -> int:
     from rtht.config import detect_kind, load_rig, load_scenario, load_yaml
-    from rtht.runner import backend_settings
 
     kind = detect_kind(load_yaml(args.config))
     rig = load_scenario(args.config).rig if kind == "scenario" else load_rig(args.config)
@@ -119,9 +118,8 @@ def cmd_emulate_rig(args: argparse.Namespace) -> int:
         raise CliError(f"{args.config}: emulate-rig needs a 'can' and a 'sim' section")
     from sims.can_emulator import CanRigEmulator
 
-    settings = backend_settings(rig.model_copy(update={"backend": "can"}))
     try:
-        emu = CanRigEmulator(settings, settings["sim"], 1.0 / rig.loop.rate_hz)
+        emu = CanRigEmulator(rig.can.model_dump(), rig.sim.model_dump(), 1.0 / rig.loop.rate_hz)
     except Exception as exc:  # python-can raises many types for a bus it cannot open
         raise CliError(f"cannot start the CAN rig emulator: {exc}") from None
     print(f"rtht emulate-rig: playing '{rig.name}' on {rig.can.interface}:{rig.can.channel}")

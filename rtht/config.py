@@ -15,18 +15,22 @@ from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
-from sims import reference as ref  # the reference rig's parameters: plain numbers, no imports
-
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+import hal
+from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
+from hal.sim import (  # noqa: F401 - the sim rig's models, re-exported for rtht's users
+    ActuatorConfig,
+    EmulatedConfig,
+    NoiseConfig,
+    SimRigConfig,
+    SpecimenConfig,
+)
 
 # The excitation is precomputed for the whole test (24 B a cycle) and every cycle is logged
 # (about 0.65 GiB an hour at 1 kHz): these bounds keep a typo from exhausting memory or disk.
 MAX_TEST_DURATION = 86_400.0  # s, one day
 MAX_RATE_HZ = 20_000.0
-FilePath = Annotated[str, Field(min_length=1, pattern=r"^[^\x00]*$")]  # no NUL: open() refuses it
 
 MAX_YAML_BYTES = 4 << 20  # a rig or test file is kilobytes; this bounds what is read at all
 MAX_HISTORY_BYTES = 64 << 20  # a recorded motion: a day at 100 Hz is ~20 MB of CSV
@@ -37,8 +41,7 @@ class ConfigError(Exception):
     """A configuration file that cannot be used; the message is one line for the operator."""
 
 
-class Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+Model = Settings  # rtht's models are built as the backends' settings are (hal.settings)
 
 
 # --- numerical substructure -------------------------------------------------------------------
@@ -196,101 +199,6 @@ class TestConfig(Model):
 # --- rig --------------------------------------------------------------------------------------
 
 
-class ActuatorConfig(Model):
-    bandwidth: PositiveFloat = 20.0
-    ideal: bool = False
-
-
-class SpecimenConfig(Model):
-    """The simulated specimen; the defaults are the reference rig's (``sims.reference``)."""
-
-    m_a: PositiveFloat = ref.M_A
-    k_a: NonNegFloat = ref.K_A
-    c_a: NonNegFloat = ref.C_A
-    k_c: NonNegFloat = ref.K_C
-    c_c: NonNegFloat = ref.C_C
-
-
-class EmulatedConfig(Model):
-    """The emulated system's mass B part; the defaults are the reference rig's."""
-
-    m_b: PositiveFloat = ref.M_B
-    k_b: NonNegFloat = ref.K_B
-    c_b: NonNegFloat = ref.C_B
-
-
-class NoiseConfig(Model):
-    """Peak amplitudes of uniform white noise added to the displacement and force sensors."""
-
-    displacement: NonNegFloat = 0.0
-    force: NonNegFloat = 0.0
-    seed: int = 0
-
-
-class StallFault(Model):
-    """Block the backend's ``read`` for ``duration`` seconds in the cycle at test time ``t``:
-    a hung sensor read, to exercise deadline handling. ``repeat`` stalls, ``period`` seconds
-    apart (default one cycle: back to back), make a burst of missed deadlines."""
-
-    kind: Literal["stall"]
-    t: NonNegFloat
-    duration: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)]
-    repeat: int = Field(default=1, ge=1, le=100_000)
-    period: PositiveFloat | None = None
-
-
-class NanForceFault(Model):
-    """The force reading is NaN from ``t`` for ``duration`` seconds (unset: to the end)."""
-
-    kind: Literal["nan_force"]
-    t: NonNegFloat
-    duration: PositiveFloat | None = None
-
-
-class ForceSpikeFault(Model):
-    """The force reading is replaced by ``value`` (N, not added to it) for ``duration`` s."""
-
-    kind: Literal["force_spike"]
-    t: NonNegFloat
-    duration: PositiveFloat
-    value: Finite
-
-
-class StaleSensorFault(Model):
-    """The channel's reading stops updating at ``t`` (``all``: every sensor); the health gets
-    STALE once the value is older than ``limits.stale_cycles``, as a real backend reports it."""
-
-    kind: Literal["stale_sensor"]
-    t: NonNegFloat
-    channel: Literal["x1", "f", "all"]
-
-
-class StuckActuatorFault(Model):
-    """The actuator's rod freezes where it is at ``t`` (a seized servo valve), to the end."""
-
-    kind: Literal["stuck_actuator"]
-    t: NonNegFloat
-    actuator: Literal["interface"]
-
-
-SimFault = Annotated[
-    StallFault | NanForceFault | ForceSpikeFault | StaleSensorFault | StuckActuatorFault,
-    Field(discriminator="kind"),
-]
-
-
-class SimRigConfig(Model):
-    """The simulated rig: used by the sim backend, and played by the CAN rig emulator."""
-
-    specimen: SpecimenConfig = SpecimenConfig()
-    emulated: EmulatedConfig | None = EmulatedConfig()
-    interface_actuator: ActuatorConfig = ActuatorConfig()
-    excitation_actuator: ActuatorConfig = ActuatorConfig()
-    substeps: int = Field(default=10, ge=1, le=1000)
-    noise: NoiseConfig = NoiseConfig()
-    faults: list[SimFault] = []  # injected by the sim backend (hal.sim), never by sims
-
-
 class LoopConfig(Model):
     rate_hz: Annotated[float, Field(gt=0.0, le=MAX_RATE_HZ)] = 1000.0
     priority: int = Field(default=80, ge=1, le=99)
@@ -341,104 +249,92 @@ class DaemonConfig(Model):
     start_timeout: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
 
 
-class CanSignalMap(Model):
-    """One HAL channel on one DBC signal: ``hal = sign * scale * dbc + offset`` (SI units).
-
-    The load cell's sign convention lives here (``sign: -1`` for a compression-positive cell).
-    ``frozen_cycles`` flags a sensor whose value stops changing for that many cycles (a stuck
-    transducer); leave it unset for noise-free simulated sensors, which repeat at rest.
-    """
-
-    signal: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
-    scale: Finite = 1.0
-    offset: Finite = 0.0
-    sign: Literal[1, -1] = 1
-    frozen_cycles: int | None = Field(default=None, ge=2)
-
-    @model_validator(mode="after")
-    def _nonzero(self) -> CanSignalMap:
-        if self.scale == 0.0:
-            raise ValueError("scale must not be zero")
-        return self
-
-
-class CanFaultsConfig(Model):
-    """Faults the CAN rig emulator injects (times in s from the emulator's first cycle)."""
-
-    frame_loss_pct: float = Field(default=0.0, ge=0.0, le=100.0)
-    seed: int = 0
-    latency_cycles: int = Field(default=0, ge=0, le=1000)
-    stuck_signal: (
-        Literal["IF_Feedback.Position", "EX_Feedback.Position", "LC_Force.Force"] | None
-    ) = None
-    stuck_after: NonNegFloat = 0.0
-    silence_after: NonNegFloat | None = None
-    bus_off_after: NonNegFloat | None = None
-
-
-class CanEmulatorConfig(Model):
-    """The CAN rig emulator (sims.can_emulator) playing the rig's ``sim`` section."""
-
-    in_process: bool = True  # stepped by the backend once per cycle: deterministic runs
-    heartbeat_cycles: int = Field(default=10, ge=1)
-    controller_timeout_cycles: int = Field(default=100, ge=1)
-    load_cell_sign: Literal[1, -1] = -1  # the emulated cell reads compression positive
-    faults: CanFaultsConfig = CanFaultsConfig()
-
-
-class CanConfig(Model):
-    """The ``can`` backend: python-can bus, DBC file, signal map and health thresholds."""
-
-    interface: str = Field(default="socketcan", min_length=1)
-    channel: str | int = "can0"
-    bitrate: int = Field(default=1_000_000, gt=0)
-    fd: bool = False
-    data_bitrate: int | None = Field(default=None, gt=0)  # CAN FD data phase; 5 Mbit/s if unset
-    options: dict[str, Any] = {}  # extra keyword arguments for can.Bus
-    dbc: FilePath  # relative to the file that names it
-    sync: bool = False
-    heartbeat_cycles: int = Field(default=10, ge=1)
-    heartbeat_timeout_cycles: int = Field(default=30, ge=1)
-    answer_timeout: PositiveFloat = 1.0
-    malformed_tolerance: int = Field(default=0, ge=0)
-    sensors: dict[Literal["x1", "f", "x2", "x_r2"], CanSignalMap]
-    commands: dict[Literal["u", "u_r2"], CanSignalMap]
-    status: list[str] = ["IF_Status", "EX_Status", "LC_Status"]
-    emulator: CanEmulatorConfig | None = None
-
-    @model_validator(mode="after")
-    def _channels(self) -> CanConfig:
-        missing = [c for c in ("x1", "f") if c not in self.sensors]
-        missing += [c for c in ("u", "u_r2") if c not in self.commands]
-        if missing:
-            raise ValueError(f"map needs channels {missing}")
-        return self
-
-
 class RigConfig(Model):
+    """The rig file. Besides the keys below, the file holds backend sections, each named after
+    the backend that owns it (``sim``, ``can``, an entry point's name) and validated by that
+    backend's ``settings_model`` through the registry (:mod:`hal`). The named backend's own
+    section and the sections it ``uses`` must be there, or have defaults for every field (then
+    they are filled in); ``sim`` (the simulated rig, which replay recomputes the emulated
+    system from) is always filled in unless the file says ``sim: null``. Read a section as an
+    attribute (``rig.can``): None when the file has none."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
     name: str = "sim"
     backend: str = "sim"
-    sim: SimRigConfig | None = SimRigConfig()
-    can: CanConfig | None = None
     loop: LoopConfig = LoopConfig()
     limits: LimitsConfig = LimitsConfig()
     log_dir: str = "logs"
     daemon: DaemonConfig = DaemonConfig()
 
-    @model_validator(mode="after")
-    def _backend(self) -> RigConfig:
-        if self.backend == "sim" and self.sim is None:
-            raise ValueError("backend 'sim' needs a 'sim' section")
-        if self.backend == "can" and self.can is None:
-            raise ValueError("backend 'can' needs a 'can' section")
-        return self
+    @model_validator(mode="wrap")
+    @classmethod
+    def _sections(cls, data: Any, handler: Any) -> RigConfig:
+        if isinstance(data, str | bytes):  # model_validate_json: the loop process, replay
+            import json
+
+            data = json.loads(data)
+        if not isinstance(data, dict):
+            return handler(data)
+        errors: list[dict[str, Any]] = []
+        data, fixed = dict(data), set(cls.model_fields)
+        backend = data.get("backend", cls.model_fields["backend"].default)
+        needed: tuple[str, ...] = ()
+        if isinstance(backend, str):
+            try:
+                needed = (hal.section_of(backend), *hal.backend_class(backend).uses)
+            except hal.HalError as exc:
+                errors.append(_error(("backend",), str(exc), backend))
+        for key in dict.fromkeys([*needed, "sim", *(k for k in data if k not in fixed)]):
+            if not isinstance(key, str):
+                continue  # pydantic names it below
+            try:
+                model = hal.backend_class(key).settings_model
+            except hal.HalError as exc:
+                if key in data and key in needed:  # the named backend's, but unavailable
+                    errors.append(_error((key,), str(exc)))
+                elif key in data:  # neither a rig key nor a backend's section: a typo
+                    errors.append({"type": "extra_forbidden", "loc": (key,), "input": data[key]})
+                continue
+            value = data.get(key, {} if key in needed or key == "sim" else None)
+            if value is None and key in needed:
+                errors.append(_error((), f"backend {backend!r} needs a {key!r} section"))
+            elif value is not None and not isinstance(value, BaseModel):
+                try:
+                    data[key] = model.model_validate(value)
+                except ValidationError as exc:
+                    if key not in data and key in needed:  # no section, and no defaults
+                        errors.append(_error((), f"backend {backend!r} needs a {key!r} section"))
+                        continue
+                    errors += [{**e, "loc": (key, *e["loc"])} for e in exc.errors()]
+            else:
+                data[key] = value
+        try:
+            rig = handler(data)
+        except ValidationError as exc:
+            errors = exc.errors() + errors
+        if errors:
+            raise ValidationError.from_exception_data(cls.__name__, errors)
+        return rig
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            if not name.startswith("_") and name in hal.names():
+                return None  # a backend section this rig file does not have
+            raise
+
+
+def _error(loc: tuple, message: str, value: Any = None) -> dict[str, Any]:
+    return {"type": PydanticCustomError("rig_section", message), "loc": loc, "input": value}
 
 
 class Scenario(Model):
     """A test file for ``rtht sim``: the test, plus the rig it runs on in simulation."""
 
     test: TestConfig
-    rig: RigConfig = RigConfig()
+    rig: RigConfig = Field(default_factory=RigConfig)
 
 
 # --- loading ----------------------------------------------------------------------------------
@@ -590,11 +486,11 @@ def load_rig(path: str | Path) -> RigConfig:
 
 
 def resolve_rig(rig: RigConfig, base: Path) -> RigConfig:
-    """Make the CAN DBC path absolute, relative to the file that names it."""
-    if rig.can is None or Path(rig.can.dbc).is_absolute():
-        return rig
-    dbc = str((base / rig.can.dbc).resolve())
-    return rig.model_copy(update={"can": rig.can.model_copy(update={"dbc": dbc})})
+    """Make the backend sections' file paths absolute, relative to the file that names them
+    (a settings model with paths has a ``resolved(base)`` method: the CAN DBC)."""
+    extra = rig.model_extra or {}
+    updates = {k: v.resolved(base) for k, v in extra.items() if hasattr(v, "resolved")}
+    return rig.model_copy(update=updates) if updates else rig
 
 
 def load_test(path: str | Path) -> TestConfig:

@@ -55,7 +55,7 @@ class Cycle:
         self.state = State.RUNNING
         self.trip_flags = 0
         self.trip_values: dict[str, float] = {}
-        self.with_truth = hal.truth() is not None
+        self.with_truth = hal.provides_truth  # the backend's declaration: /rtht/sim or not
         self._u_prev = self._u_r2_prev = 0.0
         # Sequencing (the daemon): the test runs relative to the actuators' hold position,
         # and its records follow ramp-in records. Zero for ``rtht sim``: no change there.

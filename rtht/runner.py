@@ -66,15 +66,15 @@ def config_metadata(test: TestConfig, rig: RigConfig, mode: str) -> dict[str, st
 
 
 def backend_settings(rig: RigConfig) -> dict:
-    """The backend's own section plus the limits (``stale_cycles`` sets every backend's STALE
-    health); hardware backends also get the ``sim`` rig (which an in-process emulator plays)."""
-    section = getattr(rig, rig.backend, None)
-    if section is None:
-        return {}
-    settings = section if isinstance(section, dict) else section.model_dump()
-    settings = {**settings, "limits": rig.limits.model_dump()}
-    if rig.backend != "sim":
-        settings["sim"] = rig.sim.model_dump() if rig.sim is not None else None
+    """What the rig's backend is built with (hal.base): its section with every default filled
+    in, the limits (``stale_cycles`` sets every backend's STALE health), and each section the
+    backend ``uses`` (``can-emulated``: the ``sim`` rig its emulator plays)."""
+    cls = hal.backend_class(rig.backend)
+    section = getattr(rig, hal.section_of(rig.backend))
+    settings = section.model_dump() if section is not None else {}
+    settings["limits"] = rig.limits.model_dump()
+    for name in cls.uses:
+        settings[name] = getattr(rig, name).model_dump()
     return settings
 
 

@@ -7,8 +7,8 @@ counter), and every ``heartbeat_cycles`` it sends each device's status. It uses 
 own encode/decode, not the controller's fast codec, so a CAN run checks one against the other.
 
 Two ways to drive it:
-- in-process (tests, ``deploy/rig-can-virtual.yaml``): the backend calls :meth:`step` once per
-  cycle after sending its commands, so a run is deterministic and reproducible;
+- in-process (backend ``can-emulated``: tests, ``deploy/rig-can-virtual.yaml``): the backend
+  calls :meth:`step` once per cycle after sending its commands, so a run is deterministic;
 - standalone (``rtht emulate-rig``, e.g. on vcan0): :meth:`run` waits for frames and steps on
   each cycle's trigger frame (SYNC when ``sync`` is on, else EX_Command, which the controller
   sends last), with heartbeats on the wall clock while idle.
@@ -19,7 +19,8 @@ it faults (state 3, fault bit 1) and holds; EStop puts every device in state 4 a
 Faults injected from ``emulator.faults``: frame loss (%), added latency (cycles), a stuck
 sensor signal, silence, and bus-off (an error frame, then silence).
 
-This module knows nothing of rtht or hal: settings arrive as plain mappings.
+This module knows nothing of rtht or hal: settings arrive as plain mappings, complete (the
+``can`` section as validated by ``hal.can.CanConfig``, every default filled in).
 """
 
 from __future__ import annotations
@@ -44,31 +45,31 @@ class CanRigEmulator:
     """One node answering for both actuators and the load cell of the reference rig."""
 
     def __init__(self, can_settings: Mapping[str, Any], sim: Mapping[str, Any], dt: float) -> None:
-        emu = can_settings.get("emulator") or {}
-        faults = emu.get("faults") or {}
+        emu = can_settings["emulator"]
+        faults = emu["faults"]
         self.dt = dt
         self.db = cantools.database.load_file(can_settings["dbc"])
         self.rig = build_rig(sim, dt)
-        self.sync = bool(can_settings.get("sync", False))
-        self.fd = bool(can_settings.get("fd", False))
-        self.hb_cycles = int(emu.get("heartbeat_cycles", 10))
-        self.ctrl_timeout = int(emu.get("controller_timeout_cycles", 100))
-        self.lc_sign = float(emu.get("load_cell_sign", -1))
-        self.loss = float(faults.get("frame_loss_pct", 0.0)) / 100.0
-        self.rng = random.Random(int(faults.get("seed", 0)))
-        self.latency = int(faults.get("latency_cycles", 0))
-        self.stuck_signal = faults.get("stuck_signal")
-        self.stuck_after = float(faults.get("stuck_after", 0.0))
-        self.silence_after = faults.get("silence_after")
-        self.bus_off_after = faults.get("bus_off_after")
-        kwargs = dict(can_settings.get("options") or {})
+        self.sync = bool(can_settings["sync"])
+        self.fd = bool(can_settings["fd"])
+        self.hb_cycles = int(emu["heartbeat_cycles"])
+        self.ctrl_timeout = int(emu["controller_timeout_cycles"])
+        self.lc_sign = float(emu["load_cell_sign"])
+        self.loss = float(faults["frame_loss_pct"]) / 100.0
+        self.rng = random.Random(int(faults["seed"]))
+        self.latency = int(faults["latency_cycles"])
+        self.stuck_signal = faults["stuck_signal"]
+        self.stuck_after = float(faults["stuck_after"])
+        self.silence_after = faults["silence_after"]
+        self.bus_off_after = faults["bus_off_after"]
+        kwargs = dict(can_settings["options"])
         kwargs.update(
             interface=can_settings["interface"],
             channel=can_settings["channel"],
-            bitrate=can_settings.get("bitrate", 1_000_000),
+            bitrate=can_settings["bitrate"],
         )
         if self.fd:
-            kwargs.update(fd=True, data_bitrate=can_settings.get("data_bitrate") or 5_000_000)
+            kwargs.update(fd=True, data_bitrate=can_settings["data_bitrate"])
         self.bus = can.Bus(**kwargs)
         self._msg = {m.name: m for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}

@@ -74,6 +74,7 @@ class Noise:
 
 
 _NAN = float("nan")
+SUBSTEPS = 10  # internal steps per cycle unless the rig says otherwise
 
 
 class SimulatedRig:
@@ -91,7 +92,7 @@ class SimulatedRig:
         excitation: Actuator,
         emulated: EmulatedPart | None,
         dt: float,
-        substeps: int = 10,
+        substeps: int = SUBSTEPS,
         noise: Noise = Noise(),
     ) -> None:
         if dt <= 0.0 or substeps < 1:
@@ -262,6 +263,6 @@ def build_rig(settings: Mapping[str, Any], dt: float) -> SimulatedRig:
         excitation=Actuator(**settings.get("excitation_actuator", {})),
         emulated=EmulatedPart(**em) if em is not None else None,
         dt=dt,
-        substeps=int(settings.get("substeps", 10)),
+        substeps=int(settings.get("substeps", SUBSTEPS)),
         noise=Noise(**settings.get("noise", {})),
     )

@@ -69,8 +69,15 @@ def on_can(scenario_path: Path, data: dict):
 
 
 def backend_for(scenario) -> CanBackend:
+    """The scenario rig's backend: ``can-emulated`` (the shipped virtual rig) or ``can``."""
     dt = 1.0 / scenario.rig.loop.rate_hz
-    return hal.create("can", backend_settings(scenario.rig), dt)
+    return hal.create(scenario.rig.backend, backend_settings(scenario.rig), dt)
+
+
+def no_emulator(data: dict) -> dict:
+    """The rig on the plain ``can`` backend: the test plays the devices itself."""
+    data["backend"] = "can"
+    return data
 
 
 @contextmanager
@@ -228,7 +235,7 @@ def test_backend_decodes_every_feedback_signal_at_its_limits() -> None:
     identity = {"scale": 1.0, "offset": 0.0, "sign": 1}
     channels = {"x1": "IF_Feedback.Position", "x_r2": "EX_Feedback.Position", "f": "LC_Force.Force"}
     data = rig_data(sensors={ch: {"signal": sig, **identity} for ch, sig in channels.items()})
-    del data["can"]["emulator"]
+    no_emulator(data)
     device = Device(data["can"]["channel"])
     backend = backend_for(on_can(FIG12, data))
     try:
@@ -259,7 +266,7 @@ def test_calibration_scale_offset_and_sign() -> None:
             "u": {"signal": "IF_Command.Position", "scale": 0.5, "offset": 0.002, "sign": -1}
         },
     )
-    del data["can"]["emulator"]
+    no_emulator(data)
     scenario = on_can(FIG12, data)
     device = Device(data["can"]["channel"])
     backend = backend_for(scenario)
@@ -492,12 +499,12 @@ def test_fd_variant_runs(tmp_path) -> None:
 
 @pytest.mark.parametrize("sync", [False, True], ids=["trigger-ex-command", "trigger-sync"])
 def test_standalone_emulator_in_a_thread_drives_a_paced_backend(sync: bool) -> None:
-    data = rig_data(emulator={"in_process": False}, sync=sync)
+    data = no_emulator(rig_data(sync=sync))
     data["limits"]["stale_cycles"] = 100  # a paced loop on a shared machine: tolerate jitter
     data["can"]["heartbeat_timeout_cycles"] = 1000
     scenario = on_can(FIG16, data)  # noise-free sensors
-    settings_ = backend_settings(scenario.rig)
-    emulator = CanRigEmulator(settings_, settings_["sim"], 0.001)
+    rig = scenario.rig
+    emulator = CanRigEmulator(rig.can.model_dump(), rig.sim.model_dump(), 0.001)
     thread = threading.Thread(target=emulator.run, kwargs={"duration": 30.0}, daemon=True)
     thread.start()
     backend = backend_for(scenario)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import hal
 from rtht.config import (
     ConfigError,
     RigConfig,
@@ -677,7 +678,9 @@ class Daemon:
 
     def _launch_logger(self, p: Pending) -> None:
         meta = config_metadata(p.test, self.rig, "daemon")
-        need = log_bytes_bound(self._expected_cycles(p), self.rig.backend == "sim")
+        need = log_bytes_bound(
+            self._expected_cycles(p), hal.backend_class(self.rig.backend).provides_truth
+        )
         p.handle = self.host.launch_logger(p.out, meta, need_bytes=need)
 
     def _expected_cycles(self, p: Pending) -> int:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 
+import hal
 from rtht.config import RigConfig, TestConfig
 
 from .logger import LoggerSpec, logger_main
@@ -219,7 +220,7 @@ class LoopHost:
             str(self.block.path),
             str(out),
             metadata,
-            self.rig.backend == "sim",
+            hal.backend_class(self.rig.backend).provides_truth,  # /rtht/sim, as in rtht sim
             self.rig.loop.rate_hz,
             test_id,
             tuple(sorted(self.other_cpus)),

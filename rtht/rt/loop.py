@@ -115,7 +115,7 @@ class RealtimeLoop:
         self.rig, self.backend, self.rt = rig, backend, rt
         self.status, self.mailbox = status, Mailbox(block)
         self.events = EventWriter(event_ring(block))
-        self.recorder = RingRecorder(cycle_ring(block), with_sim=backend.truth() is not None)
+        self.recorder = RingRecorder(cycle_ring(block), with_sim=backend.provides_truth)
         self.sleeper = DeadlineSleeper(int(rig.loop.spin * 1e9))
         self.supervisor_pid = supervisor_pid
         self.cause = ""  # who or what sent the last STOP/ABORT

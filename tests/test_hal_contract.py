@@ -1,0 +1,373 @@
+"""The HAL contract, run over every backend (python-can's back-to-back tests are the model).
+
+Backends: ``sim``; ``can-emulated`` (the CAN backend with the rig emulator in lock step on
+python-can's virtual bus); ``can`` with the emulator standalone in a thread (as on vcan0); and
+``toy``, an out-of-tree backend installed from its own distribution (tests/fixtures/
+toy_backend) into a temporary directory and found through the entry-point group ``rtht.hal``.
+The out-of-tree test at the end runs a scenario on it with the real ``rtht`` console script.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from importlib.metadata import EntryPoint
+from pathlib import Path
+
+import pytest
+import yaml
+
+import hal
+from hal import HalError, HardwareInterface, Health, Lifecycle
+from rtht.config import RigConfig, resolve_rig, validate
+from rtht.runner import backend_settings
+from sims.can_emulator import CanRigEmulator
+
+REPO = Path(__file__).resolve().parents[1]
+TOY_SOURCE = Path(__file__).resolve().parent / "fixtures" / "toy_backend"
+DT = 1e-3
+LIMITS = {"stroke": 0.1, "velocity": 5.0, "force": 200.0, "stale_cycles": 5}
+
+
+@pytest.fixture(scope="session")
+def toy_site(tmp_path_factory) -> Path:
+    """The toy backend's distribution, built and installed into a temporary directory (a real
+    .dist-info with entry_points.txt), and put on this process's path too."""
+    src = tmp_path_factory.mktemp("toy-src") / "toy_backend"
+    shutil.copytree(TOY_SOURCE, src)
+    site = tmp_path_factory.mktemp("toy-site")
+    cmd = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site)]
+    try:  # no build isolation when the venv can build wheels itself, else pip's own
+        import setuptools  # noqa: F401
+        import wheel  # noqa: F401
+
+        cmd.append("--no-build-isolation")
+    except ImportError:
+        pass
+    done = subprocess.run([*cmd, str(src)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert (next(site.glob("rtht_toy_rig-*.dist-info")) / "entry_points.txt").exists()
+    sys.path.insert(0, str(site))
+    hal._plugins.cache_clear()
+    hal.backend_class.cache_clear()
+    yield site
+    sys.path.remove(str(site))
+    hal._plugins.cache_clear()
+    hal.backend_class.cache_clear()
+
+
+# --- one rig per backend --------------------------------------------------------------------
+
+
+def can_section(channel: str, **updates) -> dict:
+    data = yaml.safe_load((REPO / "deploy/rig-can-virtual.yaml").read_text())["can"]
+    data["channel"] = channel
+    data["sensors"]["x1"].pop("frozen_cycles", None)
+    return {**data, **updates}
+
+
+def rig_for(name: str, fault: bool = False) -> RigConfig:
+    """The backend's rig; with ``fault``, one whose sensors go bad within 100 cycles."""
+    data: dict = {"name": f"contract-{name}", "backend": name, "limits": LIMITS}
+    channel = f"contract-{uuid.uuid4().hex[:8]}"
+    if name == "sim":
+        faults = [{"kind": "stale_sensor", "t": 0.01, "channel": "x1"}] if fault else []
+        data["sim"] = {"faults": faults}
+    elif name == "can-emulated":
+        emu = {"faults": {"silence_after": 0.02}} if fault else {}
+        data["can"] = can_section(channel, emulator=emu)
+    elif name == "can":
+        data["can"] = can_section(channel, answer_timeout=5.0, heartbeat_timeout_cycles=1000)
+        data["limits"] = {**LIMITS, "stale_cycles": 50}  # paced by a thread: tolerate jitter
+    elif name == "toy":
+        data["toy"] = {"fail_after": 20} if fault else {}
+    return resolve_rig(validate(RigConfig, data, "contract-rig"), REPO / "deploy")
+
+
+@contextmanager
+def devices(rig: RigConfig, fault: bool = False) -> Iterator[CanRigEmulator | None]:
+    """The hardware side where a backend needs one apart: the standalone CAN rig emulator in a
+    thread for plain ``can`` (with ``fault``: stopped after 20 steps, so its frames go stale)."""
+    if rig.backend != "can":
+        yield None
+        return
+    emu = CanRigEmulator(rig.can.model_dump(), rig.sim.model_dump(), DT)
+    emu.start()
+    duration = 60.0
+
+    def run() -> None:
+        if fault:
+            while emu.steps < 20 and not emu._stopped:
+                emu.run(0.05)
+        else:
+            emu.run(duration)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+        thread.join()
+        emu.close()
+
+
+BUILT_IN = ["sim", "can-emulated", "can"]
+BACKENDS = [*BUILT_IN, "toy"]
+
+
+@pytest.fixture(params=BACKENDS)
+def name(request) -> str:
+    if request.param == "toy":
+        request.getfixturevalue("toy_site")
+    return request.param
+
+
+def make(rig: RigConfig) -> HardwareInterface:
+    return hal.create(rig.backend, backend_settings(rig), DT)
+
+
+@contextmanager
+def active(name: str, fault: bool = False) -> Iterator[HardwareInterface]:
+    rig = rig_for(name, fault)
+    with devices(rig, fault):
+        backend = make(rig)
+        try:
+            backend.configure()
+            backend.activate()
+            yield backend
+        finally:
+            backend.close()
+
+
+def cycles(backend: HardwareInterface, n: int, u: float = 0.0, paced: bool = False):
+    cmd = hal.CommandFrame()
+    cmd.u = u
+    s = backend.sensors
+    for _ in range(n):
+        s = backend.read()
+        backend.write(cmd)
+        if paced:
+            time.sleep(DT)
+    return s
+
+
+# --- the contract -----------------------------------------------------------------------------
+
+
+def test_every_built_in_backend_is_under_contract():
+    assert sorted(hal.BACKENDS) == sorted(BUILT_IN)
+
+
+def test_the_out_of_tree_backend_is_registered(toy_site):
+    assert "toy" in hal.names()
+    assert hal.backend_class("toy").__module__ == "rtht_toy_rig"
+
+
+def test_declarations(name):
+    cls = hal.backend_class(name)
+    assert cls.estop is HardwareInterface.estop  # one final e-stop, a hook per backend
+    assert issubclass(cls.settings_model, hal.settings.Settings)
+    rig = rig_for(name)
+    section = getattr(rig, hal.section_of(name))
+    assert isinstance(section, cls.settings_model)
+    backend = make(rig)
+    with devices(rig):
+        backend.configure()
+        try:
+            truth = backend.truth()
+            if cls.provides_truth:
+                assert len(truth) == 7 and all(isinstance(v, float) for v in truth)
+            else:
+                assert truth is None
+        finally:
+            backend.close()
+
+
+def test_lifecycle_transitions_and_refusals(name):
+    rig = rig_for(name)
+    backend = make(rig)
+    assert backend.state == Lifecycle.UNCONFIGURED
+    for refused in (backend.activate, backend.deactivate):
+        with pytest.raises(HalError, match="cannot go from UNCONFIGURED"):
+            refused()
+    with devices(rig):
+        backend.configure()
+        assert backend.state == Lifecycle.INACTIVE
+        with pytest.raises(HalError, match="cannot go from INACTIVE"):
+            backend.configure()
+        with pytest.raises(HalError):
+            backend.deactivate()
+        backend.activate()
+        assert backend.state == Lifecycle.ACTIVE
+        with pytest.raises(HalError, match="cannot go from ACTIVE"):
+            backend.activate()
+        backend.deactivate()
+        backend.activate()  # again after a deactivate: a new test on the same rig
+        backend.close()
+        assert backend.state == Lifecycle.FINALIZED
+        with pytest.raises(HalError, match="cannot go from FINALIZED"):
+            backend.configure()
+
+
+def test_read_returns_the_same_frame_every_cycle(name):
+    with active(name) as backend:
+        first = backend.read()
+        backend.write(hal.CommandFrame())
+        assert backend.read() is first is backend.sensors
+
+
+def test_write_read_round_trip_moves_the_rig(name):
+    with active(name) as backend:
+        start = cycles(backend, 5).x1
+        s = cycles(backend, 300, u=0.005, paced=name == "can")
+        assert abs(start) < 1e-4 and 0.001 < s.x1 <= 0.0051, s.x1
+        assert s.health == 0
+
+
+@pytest.mark.parametrize("when", ["unconfigured", "inactive", "active", "finalized"])
+def test_estop_from_each_state(name, when):
+    """From INACTIVE or ACTIVE: the hook acts, then INACTIVE and e-stopped (activate refused);
+    from UNCONFIGURED or FINALIZED nothing is open, the state stays. close works after."""
+    rig = rig_for(name)
+    backend = make(rig)
+    with devices(rig):
+        if when != "unconfigured":
+            backend.configure()
+        if when == "active":
+            backend.activate()
+            cycles(backend, 50, u=0.004, paced=name == "can")
+        if when == "finalized":
+            backend.close()
+        before = backend.state
+        backend.estop()
+        expect = before if when in ("unconfigured", "finalized") else Lifecycle.INACTIVE
+        assert backend.state == expect
+        if when in ("inactive", "active"):
+            with pytest.raises(HalError, match="e-stopped"):
+                backend.activate()
+            backend.estop()  # again: still e-stopped, still INACTIVE
+            assert backend.state == Lifecycle.INACTIVE
+        if when == "active":  # hydraulics off: later commands move nothing
+            held = cycles(backend, 30, u=0.004, paced=name == "can").x1
+            assert cycles(backend, 100, u=0.008, paced=name == "can").x1 == pytest.approx(
+                held, abs=2e-5
+            )
+        backend.close()
+        assert backend.state == Lifecycle.FINALIZED
+
+
+@pytest.mark.parametrize("when", ["unconfigured", "active"])
+def test_close_is_idempotent(name, when):
+    rig = rig_for(name)
+    backend = make(rig)
+    with devices(rig):
+        if when == "active":
+            backend.configure()
+            backend.activate()
+        backend.close()
+        backend.close()
+        assert backend.state == Lifecycle.FINALIZED
+
+
+def test_health_bits_on_a_fault(name):
+    with active(name, fault=True) as backend:
+        cmd = hal.CommandFrame()
+        health, k = 0, 0
+        while not health and k < 2000:
+            backend.write(cmd)
+            health = backend.read().health
+            k += 1
+            if name == "can":
+                time.sleep(DT)
+        assert health and not health & ~int(sum(Health)), health
+        assert backend.health_text()
+
+
+# --- the registry ---------------------------------------------------------------------------
+
+
+def test_unknown_and_broken_backends_are_hal_errors(monkeypatch):
+    with pytest.raises(HalError, match="unknown HAL backend 'nope'"):
+        hal.backend_class("nope")
+    plugins = {
+        "not-a-backend": EntryPoint("not-a-backend", "os.path:join", hal.ENTRY_POINT_GROUP),
+        "missing": EntryPoint("missing", "no_such_module_xyz:X", hal.ENTRY_POINT_GROUP),
+    }
+    monkeypatch.setattr(hal, "_plugins", lambda: plugins)
+    hal.backend_class.cache_clear()
+    try:
+        with pytest.raises(HalError, match="is not a hal.HardwareInterface"):
+            hal.backend_class("not-a-backend")
+        with pytest.raises(HalError, match="'missing' is not available"):
+            hal.backend_class("missing")
+    finally:
+        hal.backend_class.cache_clear()
+
+
+def test_a_built_in_name_cannot_be_taken_by_an_entry_point(monkeypatch):
+    fake = [EntryPoint("can", "rtht_toy_rig:ToyRig", hal.ENTRY_POINT_GROUP)]
+    monkeypatch.setattr(hal, "entry_points", lambda group: fake)
+    hal._plugins.cache_clear()
+    try:
+        assert "can" not in hal._plugins()
+        assert hal.backend_class("can").__module__ == "hal.can"
+    finally:
+        hal._plugins.cache_clear()
+
+
+# --- out of tree ----------------------------------------------------------------------------
+
+
+def test_a_scenario_runs_on_an_out_of_tree_backend(toy_site, tmp_path, rtht_cli_env):
+    """``rtht check`` and ``rtht sim`` on backend ``toy``, found by its entry point alone."""
+    scenario = yaml.safe_load(
+        (REPO / "sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml").read_text()
+    )
+    scenario["test"]["duration"] = 0.5
+    scenario["rig"] = {
+        "name": "toy-lab",
+        "backend": "toy",
+        "toy": {"stiffness": 40.0},
+        "limits": {**LIMITS, "force": 1000.0},
+    }
+    path = tmp_path / "toy.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    checked = rtht_cli_env(toy_site, "check", path)
+    assert checked.returncode == 0 and "ok (scenario)" in checked.stdout, checked.stderr
+    out = tmp_path / "toy.mcap"
+    ran = rtht_cli_env(toy_site, "sim", path, "--out", out)
+    assert ran.returncode == 0, ran.stderr
+    assert "on rig 'toy-lab' (toy)" in ran.stdout
+    from rtht.log.reader import open_log
+
+    log = open_log(out)
+    assert log.cycles.size == 500 and log.sim.size == 0  # the toy has no simulated truth
+    c = log.cycles  # the excitation rod pulled the spring, the controller moved the other rod
+    assert abs(c["u_r2"]).max() > 0.0 and abs(c["f_meas"]).max() > 0.0
+    assert abs(c["x_meas"]).max() > 0.0
+    bad = path.with_name("bad.yaml")
+    scenario["rig"]["toy"] = {"lag": 2.0}
+    bad.write_text(yaml.safe_dump(scenario))
+    refused = rtht_cli_env(toy_site, "check", bad)
+    assert refused.returncode == 2 and "rig.toy.lag" in refused.stderr, refused.stderr
+
+
+@pytest.fixture
+def rtht_cli_env():
+    exe = Path(sys.executable).with_name("rtht")
+
+    def run(site: Path, *args) -> subprocess.CompletedProcess:
+        env = {**os.environ, "PYTHONPATH": str(site)}
+        return subprocess.run(
+            [str(exe), *map(str, args)], capture_output=True, text=True, env=env, timeout=600
+        )
+
+    return run
