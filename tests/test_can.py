@@ -537,3 +537,28 @@ def test_emulate_rig_cli_runs_and_stops(tmp_path, capsys) -> None:
     path.write_text(yaml.safe_dump(rig_data()))
     assert main(["emulate-rig", "--config", str(path), "--duration", "0.1"]) == 0
     assert "playing 'can-virtual'" in capsys.readouterr().out
+
+
+# --- the log does not depend on the mode --------------------------------------------------------
+
+
+def test_an_emulated_can_run_logs_the_truth_in_real_time_as_in_rtht_sim(tmp_path) -> None:
+    """/rtht/sim is written because the backend declares truth (can-emulated does), not because
+    it is called "sim": the real-time path (loop, logger, daemon's disk bound) logs it too."""
+    from rtht.rt.host import LoopHost
+    from rtht.runner import config_metadata
+
+    data = rig_data()
+    data["loop"] = {"rate_hz": 1000.0, "lateness_bound": 1.0, "max_consecutive_misses": 100000}
+    sc = on_can(FIG12, data)
+    assert sc.rig.backend == "can-emulated" and hal.backend_class("can-emulated").provides_truth
+    fast = run_fast(sc, tmp_path / "fast.mcap", duration=1.0)
+    assert fast.completed
+    out = tmp_path / "rt.mcap"
+    test = sc.test.model_copy(update={"duration": 1.0})
+    with LoopHost(sc.rig) as host:
+        host.start()
+        host.wait_test(host.start_test(test, out, config_metadata(test, sc.rig, "realtime")))
+    for log in (open_log(tmp_path / "fast.mcap"), open_log(out)):
+        assert log.cycles.size == log.sim.size == 1000
+        np.testing.assert_array_equal(log.sim["seq"], log.cycles["seq"])
