@@ -25,16 +25,16 @@ active takes the slow path.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import Field, create_model
 
 from hal.base import CommandFrame, HardwareInterface, Health, SensorFrame
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
-from sims import reference as ref
-from sims.rig import SUBSTEPS, Actuator, Noise, build_rig
+from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_rig
 
 # --- settings: the rig file's ``sim`` section --------------------------------------------------
 # Physical defaults come from sims (the reference rig, the paper's actuators): one source.
@@ -45,22 +45,18 @@ class ActuatorConfig(Settings):
     ideal: bool = Actuator.ideal
 
 
-class SpecimenConfig(Settings):
-    """The simulated specimen; the defaults are the reference rig's (``sims.reference``)."""
+def _physical(name: str, part: type, doc: str) -> type[Settings]:
+    """The settings model of one of sims' physical parts: its fields, masses positive, the
+    rest (stiffnesses, dampings) non-negative, the defaults sims' own (the reference rig's)."""
+    fields: dict[str, Any] = {
+        f.name: (PositiveFloat if f.name.startswith("m_") else NonNegFloat, f.default)
+        for f in dataclasses.fields(part)
+    }
+    return create_model(name, __base__=Settings, __doc__=doc, __module__=__name__, **fields)
 
-    m_a: PositiveFloat = ref.M_A
-    k_a: NonNegFloat = ref.K_A
-    c_a: NonNegFloat = ref.C_A
-    k_c: NonNegFloat = ref.K_C
-    c_c: NonNegFloat = ref.C_C
 
-
-class EmulatedConfig(Settings):
-    """The emulated system's mass B part; the defaults are the reference rig's."""
-
-    m_b: PositiveFloat = ref.M_B
-    k_b: NonNegFloat = ref.K_B
-    c_b: NonNegFloat = ref.C_B
+SpecimenConfig = _physical("SpecimenConfig", Specimen, "The simulated specimen (c, mass A, a).")
+EmulatedConfig = _physical("EmulatedConfig", EmulatedPart, "The emulated system's mass B (B, b).")
 
 
 class NoiseConfig(Settings):

@@ -18,6 +18,7 @@ import cantools
 import numpy as np
 import pytest
 import yaml
+from hal_util import activated
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -83,13 +84,8 @@ def no_emulator(data: dict) -> dict:
 @contextmanager
 def active_backend(scenario) -> Iterator[CanBackend]:
     """The scenario's CAN backend configured and activated, closed (bus released) after."""
-    backend = backend_for(scenario)
-    try:
-        backend.configure()
-        backend.activate()
+    with activated(backend_for(scenario)) as backend:
         yield backend
-    finally:
-        backend.close()
 
 
 # --- the DBC ----------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hal_util import activated
 
 import hal
 from hal import HalError, HardwareInterface, Health, Lifecycle
@@ -137,14 +138,8 @@ def make(rig: RigConfig) -> HardwareInterface:
 @contextmanager
 def active(name: str, fault: bool = False) -> Iterator[HardwareInterface]:
     rig = rig_for(name, fault)
-    with devices(rig, fault):
-        backend = make(rig)
-        try:
-            backend.configure()
-            backend.activate()
-            yield backend
-        finally:
-            backend.close()
+    with devices(rig, fault), activated(make(rig)) as backend:
+        yield backend
 
 
 def cycles(backend: HardwareInterface, n: int, u: float = 0.0, paced: bool = False):
