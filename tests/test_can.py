@@ -18,6 +18,7 @@ import cantools
 import numpy as np
 import pytest
 import yaml
+from hal_util import activated
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -69,20 +70,22 @@ def on_can(scenario_path: Path, data: dict):
 
 
 def backend_for(scenario) -> CanBackend:
+    """The scenario rig's backend: ``can-emulated`` (the shipped virtual rig) or ``can``."""
     dt = 1.0 / scenario.rig.loop.rate_hz
-    return hal.create("can", backend_settings(scenario.rig), dt)
+    return hal.create(scenario.rig.backend, backend_settings(scenario.rig), dt)
+
+
+def no_emulator(data: dict) -> dict:
+    """The rig on the plain ``can`` backend: the test plays the devices itself."""
+    data["backend"] = "can"
+    return data
 
 
 @contextmanager
 def active_backend(scenario) -> Iterator[CanBackend]:
     """The scenario's CAN backend configured and activated, closed (bus released) after."""
-    backend = backend_for(scenario)
-    try:
-        backend.configure()
-        backend.activate()
+    with activated(backend_for(scenario)) as backend:
         yield backend
-    finally:
-        backend.close()
 
 
 # --- the DBC ----------------------------------------------------------------------------------
@@ -228,7 +231,7 @@ def test_backend_decodes_every_feedback_signal_at_its_limits() -> None:
     identity = {"scale": 1.0, "offset": 0.0, "sign": 1}
     channels = {"x1": "IF_Feedback.Position", "x_r2": "EX_Feedback.Position", "f": "LC_Force.Force"}
     data = rig_data(sensors={ch: {"signal": sig, **identity} for ch, sig in channels.items()})
-    del data["can"]["emulator"]
+    no_emulator(data)
     device = Device(data["can"]["channel"])
     backend = backend_for(on_can(FIG12, data))
     try:
@@ -259,7 +262,7 @@ def test_calibration_scale_offset_and_sign() -> None:
             "u": {"signal": "IF_Command.Position", "scale": 0.5, "offset": 0.002, "sign": -1}
         },
     )
-    del data["can"]["emulator"]
+    no_emulator(data)
     scenario = on_can(FIG12, data)
     device = Device(data["can"]["channel"])
     backend = backend_for(scenario)
@@ -492,12 +495,12 @@ def test_fd_variant_runs(tmp_path) -> None:
 
 @pytest.mark.parametrize("sync", [False, True], ids=["trigger-ex-command", "trigger-sync"])
 def test_standalone_emulator_in_a_thread_drives_a_paced_backend(sync: bool) -> None:
-    data = rig_data(emulator={"in_process": False}, sync=sync)
+    data = no_emulator(rig_data(sync=sync))
     data["limits"]["stale_cycles"] = 100  # a paced loop on a shared machine: tolerate jitter
     data["can"]["heartbeat_timeout_cycles"] = 1000
     scenario = on_can(FIG16, data)  # noise-free sensors
-    settings_ = backend_settings(scenario.rig)
-    emulator = CanRigEmulator(settings_, settings_["sim"], 0.001)
+    rig = scenario.rig
+    emulator = CanRigEmulator(rig.can.model_dump(), rig.sim.model_dump(), 0.001)
     thread = threading.Thread(target=emulator.run, kwargs={"duration": 30.0}, daemon=True)
     thread.start()
     backend = backend_for(scenario)
@@ -530,3 +533,28 @@ def test_emulate_rig_cli_runs_and_stops(tmp_path, capsys) -> None:
     path.write_text(yaml.safe_dump(rig_data()))
     assert main(["emulate-rig", "--config", str(path), "--duration", "0.1"]) == 0
     assert "playing 'can-virtual'" in capsys.readouterr().out
+
+
+# --- the log does not depend on the mode --------------------------------------------------------
+
+
+def test_an_emulated_can_run_logs_the_truth_in_real_time_as_in_rtht_sim(tmp_path) -> None:
+    """/rtht/sim is written because the backend declares truth (can-emulated does), not because
+    it is called "sim": the real-time path (loop, logger, daemon's disk bound) logs it too."""
+    from rtht.rt.host import LoopHost
+    from rtht.runner import config_metadata
+
+    data = rig_data()
+    data["loop"] = {"rate_hz": 1000.0, "lateness_bound": 1.0, "max_consecutive_misses": 100000}
+    sc = on_can(FIG12, data)
+    assert sc.rig.backend == "can-emulated" and hal.backend_class("can-emulated").provides_truth
+    fast = run_fast(sc, tmp_path / "fast.mcap", duration=1.0)
+    assert fast.completed
+    out = tmp_path / "rt.mcap"
+    test = sc.test.model_copy(update={"duration": 1.0})
+    with LoopHost(sc.rig) as host:
+        host.start()
+        host.wait_test(host.start_test(test, out, config_metadata(test, sc.rig, "realtime")))
+    for log in (open_log(tmp_path / "fast.mcap"), open_log(out)):
+        assert log.cycles.size == log.sim.size == 1000
+        np.testing.assert_array_equal(log.sim["seq"], log.cycles["seq"])
