@@ -95,7 +95,10 @@ class Served:
                     break
             except ClientError:
                 pass
-            assert time.monotonic() < end, "daemon did not come up"
+            if time.monotonic() > end:  # a daemon that serves but never holds: not left behind
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                raise AssertionError(f"daemon did not come up: {self.stderr()}")
             time.sleep(0.05)
 
     def _spawn(self, err, env: dict[str, str] | None) -> subprocess.Popen:
