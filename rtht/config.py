@@ -169,6 +169,25 @@ ControllerConfig = Annotated[
 ]
 
 
+def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """A rig as a version-1 log's metadata holds it in today's shape: the CAN section's
+    ``data_bitrate: null`` (now its default) and ``emulator.in_process`` (now the backend
+    ``can-emulated``) go."""
+    can = data.get("can")
+    if not isinstance(can, dict):
+        return data
+    can = dict(can)
+    if can.get("data_bitrate", 0) is None:
+        del can["data_bitrate"]
+    emu = can.get("emulator")
+    if isinstance(emu, dict) and "in_process" in emu:
+        in_process = emu.get("in_process")
+        can["emulator"] = {k: v for k, v in emu.items() if k != "in_process"}
+        if in_process and data.get("backend") == "can" and isinstance(data.get("sim"), dict):
+            data = {**data, "backend": "can-emulated"}
+    return {**data, "can": can}
+
+
 def migrate_test_v1(data: dict[str, Any]) -> dict[str, Any]:
     """A test as a version-1 log's metadata holds it (one flat controller model: every kind
     carried every MCS field) in today's shape: only the fields its kind has."""
@@ -332,21 +351,25 @@ class RigConfig(Model):
         data, fixed = dict(data), set(cls.model_fields)
         backend = data.get("backend", cls.model_fields["backend"].default)
         needed: tuple[str, ...] = ()
+        unusable: set[str] = set()  # the named backend cannot be loaded: said once, below
         if isinstance(backend, str):
             try:
                 needed = (hal.section_of(backend), *hal.backend_class(backend).uses)
             except hal.HalError as exc:
                 errors.append(_error(("backend",), str(exc), backend))
+                unusable.add(backend)
+        known = set(hal.names())
         for key in dict.fromkeys([*needed, "sim", *(k for k in data if k not in fixed)]):
-            if not isinstance(key, str):
-                continue  # pydantic names it below
+            if not isinstance(key, str) or key in unusable:
+                continue  # pydantic names a non-string key below
             try:
                 model = hal.backend_class(key).settings_model
             except hal.HalError as exc:
                 if key in data and key in needed:  # the named backend's, but unavailable
                     errors.append(_error((key,), str(exc)))
-                elif key in data:  # neither a rig key nor a backend's section: a typo
+                elif key in data and key not in known:  # no rig key, no backend's: a typo
                     errors.append({"type": "extra_forbidden", "loc": (key,), "input": data[key]})
+                # else: an unused backend that cannot load here (no CAN stack): kept as is
                 continue
             value = data.get(key, {} if key in needed or key == "sim" else None)
             if value is None and key in needed:

@@ -129,6 +129,13 @@ def discrete_map(a: np.ndarray, b: np.ndarray, idx: int, dt: float) -> np.ndarra
     g[:n2, :n2], g[:n2, n2:] = phi, gamma
     g[n2, :n2] = a[acc] @ phi
     g[n2, n2:] = a[acc] @ gamma + b[acc]
+    if not np.all(np.isfinite(g)):  # finite M, C, K whose map overflows (a stiffness of 1e300)
+        from rtht.config import ConfigError
+
+        raise ConfigError(
+            "test.substructure: its discretized model is not finite at this loop rate "
+            "(a stiffness or damping far too large for dt?)"
+        )
     return g
 
 

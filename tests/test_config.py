@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from pydantic import ValidationError
 
 from rtht.cli import main
 from rtht.config import (
@@ -23,6 +25,7 @@ from rtht.config import (
     SpecimenConfig,
     Sweep,
     TimeHistory,
+    load_any,
     load_rig,
     load_scenario,
     parse_yaml,
@@ -483,3 +486,35 @@ def test_a_rig_without_gain_bound_trips_past_the_shipped_rigs_bound(tmp_path):
     assert not locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 49.0, 1.0, 0) & Flag.GAIN
     for shipped in sorted((Path(__file__).resolve().parents[1] / "deploy").glob("rig-*.yaml")):
         assert load_rig(shipped).limits.gain_bound == 50.0, shipped
+
+
+def test_a_version_1_can_rig_replays_in_todays_shape():
+    """Version-1 logs hold the CAN section as the old code dumped it: data_bitrate null,
+    emulator.in_process (now the can-emulated backend). Replay migrates, never loses the rig."""
+    from rtht.config import RigConfig, migrate_rig_v1
+
+    rig = yaml.safe_load((Path(__file__).resolve().parents[1] / "deploy/rig-can-virtual.yaml")
+                         .read_text())  # fmt: skip
+    can = {**rig["can"], "data_bitrate": None, "emulator": {"in_process": True}}
+    can["dbc"] = str(Path(__file__).resolve().parents[1] / "deploy/can/rtht-rig.dbc")
+    v1 = {**rig, "backend": "can", "can": can, "sim": {}}
+    with pytest.raises(ValidationError):
+        RigConfig.model_validate(v1)
+    migrated = RigConfig.model_validate(migrate_rig_v1(v1))
+    assert migrated.backend == "can-emulated" and migrated.can.data_bitrate == 5_000_000
+
+
+def test_a_model_that_does_not_discretize_is_a_config_error(tmp_path):
+    scenario = tmp_path / "stiff.yaml"
+    scenario.write_text(BASE_TEXT.replace("springs: [100.0]", "springs: [1.0e300]", 1))
+    code = main(["sim", str(scenario), "--out", str(tmp_path / "x.mcap"), "--duration", "0.1"])
+    assert code == 2  # one line naming the substructure, no traceback, nothing run
+
+
+def test_a_backend_that_cannot_load_is_named_not_taken_for_a_typo(tmp_path):
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("name: r\nbackend: nosuch\nnosuch: {x: 1}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_any(rig)
+    assert "backend: unknown HAL backend 'nosuch'" in str(exc.value), str(exc.value)
+    assert "Extra inputs" not in str(exc.value)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
-from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_test_v1
+from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
 from rtht.log.reader import LogData, SchemaError, open_log
 from rtht.log.schema import CYCLE_FIELDS, SIM_FIELDS
 
@@ -76,8 +76,8 @@ def _configs(log: LogData) -> tuple[TestConfig | None, RigConfig | None, str]:
             value = None
             if key in md:
                 data = json.loads(md[key])
-                if key == "test" and md.get("config_version") is None:
-                    data = migrate_test_v1(data)  # a version-1 log's flat controller model
+                if md.get("config_version") is None:  # a version-1 log's shapes
+                    data = (migrate_test_v1 if key == "test" else migrate_rig_v1)(data)
                 value = model.model_validate(data)
         except (ValidationError, ValueError):
             value = None
