@@ -18,7 +18,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
-from rtht.config import ControllerConfig, GainStage, Stage
+from rtht.config import ControllerConfig, Stage
 
 NAN = float("nan")
 
@@ -29,8 +29,8 @@ class Controller(ABC):
     Declarations the rest of rtht works from (never from ``kind``):
     - ``fields``: the values it logs, as attributes of the same name (MCS/MCSMD: ``k``,
       ``kr``, ``y_e``, ``r_prime``); a field it does not have is logged as NaN;
-    - ``adaptive``: the parameters it adapts online, which the interlocks bound
-      (:meth:`adaptive_bounds`; MCS: K and K_r within ``limits.gain_bound``).
+    - ``adaptive``: the parameters it adapts online, which the interlocks bound by
+      ``limits.gain_bound`` (MCS: K and K_r); none, no gain interlock.
     """
 
     fields: ClassVar[tuple[str, ...]] = ()
@@ -44,10 +44,6 @@ class Controller(ABC):
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Back to the configured initial state (gains, integrals, remembered demand)."""
-
-    def adaptive_bounds(self, gain_bound: float) -> dict[str, float]:
-        """The largest magnitude each adaptive parameter may take before the interlocks trip."""
-        return {name: gain_bound for name in self.adaptive}
 
     @abstractmethod
     def command(
@@ -72,7 +68,7 @@ class Compensator:
 
     def __init__(self, law: Controller, stages: list[Stage]) -> None:
         self.law = law
-        gains = [(s.gain, s.offset) for s in stages if isinstance(s, GainStage)]
+        gains = [(s.gain, s.offset) for s in stages]  # every Stage kind is a GainStage today
         if not gains:
             self.command = law.command
             return

@@ -13,9 +13,10 @@ from time import perf_counter_ns
 from typing import Protocol
 
 from hal import CommandFrame, HardwareInterface
-from rtht.config import RigConfig, TestConfig
+from rtht.config import ConfigError, RigConfig, TestConfig
 from rtht.control import make_compensator
 from rtht.excitation import ExcitationTable
+from rtht.log.schema import CYCLE_FIELDS
 from rtht.model import NumericalModel, NumericalSubstructure
 from rtht.safety import Flag, Interlocks, State
 
@@ -51,11 +52,13 @@ class Cycle:
         self.recorder: Recorder = recorder  # set before the first step
         self.model: NumericalSubstructure = NumericalModel(test.substructure, dt)
         compensator = make_compensator(test.controller, dt)
-        self.controller = compensator.law  # its declared fields are what the record logs
+        self.controller = ctrl = compensator.law
+        unloggable = set(ctrl.fields) - set(CYCLE_FIELDS)
+        if unloggable:  # the version-1 record has a column for each field it may declare
+            raise ConfigError(f"controller {test.controller.kind}: no log field for {unloggable}")
         self._command = compensator.command  # the law and its stages
         self.excitation = ExcitationTable(test.excitation.r1, test.excitation.r2, dt, self.n_cycles)
-        bounds = self.controller.adaptive_bounds(rig.limits.gain_bound)
-        self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(bounds))
+        self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(ctrl.adaptive))
         self.commands = CommandFrame()
         self.state = State.RUNNING
         self.trip_flags = 0

@@ -198,3 +198,21 @@ def raw(sock_path: str, data: bytes, read: bool = True) -> list[dict]:
         buf += chunk
     s.close()
     return [json.loads(line) for line in buf.split(b"\n") if line]
+
+
+def connect(sock_path: str) -> socket.socket:
+    """A raw connection to the daemon (the tests that hold, trickle or pipeline bytes)."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(LIMIT_S)
+    s.connect(sock_path)
+    return s
+
+
+def first_reply(s: socket.socket) -> dict[str, Any]:
+    """Read until one whole reply line has come; that line, decoded."""
+    buf = b""
+    while b"\n" not in buf:
+        chunk = s.recv(65536)
+        assert chunk, f"connection closed before a reply: {buf!r}"
+        buf += chunk
+    return json.loads(buf.split(b"\n")[0])

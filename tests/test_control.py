@@ -180,9 +180,9 @@ def test_controllers_declare_what_they_log_and_adapt():
     direct = make_controller(DirectControl(kind="direct"), DT)
     mcs = make_controller(MCSControl(kind="mcs"), DT)
     mcsmd = make_controller(MCSMDControl(kind="mcsmd"), DT)
-    assert direct.fields == () and direct.adaptive_bounds(50.0) == {}
+    assert direct.fields == direct.adaptive == ()
     assert mcs.fields == ("k", "kr", "y_e") and mcsmd.fields == ("k", "kr", "y_e", "r_prime")
-    assert mcs.adaptive_bounds(50.0) == mcsmd.adaptive_bounds(50.0) == {"k": 50.0, "kr": 50.0}
+    assert mcs.adaptive == mcsmd.adaptive == ("k", "kr")
 
 
 def test_each_kind_has_only_its_own_fields():

@@ -15,7 +15,17 @@ import time
 
 import numpy as np
 import pytest
-from daemon_util import LIMIT_S, SINE_TEST, Served, assert_safe, hold_of, log_of, raw
+from daemon_util import (
+    LIMIT_S,
+    SINE_TEST,
+    Served,
+    assert_safe,
+    connect,
+    first_reply,
+    hold_of,
+    log_of,
+    raw,
+)
 
 from rtht.daemon.client import ClientError, request
 from rtht.safety import State
@@ -156,9 +166,7 @@ def test_estop_gets_through_32_idle_and_32_polling_clients(tmp_path):
         d.start({**SINE_TEST, "duration": 30.0})
         d.wait_cycles(300)
         for _ in range(32):  # connect, send nothing
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            s.connect(d.sock)
-            idle.append(s)
+            idle.append(connect(d.sock))
         for _ in range(32):
             t = threading.Thread(target=_poller, args=(d.sock, stop, counts), daemon=True)
             t.start()
@@ -182,9 +190,7 @@ def test_estop_gets_through_32_idle_and_32_polling_clients(tmp_path):
 def test_a_slow_loris_line_is_dropped_and_holds_no_slot(tmp_path):
     d = Served(tmp_path, daemon={"max_clients": 2})  # the default line_timeout, 5 s
     try:
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(LIMIT_S)
-        s.connect(d.sock)
+        s = connect(d.sock)
         got = b""
         end = time.monotonic() + LIMIT_S
         with contextlib.suppress(BrokenPipeError, ConnectionResetError):
@@ -215,15 +221,14 @@ def test_a_100_mb_line_does_not_grow_the_daemon(tmp_path):
     try:
         d.status()
         before = _proc_kib(d.proc.pid, "VmRSS")
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(LIMIT_S)
-        s.connect(d.sock)
+        s = connect(d.sock)
         block, sent = b"y" * (1 << 20), 0
         with contextlib.suppress(BrokenPipeError, ConnectionResetError):
             while sent < 100 << 20:
                 s.sendall(block)
                 sent += len(block)
-        s.shutdown(socket.SHUT_WR) if sent >= 100 << 20 else None
+        if sent >= 100 << 20:  # all of it taken: the daemon kept reading (the old defect)
+            s.shutdown(socket.SHUT_WR)
         got = b""
         with contextlib.suppress(OSError):
             while chunk := s.recv(65536):
@@ -435,9 +440,7 @@ def test_a_stream_of_short_requests_does_not_grow_the_daemon(tmp_path):
     d = Served(tmp_path)
     try:
         before = _proc_kib(d.proc.pid, "VmRSS")
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(LIMIT_S)
-        s.connect(d.sock)
+        s = connect(d.sock)
         line = json.dumps({"cmd": "status", "pad": "z" * 70}).encode() + b"\n"  # 100 B
         n, got = 200_000, [0]
 
@@ -473,9 +476,7 @@ def test_the_heartbeat_goes_on_while_the_loop_builds_a_slow_test(tmp_path):
     d = Served(tmp_path)
     beats = []
     try:
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(LIMIT_S)
-        s.connect(d.sock)
+        s = connect(d.sock)
         s.sendall(json.dumps({"cmd": "start", "test": test}).encode() + b"\n")
         end = time.monotonic() + LIMIT_S
         while time.monotonic() < end:
@@ -485,7 +486,7 @@ def test_the_heartbeat_goes_on_while_the_loop_builds_a_slow_test(tmp_path):
             elif beats or not st["starting"]:
                 break
             time.sleep(0.05)
-        reply = json.loads(s.recv(65536).split(b"\n")[0])
+        reply = first_reply(s)
         s.close()
         assert reply["ok"], reply
         assert len(beats) >= 3, beats  # the build was seen for a while
@@ -500,13 +501,11 @@ def test_an_estop_sent_during_a_reset_is_acted_on_by_the_new_loop(tmp_path):
     try:
         assert d.req({"cmd": "estop"})["ok"]
         first_pid = d.status()["loop_pid"]
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(LIMIT_S)
-        s.connect(d.sock)
+        s = connect(d.sock)
         s.sendall(b'{"cmd": "reset"}\n')
         d.wait(lambda st: st["state"] == "idle", "restarting")  # the old loop is going
         estop = d.req({"cmd": "estop"})
-        reset = json.loads(s.recv(65536).split(b"\n")[0])
+        reset = first_reply(s)
         s.close()
         assert reset["ok"], reset
         assert estop["ok"] and estop["state"] == "estop", estop

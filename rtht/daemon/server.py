@@ -428,14 +428,11 @@ class Daemon:
             self.inflight = None
             req.done(*answer)
         posted_start = self.pending is not None and self.pending.seq is not None
-        if self.requests and not posted_start:
+        if self.requests and not posted_start and not host.busy():  # else: next tick
             req = self.requests.popleft()
             try:
                 self.inflight = (host.post(req.code, req.cause.encode()), req)
             except HostError as exc:
-                if "previous command" in str(exc):
-                    self.requests.appendleft(req)  # the slot frees within a cycle
-                    return
                 req.done(None, str(exc))
 
     def cmd_estop(self, req: dict, answer: Answer) -> Reply | None:
