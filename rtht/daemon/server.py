@@ -302,7 +302,7 @@ class Daemon:
                 if self.inflight is not None or self.host.busy():
                     return  # the mailbox slot is taken: next tick
                 p.seq = self.host.post_start(
-                    p.handle, p.test, p.duration, self._sequence(), self.cfg.start_timeout
+                    p.handle, p.test, p.duration, self._sequence(), timeout=self.cfg.start_timeout
                 )
                 return
             if not self.host.start_answered(p.handle, p.seq):

@@ -27,8 +27,6 @@ from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, cycle_ring
 from .sched import choose_cpus
 from .shm import Layout, SharedBlock, remove_stale
 
-START_TIMEOUT_S = 10.0  # a START the loop has not begun by then is refused by the loop itself
-
 RING_CAPACITY = 1 << 16  # cycle slots: 65 s at 1 kHz, 13 s at 5 kHz of logger stall
 EVENT_CAPACITY = 256
 
@@ -252,7 +250,8 @@ class LoopHost:
         test: TestConfig,
         duration: float | None = None,
         sequence: dict[str, float] | None = None,
-        timeout: float = START_TIMEOUT_S,
+        *,
+        timeout: float,
     ) -> int:
         """Post START for the test whose logger is ready; returns its mailbox seq. The test
         travels in a file beside the shared block (any size ``rtht check`` accepts; the
@@ -316,7 +315,7 @@ class LoopHost:
     ) -> None:
         """START the test whose logger is ready and wait for the answer (the loop's own
         deadline bounds it); HostError (logger cancelled) if refused."""
-        seq = self.post_start(handle, test, duration, sequence, timeout)
+        seq = self.post_start(handle, test, duration, sequence, timeout=timeout)
         try:
             while not self.start_answered(handle, seq):
                 time.sleep(0.0005)
