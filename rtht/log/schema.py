@@ -6,26 +6,35 @@ and cannot drift apart.
 
 Messages are ros2msg schemas with little-endian CDR payloads. A CDR payload is a 4-byte
 encapsulation header followed by the fields, each aligned to its own size relative to the end
-of that header. The fixed-size messages (Cycle, SimTruth) are laid out so no padding is ever
-needed (8-byte fields first, the two uint32 together), which is what lets one ``struct.Struct``
-and one packed numpy dtype describe them exactly; an import-time check enforces it.
+of that header. The fixed-size messages (Cycle, Model, SimTruth) are laid out so no padding is
+ever needed (8-byte fields first, the two uint32 together), which is what lets one
+``struct.Struct`` and one packed numpy dtype describe them exactly (:class:`MessageLayout`
+refuses any other order).
+
+Log version 2: the field lists are per test (:class:`LogLayout`, built by
+:func:`rtht.cycle.log_layout` from the rig's declared channels, the excitation inputs, the
+controller's declared fields and the model's DOF names) and every file carries them in its
+schema records, from which the reader builds its decoder; a version-1 file (fixed 19-field
+Cycle, no Model) is read the same way.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import struct
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 __all__ = [
     "CDR_HEADER",
-    "CYCLE_DTYPE",
-    "CYCLE_FIELDS",
-    "CYCLE_SCHEMA",
+    "CYCLE_CORE",
+    "CYCLE_CORE_FIELDS",
     "CYCLE_SCHEMA_NAME",
-    "CYCLE_STRUCT",
+    "FIELD_NAME",
+    "FLAGS_OFFSET",
     "LOG_SCHEMA",
     "LOG_SCHEMA_NAME",
     "LEVEL_UNKNOWN",
@@ -35,23 +44,26 @@ __all__ = [
     "LEVEL_ERROR",
     "LEVEL_FATAL",
     "METADATA_NAME",
-    "SIM_DTYPE",
-    "SIM_FIELDS",
-    "SIM_SCHEMA",
+    "MODEL_SCHEMA_NAME",
     "SIM_SCHEMA_NAME",
-    "SIM_STRUCT",
     "TOPIC_CYCLE",
     "TOPIC_EVENTS",
+    "TOPIC_MODEL",
     "TOPIC_SIM",
+    "LogLayout",
+    "MessageLayout",
+    "cycle_layout",
     "decode_event",
     "decode_event_details",
     "encode_event",
-    "keyword_method",
     "format_event_message",
+    "model_layout",
+    "sim_layout",
 ]
 
 TOPIC_CYCLE = "/rtht/cycle"
 TOPIC_SIM = "/rtht/sim"
+TOPIC_MODEL = "/rtht/model"
 TOPIC_EVENTS = "/rtht/events"
 METADATA_NAME = "rtht.config"
 
@@ -61,6 +73,7 @@ PROFILE = "ros2"
 
 CYCLE_SCHEMA_NAME = "rtht_msgs/msg/Cycle"
 SIM_SCHEMA_NAME = "rtht_msgs/msg/SimTruth"
+MODEL_SCHEMA_NAME = "rtht_msgs/msg/Model"
 LOG_SCHEMA_NAME = "foxglove_msgs/msg/Log"
 
 #: CDR encapsulation header: representation CDR_LE (0x0001), options 0.
@@ -79,74 +92,163 @@ _PRIMITIVES: dict[str, tuple[str, str, int]] = {
     "uint64": ("Q", "<u8", 8),
     "float64": ("d", "<f8", 8),
     "uint32": ("I", "<u4", 4),
+    "int64": ("q", "<i8", 8),
+    "int32": ("i", "<i4", 4),
+    "float32": ("f", "<f4", 4),
 }
 
-# (name, ros2msg type, comment with the unit). Order is the wire order: do not reorder
-# without keeping every field aligned to its size (checked below).
-_CYCLE_SPEC: tuple[tuple[str, str, str], ...] = (
+#: A field: (name, ros2msg type, comment with the unit).
+FieldSpec = tuple[str, str, str]
+
+#: A field name a schema may use (a ros2msg identifier); DOF and channel names must be such.
+FIELD_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+class MessageLayout:
+    """One fixed-size message: its fields in wire order, and everything derived from them at
+    once (the ros2msg text Foxglove decodes, the ``struct`` the loop packs with, the numpy
+    dtype replay reads with), so they cannot drift apart.
+
+    The order is the wire order and must need no CDR padding: every field aligned to its own
+    size (8-byte fields first, 32-bit fields in pairs); the constructor refuses anything else.
+    """
+
+    def __init__(self, schema_name: str, title: str, spec: Sequence[FieldSpec]) -> None:
+        self.schema_name, self.title, self.spec = schema_name, title, tuple(spec)
+        names = [name for name, _, _ in self.spec]
+        bad = [n for n in names if not FIELD_NAME.match(n)]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if bad or dup:
+            raise ValueError(f"{schema_name}: bad field names {bad}, repeated {dup}")
+        unknown = [t for _, t, _ in self.spec if t not in _PRIMITIVES]
+        if unknown:
+            raise ValueError(f"{schema_name}: types {unknown} are not fixed-size primitives")
+        offset = 0
+        for name, typ, _ in self.spec:
+            size = _PRIMITIVES[typ][2]
+            if offset % size:
+                raise ValueError(
+                    f"{schema_name}: field {name!r} at offset {offset} would need CDR padding"
+                )
+            offset += size
+        self.fields: tuple[str, ...] = tuple(names)
+        self.struct = struct.Struct("<4s" + "".join(_PRIMITIVES[t][0] for _, t, _ in self.spec))
+        # "_cdr" is the encapsulation header; packed (no align) so itemsize == struct size.
+        self.dtype = np.dtype([("_cdr", "V4")] + [(n, _PRIMITIVES[t][1]) for n, t, _ in self.spec])
+        self.size = self.struct.size
+        assert self.dtype.itemsize == self.size
+        width = max(len(f"{t} {n}") for n, t, _ in self.spec)
+        lines = [f"# {title}"]
+        lines += [f"{f'{t} {n}':<{width}}  # {c}" if c else f"{t} {n}" for n, t, c in self.spec]
+        self.text = "\n".join(lines) + "\n"
+
+    def __reduce__(self):  # to the logger process: rebuilt from the spec
+        return MessageLayout, (self.schema_name, self.title, self.spec)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, MessageLayout) and (self.schema_name, self.spec) == (
+            other.schema_name,
+            other.spec,
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.schema_name, self.spec))
+
+    def __repr__(self) -> str:
+        return f"MessageLayout({self.schema_name!r}, {list(self.fields)})"
+
+    @classmethod
+    def from_schema(cls, schema_name: str, text: str) -> MessageLayout:
+        """The layout a log's own schema record describes (``type name  # comment`` lines),
+        so a reader decodes every file by what it says, whichever version wrote it. Raises
+        ValueError for a schema that is not a flat fixed-size message."""
+        spec: list[FieldSpec] = []
+        title = ""
+        for raw in text.splitlines():
+            line, _, comment = raw.partition("#")
+            if not line.strip():
+                if not spec and not title and comment.strip():
+                    title = comment.strip()
+                continue
+            if "=" in line:  # a constant: no bytes on the wire
+                continue
+            parts = line.split()
+            if len(parts) != 2:
+                raise ValueError(f"{schema_name}: cannot read schema line {raw!r}")
+            typ, name = parts
+            spec.append((name, typ, comment.strip()))
+        if not spec:
+            raise ValueError(f"{schema_name}: schema has no fields")
+        return cls(schema_name, title, spec)
+
+
+#: /rtht/cycle's core fields, in every log version 2 (then the test's declared fields).
+CYCLE_CORE: tuple[FieldSpec, ...] = (
     ("seq", "uint64", "cycle index k"),
     ("t", "float64", "s, model time k*dt"),
     ("lateness", "float64", "s, wake-up minus deadline"),
     ("compute", "float64", "s, wake-up to command written"),
     ("state", "uint32", "safety state code"),
     ("flags", "uint32", "bit set of active limits and faults"),
-    ("r1", "float64", "m, excitation demand r1"),
-    ("r2", "float64", "m, excitation demand r2"),
     ("x_num", "float64", "m, numerical model interface displacement (the demand)"),
     ("v_num", "float64", "m/s, numerical model interface velocity"),
-    ("r_prime", "float64", "m, MCSMD demand r' (NaN when unused)"),
     ("x_meas", "float64", "m, measured interface displacement"),
     ("f_meas", "float64", "N, measured interface force on the numerical substructure"),
-    ("x2_meas", "float64", "m, measured displacement of mass A (NaN when not instrumented)"),
-    ("u", "float64", "m, actuator command at the interface"),
-    ("u_r2", "float64", "m, actuator command for r2"),
-    ("k", "float64", "adaptive gain K (dimensionless)"),
-    ("kr", "float64", "adaptive gain K_r (dimensionless)"),
-    ("y_e", "float64", "C_e times the tracking error"),
+    ("u", "float64", "m, interface actuator command"),
 )
-
-_SIM_SPEC: tuple[tuple[str, str, str], ...] = (
-    ("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),
-    ("x1", "float64", "m, true interface displacement"),
-    ("x2", "float64", "m, true displacement of mass A"),
-    ("f", "float64", "N, true interface force on the numerical substructure"),
-    ("x_r2", "float64", "m, true displacement of the r2 actuator"),
-    ("emu_x1", "float64", "m, emulated (whole) system: displacement of mass B"),
-    ("emu_x2", "float64", "m, emulated (whole) system: displacement of mass A"),
-    ("emu_f", "float64", "N, emulated (whole) system: force of spring/damper c on mass B"),
-)
+CYCLE_CORE_FIELDS: tuple[str, ...] = tuple(n for n, _, _ in CYCLE_CORE)
+#: Byte offset of ``flags`` in a Cycle payload (after the CDR header): the ring marks overflow.
+FLAGS_OFFSET = 4 + 8 + 3 * 8 + 4
 
 
-def _check_aligned(spec: tuple[tuple[str, str, str], ...]) -> None:
-    """Refuse a field order that would need CDR padding (struct/dtype would then be wrong)."""
-    offset = 0
-    for name, typ, _ in spec:
-        size = _PRIMITIVES[typ][2]
-        if offset % size:
-            raise AssertionError(f"CDR field {name!r} at offset {offset} is not {size}-aligned")
-        offset += size
+def cycle_layout(declared: Sequence[tuple[str, str]]) -> MessageLayout:
+    """/rtht/cycle: the core fields, then the test's declared float64 fields (name, comment):
+    excitation inputs, the rig's other channels, the controller's fields, in that order."""
+    spec = CYCLE_CORE + tuple((n, "float64", c) for n, c in declared)
+    return MessageLayout(
+        CYCLE_SCHEMA_NAME, "rtht: one control cycle (1 per deadline). SI units.", spec
+    )
 
 
-def _schema_text(title: str, spec: tuple[tuple[str, str, str], ...]) -> str:
-    width = max(len(f"{typ} {name}") for name, typ, _ in spec)
-    lines = [f"# {title}"]
-    lines += [f"{f'{typ} {name}':<{width}}  # {comment}" for name, typ, comment in spec]
-    return "\n".join(lines) + "\n"
+def model_layout(dofs: Sequence[str]) -> MessageLayout:
+    """/rtht/model: ``seq``, then every DOF's displacement by DOF name."""
+    spec = (("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),)
+    spec += tuple((d, "float64", f"m, displacement of DOF {d}") for d in dofs)
+    return MessageLayout(
+        MODEL_SCHEMA_NAME, "rtht: numerical substructure displacements, one per cycle.", spec
+    )
 
 
-def _struct(spec: tuple[tuple[str, str, str], ...]) -> struct.Struct:
-    return struct.Struct("<4s" + "".join(_PRIMITIVES[typ][0] for _, typ, _ in spec))
+def sim_layout(truth: Sequence[tuple[str, str]]) -> MessageLayout:
+    """/rtht/sim: ``seq``, then the simulated rig's true values (name, comment)."""
+    spec = (("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),)
+    spec += tuple((n, "float64", c) for n, c in truth)
+    return MessageLayout(SIM_SCHEMA_NAME, "rtht: simulated rig truth, one per cycle.", spec)
 
 
-def _dtype(spec: tuple[tuple[str, str, str], ...]) -> np.dtype:
-    # "_cdr" is the encapsulation header; packed (no align) so itemsize == struct size.
-    return np.dtype([("_cdr", "V4")] + [(name, _PRIMITIVES[typ][1]) for name, typ, _ in spec])
+class LogLayout:
+    """The three per-cycle messages of one test's log: what the loop packs, the logger writes
+    and the reader finds in the file's schema records. ``sim`` is None without truth."""
 
+    def __init__(self, cycle: MessageLayout, model: MessageLayout, sim: MessageLayout | None):
+        self.cycle, self.model, self.sim = cycle, model, sim
+        #: one record: the cycle payload, the model payload, then the sim payload
+        self.model_offset = cycle.size
+        self.sim_offset = cycle.size + model.size
+        self.size = self.sim_offset + (sim.size if sim is not None else 0)
 
-_check_aligned(_CYCLE_SPEC)
-_check_aligned(_SIM_SPEC)
+    def __reduce__(self):
+        return LogLayout, (self.cycle, self.model, self.sim)
 
-CYCLE_FIELDS: tuple[str, ...] = tuple(name for name, _, _ in _CYCLE_SPEC)
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LogLayout) and (self.cycle, self.model, self.sim) == (
+            other.cycle,
+            other.model,
+            other.sim,
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.cycle, self.model, self.sim))
 
 
 def keyword_method(fields: tuple[str, ...], target: str):
@@ -159,21 +261,7 @@ def keyword_method(fields: tuple[str, ...], target: str):
     namespace: dict[str, Any] = {}
     exec(compile(src, f"<{target} by name>", "exec"), namespace)  # noqa: S102 - our own names
     return namespace["method"]
-SIM_FIELDS: tuple[str, ...] = tuple(name for name, _, _ in _SIM_SPEC)
 
-CYCLE_SCHEMA = _schema_text("rtht: one control cycle (1 per deadline). SI units.", _CYCLE_SPEC)
-SIM_SCHEMA = _schema_text("rtht: simulated rig truth, one per cycle (sim backend only).", _SIM_SPEC)
-
-#: Pack a whole Cycle CDR payload: ``CYCLE_STRUCT.pack(CDR_HEADER, seq, t, ..., y_e)``.
-CYCLE_STRUCT = _struct(_CYCLE_SPEC)
-#: Pack a whole SimTruth CDR payload: ``SIM_STRUCT.pack(CDR_HEADER, seq, x1, ..., emu_f)``.
-SIM_STRUCT = _struct(_SIM_SPEC)
-
-CYCLE_DTYPE = _dtype(_CYCLE_SPEC)
-SIM_DTYPE = _dtype(_SIM_SPEC)
-
-assert CYCLE_DTYPE.itemsize == CYCLE_STRUCT.size
-assert SIM_DTYPE.itemsize == SIM_STRUCT.size
 
 _TIME_DEFINITION = "int32 sec\nuint32 nanosec\n"
 

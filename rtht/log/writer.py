@@ -1,8 +1,9 @@
 """MCAP log writer for one test: the schemas, channels and metadata of the log contract.
 
-A thin layer over :class:`mcap.writer.Writer`. The per-cycle methods take payloads the caller
-already packed with :data:`~rtht.log.schema.CYCLE_STRUCT` / :data:`~rtht.log.schema.SIM_STRUCT`
-and do nothing but hand them to mcap, because they run once per cycle for hours.
+A thin layer over :class:`mcap.writer.Writer`. The test's :class:`~rtht.log.schema.LogLayout`
+gives the schemas of ``/rtht/cycle``, ``/rtht/model`` and ``/rtht/sim`` (absent without truth);
+the per-cycle methods take payloads the caller already packed with the layout's structs and do
+nothing but hand them to mcap, because they run once per cycle for hours.
 """
 
 from __future__ import annotations
@@ -17,19 +18,18 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from .schema import (
-    CYCLE_SCHEMA,
-    CYCLE_SCHEMA_NAME,
     LOG_SCHEMA,
     LOG_SCHEMA_NAME,
     MESSAGE_ENCODING,
     METADATA_NAME,
     PROFILE,
     SCHEMA_ENCODING,
-    SIM_SCHEMA,
-    SIM_SCHEMA_NAME,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
+    TOPIC_MODEL,
     TOPIC_SIM,
+    LogLayout,
+    MessageLayout,
     encode_event,
     format_event_message,
 )
@@ -58,15 +58,13 @@ def _library() -> str:
         return "rtht unknown"
 
 
-def log_bytes_bound(cycles: int, with_sim: bool) -> int:
+def log_bytes_bound(cycles: int, layout: LogLayout) -> int:
     """Bytes a log of ``cycles`` records may take: the records uncompressed (sensor noise
     compresses poorly, so zstd's gain is not counted on) plus a fixed margin. The daemon
     refuses a test whose bound exceeds the free space of the log disk."""
-    from .schema import CYCLE_STRUCT, SIM_STRUCT
-
-    per = CYCLE_STRUCT.size + _MESSAGE_OVERHEAD
-    if with_sim:
-        per += SIM_STRUCT.size + _MESSAGE_OVERHEAD
+    per = layout.cycle.size + layout.model.size + 2 * _MESSAGE_OVERHEAD
+    if layout.sim is not None:
+        per += layout.sim.size + _MESSAGE_OVERHEAD
     return cycles * per + _LOG_MARGIN
 
 
@@ -82,8 +80,8 @@ class LogWriter:
         self,
         path: str | os.PathLike[str],
         metadata: dict[str, str],
+        layout: LogLayout,
         *,
-        with_sim: bool,
         chunk_size: int = 1 << 20,
         compression: str | CompressionType = "zstd",
     ) -> None:
@@ -107,16 +105,18 @@ class LogWriter:
             self._writer.start(profile=PROFILE, library=_library())
             register_schema = self._writer.register_schema
             register_channel = self._writer.register_channel
-            cycle_schema = register_schema(
-                CYCLE_SCHEMA_NAME, SCHEMA_ENCODING, CYCLE_SCHEMA.encode()
-            )
+
+            def channel(topic: str, msg: MessageLayout) -> int:
+                schema = register_schema(msg.schema_name, SCHEMA_ENCODING, msg.text.encode())
+                return register_channel(topic, MESSAGE_ENCODING, schema)
+
+            self._cycle_channel = channel(TOPIC_CYCLE, layout.cycle)
+            self._model_channel = channel(TOPIC_MODEL, layout.model)
             log_schema = register_schema(LOG_SCHEMA_NAME, SCHEMA_ENCODING, LOG_SCHEMA.encode())
-            self._cycle_channel = register_channel(TOPIC_CYCLE, MESSAGE_ENCODING, cycle_schema)
             self._event_channel = register_channel(TOPIC_EVENTS, MESSAGE_ENCODING, log_schema)
             self._sim_channel = 0
-            if with_sim:
-                sim_schema = register_schema(SIM_SCHEMA_NAME, SCHEMA_ENCODING, SIM_SCHEMA.encode())
-                self._sim_channel = register_channel(TOPIC_SIM, MESSAGE_ENCODING, sim_schema)
+            if layout.sim is not None:
+                self._sim_channel = channel(TOPIC_SIM, layout.sim)
             self._writer.add_metadata(METADATA_NAME, dict(metadata))
             self._file.flush()  # header, schemas, channels, config: on disk before any data
         except BaseException:
@@ -125,27 +125,34 @@ class LogWriter:
             raise
         # Bound method kept in an attribute: one lookup less per message on the hot path.
         self._add_message = self._writer.add_message
-        if not with_sim:
+        self.layout = layout
+        if layout.sim is None:
             self.write_sim = self._no_sim  # type: ignore[method-assign]  # no check per call
         self.cycles = 0
-        self._sim_seq = 0
+        self._sim_seq = self._model_seq = 0
         self._event_seq = 0
         self._flushed = self._file.tell()  # file offset after the last successful flush
 
     def write_cycle(self, log_time_ns: int, payload: bytes) -> None:
-        """Append one ``/rtht/cycle`` message (payload packed with ``CYCLE_STRUCT``)."""
+        """Append one ``/rtht/cycle`` message (payload packed with ``layout.cycle.struct``)."""
         seq = self.cycles
         self._add_message(self._cycle_channel, log_time_ns, payload, log_time_ns, seq & _SEQ_MASK)
         self.cycles = seq + 1
 
+    def write_model(self, log_time_ns: int, payload: bytes) -> None:
+        """Append one ``/rtht/model`` message (payload packed with ``layout.model.struct``)."""
+        seq = self._model_seq
+        self._add_message(self._model_channel, log_time_ns, payload, log_time_ns, seq & _SEQ_MASK)
+        self._model_seq = seq + 1
+
     def write_sim(self, log_time_ns: int, payload: bytes) -> None:
-        """Append one ``/rtht/sim`` message (payload packed with ``SIM_STRUCT``)."""
+        """Append one ``/rtht/sim`` message (payload packed with ``layout.sim.struct``)."""
         seq = self._sim_seq
         self._add_message(self._sim_channel, log_time_ns, payload, log_time_ns, seq & _SEQ_MASK)
         self._sim_seq = seq + 1
 
     def _no_sim(self, log_time_ns: int, payload: bytes) -> None:
-        raise RuntimeError("this log was opened with with_sim=False: it has no /rtht/sim channel")
+        raise RuntimeError("this log's layout has no /rtht/sim: its backend has no truth")
 
     def event(
         self,
