@@ -42,7 +42,8 @@ from rtht.config import Scenario, load_yaml, validate  # noqa: E402
 from rtht.log import open_log  # noqa: E402
 from rtht.rt.host import LoopHost  # noqa: E402
 from rtht.rt.sched import choose_cpus  # noqa: E402
-from rtht.runner import backend_settings, config_metadata  # noqa: E402
+from rtht.config import backend_settings  # noqa: E402
+from rtht.runner import config_metadata  # noqa: E402
 from rtht.safety import Flag  # noqa: E402
 
 SCENARIO = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"

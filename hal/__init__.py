@@ -25,11 +25,14 @@ from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
 from hal.base import (
+    Channel,
+    Channels,
     CommandFrame,
     HalError,
     HardwareInterface,
     Health,
     Lifecycle,
+    ReferenceDrive,
     SensorFrame,
 )
 
@@ -45,9 +48,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
 
 @cache
 def _plugins() -> dict[str, EntryPoint]:
-    return {
-        ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in BACKENDS
-    }
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in BACKENDS}
 
 
 def names() -> list[str]:
@@ -88,11 +89,14 @@ def create(name: str, settings: dict[str, Any], dt: float) -> HardwareInterface:
 __all__ = [
     "BACKENDS",
     "ENTRY_POINT_GROUP",
+    "Channel",
+    "Channels",
     "CommandFrame",
     "HalError",
     "HardwareInterface",
     "Health",
     "Lifecycle",
+    "ReferenceDrive",
     "SensorFrame",
     "backend_class",
     "create",

@@ -3,7 +3,9 @@
 Lifecycle: ``configure`` (open communication, check the devices) -> ``activate`` (power on,
 commands accepted) -> ``deactivate`` -> ``close``. ``read`` returns the same preallocated
 :class:`SensorFrame` every cycle, updated in place, and ``write`` takes a
-:class:`CommandFrame`; neither allocates, so they fit the hard loop.
+:class:`CommandFrame`; neither allocates, so they fit the hard loop. Both frames hold the
+channels the backend declares (:meth:`HardwareInterface.channels`, by role: :class:`Channel`),
+and the cycle, the interlocks and the log follow that declaration.
 
 ``estop`` is one final method for every backend: from INACTIVE or ACTIVE it calls the
 backend's ``on_estop`` hook (hydraulics off), and the backend is then INACTIVE, e-stopped:
@@ -18,7 +20,9 @@ A backend class declares what rtht needs to know without instantiating it:
   backends may share one (``can`` and ``can-emulated`` both read ``can``);
 - ``uses``: other sections it needs (``can-emulated`` plays the ``sim`` rig);
 - ``provides_truth``: whether :meth:`truth` gives the simulated rig's truth every cycle (the
-  log's ``/rtht/sim`` topic is written exactly when this is true, in every mode).
+  log's ``/rtht/sim`` topic is written exactly when this is true, in every mode; its fields
+  are :meth:`truth_fields`); such a backend reads the test's boundary inputs from ``drive``
+  (:class:`ReferenceDrive`), never from the commands.
 
 ``settings`` is the validated section as a plain mapping with every default filled in, plus
 ``limits`` (the rig's software limits, also filled in) and one entry per name in ``uses``.
@@ -26,7 +30,9 @@ A backend class declares what rtht needs to know without instantiating it:
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, final
 
@@ -60,27 +66,116 @@ class Lifecycle(IntEnum):
     FINALIZED = 3
 
 
-class SensorFrame:
-    """Latest sensor values (SI) and their health; NaN marks a value the rig does not have."""
+SENSOR_ROLES = ("interface_displacement", "interface_force", "monitor")
+COMMAND_ROLES = ("interface", "excitation")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
-    __slots__ = ("x1", "f", "x2", "x_r2", "health")
 
-    def __init__(self) -> None:
-        self.x1 = self.f = self.x2 = self.x_r2 = NAN
+@dataclass(frozen=True)
+class Channel:
+    """One declared channel, like a ros2_control state or command interface.
+
+    ``role`` says what the cycle does with it. Sensors: ``interface_displacement`` and
+    ``interface_force`` (the interface DOF's measured displacement and force on the numerical
+    substructure, in the cycle's core) or ``monitor`` (read, checked for health by the backend
+    and logged as ``<name>_meas``). Commands: ``interface`` (the compensator's command) or
+    ``excitation`` (an actuator playing the test's ``r2`` signal, logged as ``<name>``).
+    """
+
+    name: str
+    role: str
+    unit: str
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Channels:
+    """A rig's declared channels, in frame order. Sensors begin with the interface
+    displacement and force (indices 0 and 1), commands with the interface actuator (index 0);
+    the rest follow in declaration order. One interface DOF per test today: the roles, not the
+    frame layout, are what would grow for several."""
+
+    sensors: tuple[Channel, ...]
+    commands: tuple[Channel, ...]
+
+    def __post_init__(self) -> None:
+        for kind, chans, roles, head in (
+            ("sensor", self.sensors, SENSOR_ROLES, ("interface_displacement", "interface_force")),
+            ("command", self.commands, COMMAND_ROLES, ("interface",)),
+        ):
+            names = [c.name for c in chans]
+            if len(set(names)) != len(names) or not all(_NAME.match(n) for n in names):
+                raise HalError(f"{kind} channel names must be unique identifiers: {names}")
+            bad = [c.name for c in chans if c.role not in roles]
+            if bad:
+                raise HalError(f"{kind} channels {bad}: role not one of {roles}")
+            got = tuple(c.role for c in chans[: len(head)])
+            if got != head or any(c.role in head for c in chans[len(head) :]):
+                raise HalError(f"{kind} channels must begin with one each of {head}: {names}")
+        if sum(c.role == "excitation" for c in self.commands) > 1:
+            raise HalError("at most one excitation actuator")
+
+    @property
+    def excitation(self) -> int:
+        """Index of the excitation actuator's command, 0 when the rig has none."""
+        return next((i for i, c in enumerate(self.commands) if c.role == "excitation"), 0)
+
+    @property
+    def monitors(self) -> tuple[Channel, ...]:
+        return self.sensors[2:]
+
+
+class _Frame:
+    """Values by declared channel, in a list the backend updates in place (the hot path
+    indexes it; ``frame["x2"]`` reads by name, for everything else)."""
+
+    __slots__ = ("values", "_index")
+
+    def __init__(self, names: tuple[str, ...], fill: float) -> None:
+        self.values = [fill] * len(names)
+        self._index = {n: i for i, n in enumerate(names)}
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._index)
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[self._index[name]]
+
+    def __setitem__(self, name: str, value: float) -> None:
+        self.values[self._index[name]] = value
+
+
+class SensorFrame(_Frame):
+    """Latest sensor values (SI) by declared channel, and their health; NaN until read."""
+
+    __slots__ = ("health",)
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        super().__init__(names, NAN)
         self.health = 0
 
 
-class CommandFrame:
-    """Commands for one cycle: actuator positions (m), and the numerical-end demand r1.
+class CommandFrame(_Frame):
+    """One cycle's actuator commands (m) by declared channel; nothing else: simulation
+    inputs that drive no actuator travel in :class:`ReferenceDrive`."""
 
-    ``r1``/``r1_dot`` drive no actuator; a simulated rig uses them to run the emulated whole
-    system alongside as the reference, and real backends ignore them.
-    """
+    __slots__ = ()
 
-    __slots__ = ("u", "u_r2", "r1", "r1_dot")
+    def __init__(self, names: tuple[str, ...]) -> None:
+        super().__init__(names, 0.0)
+
+
+class ReferenceDrive:
+    """The test's boundary inputs at this cycle (base motion r1 and its rate, ground
+    acceleration), set by the cycle before each write for a backend with ``provides_truth``:
+    a simulated rig runs the emulated whole system beside the rig from them. Not part of the
+    hardware contract; a real backend never reads it."""
+
+    __slots__ = ("r1", "r1_dot", "xg_ddot")
 
     def __init__(self) -> None:
-        self.u = self.u_r2 = self.r1 = self.r1_dot = 0.0
+        self.r1 = self.r1_dot = self.xg_ddot = 0.0
 
 
 class HardwareInterface(ABC):
@@ -95,7 +190,25 @@ class HardwareInterface(ABC):
         self.settings, self.dt = settings, dt
         self.state = Lifecycle.UNCONFIGURED
         self.estopped = False
-        self.sensors = SensorFrame()
+        self.declared = self.channels(settings)
+        self.sensors = SensorFrame(tuple(c.name for c in self.declared.sensors))
+        self.drive = ReferenceDrive()
+
+    def new_commands(self) -> CommandFrame:
+        """A command frame for this backend's declared command channels (all 0.0)."""
+        return CommandFrame(tuple(c.name for c in self.declared.commands))
+
+    @classmethod
+    def channels(cls, settings: dict[str, Any]) -> Channels:
+        """The channels this backend reads and commands with these settings (a class method:
+        the log's layout is built from it without opening the rig)."""
+        raise HalError(f"{cls.__name__} declares no channels")
+
+    @classmethod
+    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+        """With ``provides_truth``: the (name, comment) of each value :meth:`truth` returns,
+        the fields of ``/rtht/sim``."""
+        return ()
 
     def _move(self, allowed: tuple[Lifecycle, ...], target: Lifecycle, hook) -> None:
         if self.state not in allowed:
@@ -174,7 +287,7 @@ class HardwareInterface(ABC):
         """Validate the backend settings beyond the schema, for ``rtht check``; lines to print."""
         return []
 
-    def truth(self) -> tuple[float, float, float, float, float, float, float] | None:
-        """With ``provides_truth`` (after configure): (x1, x2, f, x_r2, emu_x1, emu_x2, emu_f)
-        for /rtht/sim; None otherwise."""
+    def truth(self) -> tuple[float, ...] | None:
+        """With ``provides_truth`` (after configure): this cycle's simulated truth, in the
+        order of :meth:`truth_fields`, for /rtht/sim; None otherwise."""
         return None

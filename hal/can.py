@@ -33,10 +33,29 @@ import can
 import cantools
 from pydantic import Field, model_validator
 
-from hal.base import CommandFrame, HalError, HardwareInterface, Health, SensorFrame
+from hal.base import (
+    Channel,
+    Channels,
+    CommandFrame,
+    HalError,
+    HardwareInterface,
+    Health,
+    SensorFrame,
+)
 from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
 
-SENSOR_CHANNELS = ("x1", "f", "x2", "x_r2")
+#: The sensor channels a map may name, in frame order; x1 and f (the interface) are required.
+SENSOR_CHANNELS = {
+    "x1": Channel("x1", "interface_displacement", "m", "interface actuator position"),
+    "f": Channel("f", "interface_force", "N", "load cell"),
+    "x2": Channel("x2", "monitor", "m", "specimen displacement (mass A)"),
+    "x_r2": Channel("x_r2", "monitor", "m", "excitation actuator position"),
+}
+#: The command channels, in frame order; u (the interface actuator) is required.
+COMMAND_CHANNELS = {
+    "u": Channel("u", "interface", "m", "interface actuator command"),
+    "u_r2": Channel("u_r2", "excitation", "m", "excitation actuator command, plays r2"),
+}
 STATE_FAULT = 3  # device State values >= this are a fault (3 fault, 4 estop)
 MAX_DRAIN = 256  # frames handled per read; a babbling node cannot stall the cycle
 
@@ -128,7 +147,7 @@ class CanConfig(Settings):
     @model_validator(mode="after")
     def _channels(self) -> CanConfig:
         missing = [c for c in ("x1", "f") if c not in self.sensors]
-        missing += [c for c in ("u", "u_r2") if c not in self.commands]
+        missing += [c for c in ("u",) if c not in self.commands]
         if missing:
             raise ValueError(f"map needs channels {missing}")
         return self
@@ -270,6 +289,14 @@ class CanBackend(HardwareInterface):
     settings_model = CanConfig
     section = "can"
 
+    @classmethod
+    def channels(cls, settings: dict[str, Any]) -> Channels:
+        """The mapped channels: x1, f and u always, x2, x_r2 and u_r2 where the map has them."""
+        return Channels(
+            tuple(c for n, c in SENSOR_CHANNELS.items() if n in settings["sensors"]),
+            tuple(c for n, c in COMMAND_CHANNELS.items() if n in settings["commands"]),
+        )
+
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)
         self.bus: can.BusABC | None = None
@@ -309,14 +336,17 @@ class CanBackend(HardwareInterface):
         limits = st["limits"]
         self.stale = int(limits["stale_cycles"])
         stroke = float(limits["stroke"])
-        self.values = [math.nan] * len(SENSOR_CHANNELS)
+        names = self.sensors.names
+        # The decode table: the declared sensors first, in frame order, then the status words.
+        # It is the sensor frame's own list, so a decoded value is read without a copy.
+        self.values = self.sensors.values = [math.nan] * len(names)
         rx: dict[int, _Rx] = {}
         slots: dict[int, list] = {}
         self.frozen: list[tuple[int, int]] = []
         for ch, cal in st["sensors"].items():
             c, sig = field(cal["signal"])
             entry = rx.setdefault(c.frame_id, _Rx(c, status=False))
-            i = SENSOR_CHANNELS.index(ch)
+            i = names.index(ch)
             a, b = _cal_gain(c.fields[c.index[sig]], cal)
             _, start, mask, sbit, _, _, _, _ = c.fields[c.index[sig]]
             slots.setdefault(c.frame_id, []).append((i, start, mask, sbit, a, b))
@@ -343,7 +373,7 @@ class CanBackend(HardwareInterface):
         self.rx = rx
         self.data_rx = tuple(e for e in rx.values() if not e.status)
         self.tx = []
-        for ch in ("u", "u_r2"):
+        for ch in (c.name for c in self.declared.commands):
             cal = st["commands"][ch]
             c, sig = field(cal["signal"])
             sgn = c.signals[sig]
@@ -398,8 +428,8 @@ class CanBackend(HardwareInterface):
         self._last_counter = 0xFF  # no command yet: the echo is not checked until the first
         self._enable = 0
         self._estop = 0
-        self._same = [0] * len(SENSOR_CHANNELS)
-        self._prev = [math.nan] * len(SENSOR_CHANNELS)
+        self._same = [0] * len(self.sensors.names)
+        self._prev = [math.nan] * len(self.sensors.names)
         self._power_on_devices()
         self._await_devices()
 
@@ -539,9 +569,7 @@ class CanBackend(HardwareInterface):
             else:
                 self._same[i] = 0
                 self._prev[i] = v
-        s = self.sensors
-        s.x1, s.f, s.x2, s.x_r2 = values[0], values[1], values[2], values[3]
-        s.health = health
+        self.sensors.health = health
         if health and not self._detail:  # only on the way into a fault: off the normal path
             self._detail = self._explain()
         return health
@@ -561,7 +589,7 @@ class CanBackend(HardwareInterface):
         k = self._writes
         counter = k & 0xFF
         send = self._send
-        for tx, value in zip(self.tx, (commands.u, commands.u_r2), strict=True):
+        for tx, value in zip(self.tx, commands.values, strict=True):
             if value - value != 0.0:  # NaN or inf: the interlock holds such; never send one
                 self.counters["bad_commands"] += 1
                 continue
@@ -624,7 +652,7 @@ class CanBackend(HardwareInterface):
             )
         for i, limit in self.frozen:
             if self._same[i] >= limit:
-                parts.append(f"{SENSOR_CHANNELS[i]} frozen for {self._same[i]} cycles")
+                parts.append(f"{self.sensors.names[i]} frozen for {self._same[i]} cycles")
         return "; ".join(parts)
 
     # --- rtht check --------------------------------------------------------------------------
@@ -710,10 +738,13 @@ class EmulatedCanBackend(CanBackend):
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)
         self.emulator = None
+        self._truth = None
 
     def _power_on_devices(self) -> None:
+        from hal.sim import truth_getter
         from sims.can_emulator import CanRigEmulator
 
+        self._truth = truth_getter(self.settings["sim"])
         try:
             self.emulator = CanRigEmulator(self.settings, self.settings["sim"], self.dt)
         except BaseException:
@@ -723,10 +754,16 @@ class EmulatedCanBackend(CanBackend):
 
     def write(self, commands: CommandFrame) -> None:
         super().write(commands)
-        self.emulator.step(commands.r1, commands.r1_dot)
+        self.emulator.step(self.drive.r1, self.drive.r1_dot)
+
+    @classmethod
+    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+        from hal.sim import truth_fields
+
+        return truth_fields(settings["sim"])
 
     def truth(self):
-        return self.emulator.truth() if self.emulator is not None else None
+        return self._truth(self.emulator.rig) if self.emulator is not None else None
 
     def close_bus(self) -> None:
         if self.emulator is not None:

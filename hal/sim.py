@@ -28,11 +28,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from operator import attrgetter
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, create_model
 
-from hal.base import CommandFrame, HardwareInterface, Health, SensorFrame
+from hal.base import Channel, Channels, CommandFrame, HardwareInterface, Health, SensorFrame
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
 from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_rig
 
@@ -125,7 +126,8 @@ class SimRigConfig(Settings):
     specimen: SpecimenConfig = SpecimenConfig()
     emulated: EmulatedConfig | None = EmulatedConfig()
     interface_actuator: ActuatorConfig = ActuatorConfig()
-    excitation_actuator: ActuatorConfig = ActuatorConfig()
+    # null: a one-actuator rig, spring/damper a anchored to the floor (no u_r2, no r2)
+    excitation_actuator: ActuatorConfig | None = ActuatorConfig()
     substeps: int = Field(default=SUBSTEPS, ge=1, le=1000)
     noise: NoiseConfig = NoiseConfig()
     faults: list[SimFault] = []  # injected by the sim backend (here), never by sims
@@ -134,7 +136,15 @@ class SimRigConfig(Settings):
 # --- the backend -------------------------------------------------------------------------------
 
 _NEVER = 1 << 62
-_CHANNELS = {"x1": ("x1",), "f": ("f",), "all": ("x1", "f", "x2", "x_r2")}
+_CHANNELS = {"x1": (0,), "f": (1,), "all": (0, 1, 2)}  # sensor frame indices
+
+SENSORS = (
+    Channel("x1", "interface_displacement", "m", "interface actuator rod (spring c's end)"),
+    Channel("f", "interface_force", "N", "load cell: spring/damper c on the interface"),
+    Channel("x2", "monitor", "m", "mass A"),
+)
+INTERFACE = Channel("u", "interface", "m", "interface actuator (b) command")
+EXCITATION = Channel("u_r2", "excitation", "m", "excitation actuator (a) command, plays r2")
 
 
 def cycles_of(seconds: float, dt: float) -> int:
@@ -171,12 +181,49 @@ def fault_schedule(settings: dict[str, Any], dt: float) -> list[tuple[int, int, 
     return sorted((e for e in events if e[0] < _NEVER), key=lambda e: (e[0], e[1]))
 
 
+def truth_fields(settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """/rtht/sim of a simulated rig (a ``sim`` section): its true values, and the emulated
+    whole system's where the rig has one. Shared with the CAN rig emulator (``can-emulated``)."""
+    fields = [
+        ("x1", "m, true interface displacement"),
+        ("x2", "m, true displacement of mass A"),
+        ("f", "N, true interface force on the numerical substructure"),
+    ]
+    if settings.get("excitation_actuator", {}) is not None:
+        fields.append(("x_r2", "m, true displacement of the r2 actuator"))
+    if settings.get("emulated", {}) is not None:
+        fields += [
+            ("emu_x1", "m, emulated (whole) system: displacement of mass B"),
+            ("emu_x2", "m, emulated (whole) system: displacement of mass A"),
+            ("emu_f", "N, emulated (whole) system: force of spring/damper c on mass B"),
+        ]
+    return tuple(fields)
+
+
+def truth_getter(settings: dict[str, Any]) -> attrgetter:
+    """``getter(rig)`` -> the truth tuple: the SimulatedRig attributes of the truth fields'
+    names, in one C call a cycle."""
+    return attrgetter(*(n for n, _ in truth_fields(settings)))
+
+
 class SimBackend(HardwareInterface):
     settings_model = SimRigConfig
     provides_truth = True
 
+    @classmethod
+    def channels(cls, settings: dict[str, Any]) -> Channels:
+        """x1, f, x2; u, and u_r2 unless the rig has no excitation actuator."""
+        two = settings.get("excitation_actuator", {}) is not None
+        return Channels(SENSORS, (INTERFACE, EXCITATION) if two else (INTERFACE,))
+
+    @classmethod
+    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+        return truth_fields(settings)
+
     def on_configure(self) -> None:
         self.rig = build_rig(self.settings, self.dt)
+        self._two = self.rig.has_excitation
+        self._truth = truth_getter(self.settings)
         self.stale_cycles = int(self.settings["limits"]["stale_cycles"])
         self._schedule = fault_schedule(self.settings, self.dt)
         self._sample()
@@ -211,16 +258,18 @@ class SimBackend(HardwareInterface):
                 self.rig.stick_interface(True)
             self._next_fault += 1
         if self._forces:
-            s.f = self._forces[-1][1]
+            s.values[1] = self._forces[-1][1]
         health, stale = 0, []
+        values = s.values
         for ch, (value, fresh) in self._frozen.items():
             if fresh == k:
-                self._frozen[ch] = (getattr(s, ch), k)
+                self._frozen[ch] = (values[ch], k)
                 continue
-            setattr(s, ch, value)
+            values[ch] = value
             if k - fresh > self.stale_cycles:
                 health |= Health.STALE
-                stale.append(f"{ch} stale ({k - fresh} cycles > {self.stale_cycles})")
+                name = SENSORS[ch].name
+                stale.append(f"{name} stale ({k - fresh} cycles > {self.stale_cycles})")
         if health and not self._detail:
             self._detail = ", ".join(stale)
         s.health = health
@@ -231,8 +280,8 @@ class SimBackend(HardwareInterface):
             self._next_fault_k = sched[nxt][0] if nxt < len(sched) else _NEVER
 
     def _sample(self) -> None:
-        rig, s = self.rig, self.sensors
-        s.x1, s.f, s.x2, s.x_r2 = rig.x1_meas, rig.f_meas, rig.x2_meas, rig.x_r2
+        rig, v = self.rig, self.sensors.values
+        v[0], v[1], v[2] = rig.x1_meas, rig.f_meas, rig.x2_meas
 
     def read(self) -> SensorFrame:
         if self._k >= self._next_fault_k:
@@ -240,7 +289,8 @@ class SimBackend(HardwareInterface):
         return self.sensors
 
     def write(self, commands: CommandFrame) -> None:
-        self.rig.step(commands.u, commands.u_r2, commands.r1, commands.r1_dot)
+        c, d = commands.values, self.drive
+        self.rig.step(c[0], c[1] if self._two else 0.0, d.r1, d.r1_dot)
         self._sample()
         self._k += 1
 
@@ -252,6 +302,5 @@ class SimBackend(HardwareInterface):
         """Hydraulics off: both rods lock where they are; later commands move nothing."""
         self.rig.hydraulics_off()
 
-    def truth(self):
-        r = self.rig
-        return (r.x1, r.x2, r.f, r.x_r2, r.emu_x1, r.emu_x2, r.emu_f)
+    def truth(self) -> tuple[float, ...]:
+        return self._truth(self.rig)

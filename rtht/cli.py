@@ -24,6 +24,18 @@ def _progress(k: int, n: int) -> None:
         sys.stderr.flush()
 
 
+def check_layout(path: str | Path, scenario) -> None:
+    """The test on its rig: channels, inputs and the log record (a ConfigError naming the
+    file, before anything runs)."""
+    from rtht.config import ConfigError
+    from rtht.cycle import rig_layout
+
+    try:
+        rig_layout(scenario.test, scenario.rig)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from rtht.config import check_duration, load_scenario
     from rtht.log.reader import open_log
@@ -35,6 +47,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         scenario = with_rig(scenario, args.rig)
     if args.duration is not None:
         check_duration(args.duration, "--duration")
+    check_layout(args.scenario, scenario)
     out = Path(args.out) if args.out else new_log_path(scenario.rig.log_dir, scenario.test.name)
     if out.exists():
         raise CliError(f"{out}: exists; logs are never overwritten")
@@ -93,12 +106,13 @@ def with_rig(scenario, rig_path: str):
 
 def cmd_check(args: argparse.Namespace) -> int:
     import hal
-    from rtht.config import load_any
-    from rtht.runner import backend_settings
+    from rtht.config import backend_settings, load_any
 
     for path in args.files:
         kind, cfg = load_any(path)
         rig = cfg if kind == "rig" else getattr(cfg, "rig", None)
+        if kind == "scenario":
+            check_layout(path, cfg)
         report = []
         if rig is not None:
             dt = 1.0 / rig.loop.rate_hz

@@ -25,6 +25,7 @@ from hal.sim import (  # noqa: F401 - the sim rig's models, re-exported for rtht
 )
 
 # The YAML guards live in rtht.yamlsafe; the names other modules import from here stay here.
+from rtht.log.schema import FIELD_NAME
 from rtht.yamlsafe import MAX_YAML_BYTES as MAX_YAML_BYTES
 from rtht.yamlsafe import MAX_YAML_NODES as MAX_YAML_NODES
 from rtht.yamlsafe import ConfigError as ConfigError
@@ -106,6 +107,12 @@ def _check_dofs(sub: ChainSubstructure | MCKSubstructure, n: int) -> None:
         raise ValueError(f"ground_influence needs {n} entries")
     if dofs is not None and len(dofs) != n:
         raise ValueError(f"dofs needs {n} names")
+    if dofs is not None:  # they name /rtht/model's fields
+        bad = [d for d in dofs if not FIELD_NAME.match(d) or d == "seq"]
+        if bad or len(set(dofs)) != n:
+            raise ValueError(
+                f"dofs must be distinct identifiers (letters, digits, _; not 'seq'): {dofs}"
+            )
     if isinstance(interface, str):
         if dofs is None or interface not in dofs:
             raise ValueError(f"interface {interface!r} is not one of dofs {dofs}")
@@ -164,9 +171,7 @@ class MCSMDControl(MCSControl):
     b_m: PositiveFloat = 40.0
 
 
-ControllerConfig = Annotated[
-    DirectControl | MCSControl | MCSMDControl, Field(discriminator="kind")
-]
+ControllerConfig = Annotated[DirectControl | MCSControl | MCSMDControl, Field(discriminator="kind")]
 
 
 def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
@@ -237,7 +242,8 @@ class Sweep(Model):
 
 
 class TimeHistory(Model):
-    """A recorded motion from CSV (columns time and value, in s and m), scaled."""
+    """A recorded motion from CSV (columns time and value: s, and the signal's unit: m for
+    r1/r2, m/s² for ground_acceleration), scaled (``scale: 9.81`` for a record in g)."""
 
     kind: Literal["csv"]
     path: FilePath
@@ -252,8 +258,15 @@ Signal = Annotated[
 
 
 class ExcitationConfig(Model):
+    """The test's inputs: base motion r1 at the numerical end (m), the excitation actuator's
+    r2 (m), and the ground acceleration ẍg (m/s²) acting on the numerical model as −M ι ẍg."""
+
     r1: Signal = NoExcitation()
     r2: Signal = NoExcitation()
+    ground_acceleration: Signal = NoExcitation()
+
+
+EXCITATION_INPUTS = ("r1", "r2", "ground_acceleration")
 
 
 class TestConfig(Model):
@@ -401,6 +414,19 @@ class RigConfig(Model):
             raise
 
 
+def backend_settings(rig: RigConfig) -> dict:
+    """What the rig's backend is built with (hal.base): its section with every default filled
+    in, the limits (``stale_cycles`` sets every backend's STALE health), and each section the
+    backend ``uses`` (``can-emulated``: the ``sim`` rig its emulator plays)."""
+    cls = hal.backend_class(rig.backend)
+    section = getattr(rig, hal.section_of(rig.backend))
+    settings = section.model_dump() if section is not None else {}
+    settings["limits"] = rig.limits.model_dump()
+    for name in cls.uses:
+        settings[name] = getattr(rig, name).model_dump()
+    return settings
+
+
 def _error(loc: tuple, message: str, value: Any = None) -> dict[str, Any]:
     return {"type": PydanticCustomError("rig_section", message), "loc": loc, "input": value}
 
@@ -420,11 +446,17 @@ def _format_error(path: Path | str, err: ValidationError) -> str:
     errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
     # A key is the user's text: quote any that would not print on one line.
-    loc = ".".join(
-        p if isinstance(p, str) and p.isprintable() and len(p) <= 60 else _short(p)
-        if isinstance(p, str) else str(p)
-        for p in first["loc"]
-    ) or "(top level)"
+    loc = (
+        ".".join(
+            p
+            if isinstance(p, str) and p.isprintable() and len(p) <= 60
+            else _short(p)
+            if isinstance(p, str)
+            else str(p)
+            for p in first["loc"]
+        )
+        or "(top level)"
+    )
     if first["type"] in ("union_tag_invalid", "union_tag_not_found"):  # name the tag's key
         loc += "." + str(first.get("ctx", {}).get("discriminator", "kind")).strip("'")
     more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
@@ -493,7 +525,7 @@ def check_inputs(test: TestConfig, origin: str | Path) -> None:
     """Read the files a test refers to (recorded motions) now, so a bad one stops the start."""
     from rtht.excitation import read_time_history
 
-    for name in ("r1", "r2"):
+    for name in EXCITATION_INPUTS:
         sig = getattr(test.excitation, name)
         if isinstance(sig, TimeHistory):
             try:
@@ -510,7 +542,7 @@ def _resolve_test(test: TestConfig, base: Path) -> TestConfig:
     """Make CSV excitation paths absolute, relative to the file that names them."""
     exc = test.excitation
     updates = {}
-    for name in ("r1", "r2"):
+    for name in EXCITATION_INPUTS:
         sig = getattr(exc, name)
         if isinstance(sig, TimeHistory) and not Path(sig.path).is_absolute():
             updates[name] = sig.model_copy(update={"path": str((base / sig.path).resolve())})

@@ -35,6 +35,15 @@ class Controller(ABC):
 
     fields: ClassVar[tuple[str, ...]] = ()
     adaptive: ClassVar[tuple[str, ...]] = ()
+    #: whether its demand is the base motion r1 (MCS): a model without a base has none
+    needs_base: ClassVar[bool] = False
+    #: what each field is, with its unit: the comment of its line in the log's schema
+    field_docs: ClassVar[dict[str, str]] = {
+        "k": "adaptive gain K (dimensionless)",
+        "kr": "adaptive gain K_r (dimensionless)",
+        "y_e": "C_e times the tracking error",
+        "r_prime": "m, MCSMD demand r'",
+    }
 
     def __init__(self, cfg: ControllerConfig, dt: float) -> None:
         self.cfg, self.dt = cfg, dt
@@ -95,6 +104,7 @@ class MCSController(Controller):
 
     fields = ("k", "kr", "y_e")
     adaptive = ("k", "kr")
+    needs_base = True
 
     def reset(self) -> None:
         cfg = self.cfg
@@ -126,6 +136,7 @@ class MCSMDController(MCSController):
     """MCS with modified demand r' = (x_num' + a_m x_num) / b_m (paper eqs. 20-24)."""
 
     fields = ("k", "kr", "y_e", "r_prime")
+    needs_base = False  # its demand r' comes from the model
 
     def reset(self) -> None:
         super().reset()

@@ -1,38 +1,141 @@
 """One cycle of a hybrid test: read -> model -> control -> limits -> write -> record.
 
 Everything is built in :class:`Cycle`'s constructor (configure time): the discretized model,
-the controller, the excitation table and the interlock thresholds. :meth:`Cycle.step` is the
-hot path, plain Python on floats, exactly as the real-time loop runs it; only the pacing around
-it differs between ``rtht sim`` and ``--realtime``.
+the controller, the excitation table, the interlock thresholds and the log record's layout,
+with the code that packs it generated for this test's declared fields. :meth:`Cycle.step` is
+the hot path, plain Python on floats, exactly as the real-time loop runs it; only the pacing
+around it differs between ``rtht sim`` and ``--realtime``.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from time import perf_counter_ns
-from typing import Protocol
+from typing import Any, Protocol
 
-from hal import CommandFrame, HardwareInterface
-from rtht.config import ConfigError, RigConfig, TestConfig
-from rtht.control import make_compensator
+import hal
+from hal import Channels, HardwareInterface
+from rtht.config import ConfigError, MCKSubstructure, RigConfig, TestConfig, backend_settings
+from rtht.control import CONTROLLERS, make_compensator
 from rtht.excitation import ExcitationTable
-from rtht.log.schema import CYCLE_FIELDS
-from rtht.model import NumericalModel, NumericalSubstructure
+from rtht.log.schema import (
+    CDR_HEADER,
+    CYCLE_CORE_FIELDS,
+    LogLayout,
+    cycle_layout,
+    model_layout,
+    sim_layout,
+)
+from rtht.model import NumericalModel, NumericalSubstructure, dof_names
 from rtht.safety import Flag, Interlocks, State
+from sims.linear import define
 
 
 class Recorder(Protocol):
     """Where cycle records go: an MCAP writer directly, or the shared-memory log ring.
-    ``cycle`` takes the /rtht/cycle fields by name (rtht.log.schema.CYCLE_FIELDS), keyword
-    only: a missing, unknown or misspelt field is a TypeError at the first cycle."""
 
-    def cycle(self, **fields: float) -> None: ...
+    ``open`` gives the record buffer for a layout (the cycle packs each cycle's /rtht/cycle,
+    /rtht/model and /rtht/sim payloads into it, at the layout's offsets); ``commit`` sends the
+    record packed for cycle ``seq``."""
 
-    def sim(self, seq: int, truth: tuple[float, ...]) -> None: ...
+    def open(self, layout: LogLayout) -> bytearray: ...
+
+    def commit(self, seq: int) -> None: ...
 
 
 def cycle_count(duration: float, dt: float) -> int:
     return max(1, int(math.floor(duration / dt + 1e-9)))
+
+
+def has_base(test: TestConfig) -> bool:
+    """Whether the numerical substructure has a base input r1 (a chain always does)."""
+    sub = test.substructure
+    return not isinstance(sub, MCKSubstructure) or (
+        sub.base_stiffness is not None or sub.base_damping is not None
+    )
+
+
+def log_layout(
+    test: TestConfig, channels: Channels, truth: tuple[tuple[str, str], ...] | None
+) -> LogLayout:
+    """The test's log record (DESIGN.md, "The log — version 2"): the core fields, then the
+    excitation inputs it has (``r1`` with a base, ``r2`` with an excitation actuator,
+    ``xg_ddot`` with a ground motion), the rig's other declared channels (monitors as
+    ``<name>_meas``, the excitation actuator's command by its name) and the controller's
+    declared fields; /rtht/model by DOF name; /rtht/sim from the backend's ``truth`` fields
+    (None: no truth). A test the rig cannot run (an r2 with no actuator for it) is a
+    ConfigError here, before anything moves."""
+    exc = test.excitation
+    ex = channels.excitation
+    declared: list[tuple[str, str]] = []
+    if has_base(test):
+        declared.append(("r1", "m, base motion demand at the numerical end"))
+    elif exc.r1.kind != "none":
+        raise ConfigError(
+            "test.excitation.r1: the substructure has no base for it (a chain, or an mck "
+            "model with base_stiffness/base_damping)"
+        )
+    if ex:
+        declared.append(("r2", "m, excitation demand r2"))
+    elif exc.r2.kind != "none":
+        raise ConfigError("test.excitation.r2: the rig declares no excitation actuator")
+    if exc.ground_acceleration.kind != "none":
+        declared.append(("xg_ddot", "m/s^2, ground acceleration"))
+    declared += [(f"{c.name}_meas", f"{c.unit}, measured: {c.doc}") for c in channels.monitors]
+    if ex:
+        c = channels.commands[ex]
+        declared.append((c.name, f"{c.unit}, {c.doc}"))
+    ctrl = CONTROLLERS[test.controller.kind]
+    if ctrl.needs_base and not has_base(test):
+        raise ConfigError(
+            f"test.controller: {test.controller.kind}'s demand is the base motion r1, and the "
+            "substructure has no base (mcsmd takes its demand from the model)"
+        )
+    declared += [(f, ctrl.field_docs.get(f, "")) for f in ctrl.fields]
+    try:
+        return LogLayout(
+            cycle_layout(declared),
+            model_layout(dof_names(test.substructure)),
+            sim_layout(truth) if truth else None,
+        )
+    except ValueError as exc_:  # two declarations of one name, say
+        raise ConfigError(f"the log record cannot be laid out: {exc_}") from None
+
+
+def rig_layout(test: TestConfig, rig: RigConfig) -> LogLayout:
+    """:func:`log_layout` for the rig's backend, from its class (the backend is not opened):
+    what the supervisor gives the logger process."""
+    cls = hal.backend_class(rig.backend)
+    settings = backend_settings(rig)
+    truth = cls.truth_fields(settings) if cls.provides_truth else None
+    return log_layout(test, cls.channels(settings), truth)
+
+
+_MODEL_HEAD = struct.Struct("<4sQ")
+
+#: What the generated record function is called with (keyword only), beside the core fields.
+_RECORD_ARGS = ("r1", "r2", "xg", "sv", "cv")
+
+
+def _record_function(layout: LogLayout, channels: Channels, ctrl: Any, buf: bytearray):
+    """``record(*, seq, t, ..., u, r1, r2, xg, sv, cv)``: pack this cycle's /rtht/cycle
+    payload into ``buf``, every declared field from its source (excitation inputs by name,
+    monitors from the sensor values ``sv``, the excitation command from ``cv``, controller
+    fields from the controller), generated once for the layout: no per-cycle dict or loop."""
+    sources = {"r1": "r1", "r2": "r2", "xg_ddot": "xg"}
+    for i, c in enumerate(channels.sensors[2:], start=2):
+        sources[f"{c.name}_meas"] = f"sv[{i}]"
+    if channels.excitation:
+        sources[channels.commands[channels.excitation].name] = f"cv[{channels.excitation}]"
+    for f in type(ctrl).fields:
+        sources[f] = f"ctrl.{f}"
+    extra = layout.cycle.fields[len(CYCLE_CORE_FIELDS) :]
+    args = ", ".join((*CYCLE_CORE_FIELDS, *_RECORD_ARGS))
+    values = ", ".join((*CYCLE_CORE_FIELDS, *(sources[f] for f in extra)))
+    lines = [f"def record(*, {args}):", f"    pack(buf, 0, HDR, {values})"]
+    namespace = {"pack": layout.cycle.struct.pack_into, "buf": buf, "HDR": CDR_HEADER, "ctrl": ctrl}
+    return define("record", lines, "rtht.cycle", namespace)
 
 
 class Cycle:
@@ -43,27 +146,38 @@ class Cycle:
         test: TestConfig,
         rig: RigConfig,
         hal: HardwareInterface,
+        recorder: Recorder,
         duration: float | None = None,
-        recorder: Recorder | None = None,
     ) -> None:
         self.dt = dt = 1.0 / rig.loop.rate_hz
         self.n_cycles = cycle_count(duration if duration is not None else test.duration, dt)
         self.hal = hal
-        self.recorder: Recorder = recorder  # set before the first step
+        self.channels = channels = hal.declared
+        self.with_truth = hal.provides_truth  # the backend's declaration: /rtht/sim or not
+        truth = type(hal).truth_fields(hal.settings) if self.with_truth else None
+        self.layout = layout = log_layout(test, channels, truth)
         self.model: NumericalSubstructure = NumericalModel(test.substructure, dt)
         compensator = make_compensator(test.controller, dt)
         self.controller = ctrl = compensator.law
-        unloggable = set(ctrl.fields) - set(CYCLE_FIELDS)
-        if unloggable:  # the version-1 record has a column for each field it may declare
-            raise ConfigError(f"controller {test.controller.kind}: no log field for {unloggable}")
         self._command = compensator.command  # the law and its stages
-        self.excitation = ExcitationTable(test.excitation.r1, test.excitation.r2, dt, self.n_cycles)
+        ex = test.excitation
+        self.excitation = ExcitationTable(
+            ex.r1, ex.r2, dt, self.n_cycles, xg=ex.ground_acceleration
+        )
         self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(ctrl.adaptive))
-        self.commands = CommandFrame()
+        self.commands = hal.new_commands()
+        self._je = channels.excitation  # the excitation actuator's command index, 0: none
+        self.drive = hal.drive  # the boundary inputs a simulated rig's reference runs on
+        self.recorder = recorder
+        self.record = rec = recorder.open(layout)
+        self._commit = recorder.commit
+        self._record = _record_function(layout, channels, ctrl, rec)
+        self._model_head = _MODEL_HEAD.pack_into  # the header and seq; the DOFs follow:
+        self._record_model = self.model.displacement_writer(rec, layout.model_offset + 12)
+        self._sim_pack = layout.sim.struct.pack_into if layout.sim is not None else None
         self.state = State.RUNNING
         self.trip_flags = 0
         self.trip_values: dict[str, float] = {}
-        self.with_truth = hal.provides_truth  # the backend's declaration: /rtht/sim or not
         self._u_prev = self._u_r2_prev = 0.0
         # Sequencing (the daemon): the test runs relative to the actuators' hold position,
         # and its records follow ramp-in records. Zero for ``rtht sim``: no change there.
@@ -81,8 +195,17 @@ class Cycle:
         return self._u_prev, self._u_r2_prev
 
     def record_trip(
-        self, flags: int, t: float, u: float, u_r2: float, x_meas: float, f_meas: float,
-        x_num: float, k: float, kr: float, health: int,
+        self,
+        flags: int,
+        t: float,
+        u: float,
+        u_r2: float,
+        x_meas: float,
+        f_meas: float,
+        x_num: float,
+        k: float,
+        kr: float,
+        health: int,
     ) -> None:
         """Keep what tripped and the values that tripped it, for the fault event (rare)."""
         self.trip_flags = flags
@@ -94,21 +217,31 @@ class Cycle:
     def record_hold_trip(self, flags: int, seq: int, u: float, u_r2: float) -> None:
         """A trip in a hold or ramp cycle: the model is frozen, the commands were the ramp's."""
         s, ctrl = self.hal.sensors, self.controller
+        v = s.values
         self.record_trip(
-            flags, (seq - self.seq0) * self.dt, u, u_r2, s.x1, s.f, self.model.x + self.hold_u,
+            flags, (seq - self.seq0) * self.dt, u, u_r2, v[0], v[1], self.model.x + self.hold_u,
             ctrl.k, ctrl.kr, s.health,
         )  # fmt: skip
+
+    def _sample(self, seq: int) -> None:
+        """The record's parts taken at the cycle's sample time: the model's displacements
+        (before it advances) and the rig's truth."""
+        rec = self.record
+        self._model_head(rec, self.layout.model_offset, CDR_HEADER, seq)
+        self._record_model()
+        if self.with_truth:
+            self._sim_pack(rec, self.layout.sim_offset, CDR_HEADER, seq, *self.hal.truth())
 
     def step_hold(
         self, seq: int, u: float, u_r2: float, state: int, lateness: float, t_wake_ns: int
     ) -> int:
         """A cycle outside the running phase (ramp-in, ramp-out, fault ramp, hold): the model
         is frozen, the commands come from the caller's ramp. Returns the sensor trip flags."""
-        hal, model, ctrl = self.hal, self.model, self.controller
+        hal, model = self.hal, self.model
         s = hal.read()
-        if self.with_truth:
-            self.recorder.sim(seq, hal.truth())
-        flags = self.interlocks.check_sensors(s.x1, s.f, s.health)
+        sv = s.values
+        self._sample(seq)
+        flags = self.interlocks.check_sensors(sv[0], sv[1], s.health)
         if self.interlocks.beyond_stroke(u, u_r2):  # never expected: ramps stay in stroke
             flags |= Flag.STROKE_COMMAND
             u, u_r2 = self._u_prev, self._u_r2_prev
@@ -116,48 +249,36 @@ class Cycle:
             flags |= Flag.LATE
         k = seq - self.seq0
         exc = self.excitation
-        r1 = exc.r1[exc.index(k)]
-        cmd = self.commands
-        cmd.u, cmd.u_r2, cmd.r1, cmd.r1_dot = u, u_r2, r1, 0.0
-        hal.write(cmd)
+        i = exc.index(k)
+        drive, cv = self.drive, self.commands.values
+        drive.r1, drive.r1_dot, drive.xg_ddot = exc.r1[i], 0.0, 0.0
+        cv[0] = u
+        if self._je:
+            cv[self._je] = u_r2
+        hal.write(self.commands)
         compute = (perf_counter_ns() - t_wake_ns) * 1e-9
         self._u_prev, self._u_r2_prev = u, u_r2
-        self.recorder.cycle(
-            seq=seq,
-            t=k * self.dt,
-            lateness=lateness,
-            compute=compute,
-            state=state,
-            flags=flags,
-            r1=r1,
-            r2=u_r2 - self.hold_u_r2,
-            x_num=model.x + self.hold_u,
-            v_num=model.v,
-            r_prime=ctrl.r_prime,
-            x_meas=s.x1,
-            f_meas=s.f,
-            x2_meas=s.x2,
-            u=u,
-            u_r2=u_r2,
-            k=ctrl.k,
-            kr=ctrl.kr,
-            y_e=ctrl.y_e,
-        )
+        self._record(
+            seq=seq, t=k * self.dt, lateness=lateness, compute=compute, state=state,
+            flags=flags, x_num=model.x + self.hold_u, v_num=model.v, x_meas=sv[0],
+            f_meas=sv[1], u=u, r1=exc.r1[i], r2=u_r2 - self.hold_u_r2, xg=0.0, sv=sv, cv=cv,
+        )  # fmt: skip
+        self._commit(seq)
         return flags
 
     def step(self, k: int, lateness: float, t_wake_ns: int) -> int:
         """Run cycle k; return its trip flags (0 when every limit holds)."""
         hal, model, ctrl, exc = self.hal, self.model, self.controller, self.excitation
         s = hal.read()
+        sv = s.values
         h, seq = self.hold_u, k + self.seq0
-        x_abs, f_meas, health = s.x1, s.f, s.health
+        x_abs, f_meas, health = sv[0], sv[1], s.health
         x_meas = x_abs - h  # the model and controller work relative to hold
-        if self.with_truth:
-            self.recorder.sim(seq, hal.truth())
+        self._sample(seq)
         x_num, v_num = model.x, model.v
         i = k - exc.k0  # the excitation block holds samples k0 .. k0 + last
-        r1 = exc.r1[i]
-        model.advance(r1, exc.r1_dot[i], 0.0, f_meas)  # no ground motion until it has a channel
+        r1, xg = exc.r1[i], exc.xg[i]
+        model.advance(r1, exc.r1_dot[i], xg, f_meas)
         u = self._command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
         u_r2 = exc.r2[i + 1] + self.hold_u_r2
         gk, gkr = ctrl.k, ctrl.kr
@@ -172,32 +293,20 @@ class Cycle:
             self.state = State.FAULT_STOP
         if lateness > self.dt:
             flags |= Flag.LATE
-        cmd = self.commands
-        cmd.u, cmd.u_r2, cmd.r1, cmd.r1_dot = u, u_r2, r1, exc.r1_dot[i]
-        hal.write(cmd)
+        drive, cv = self.drive, self.commands.values
+        drive.r1, drive.r1_dot, drive.xg_ddot = r1, exc.r1_dot[i], xg
+        cv[0] = u
+        if self._je:
+            cv[self._je] = u_r2
+        hal.write(self.commands)
         compute = (perf_counter_ns() - t_wake_ns) * 1e-9
         self._u_prev, self._u_r2_prev = u, u_r2
-        self.recorder.cycle(
-            seq=seq,
-            t=k * self.dt,
-            lateness=lateness,
-            compute=compute,
-            state=int(self.state),
-            flags=flags,
-            r1=r1,
-            r2=exc.r2[i],
-            x_num=x_num,
-            v_num=v_num,
-            r_prime=ctrl.r_prime,
-            x_meas=x_abs,
-            f_meas=f_meas,
-            x2_meas=s.x2,
-            u=u,
-            u_r2=u_r2,
-            k=gk,
-            kr=gkr,
-            y_e=ctrl.y_e,
-        )
+        self._record(
+            seq=seq, t=k * self.dt, lateness=lateness, compute=compute, state=int(self.state),
+            flags=flags, x_num=x_num, v_num=v_num, x_meas=x_abs, f_meas=f_meas, u=u, r1=r1,
+            r2=exc.r2[i], xg=xg, sv=sv, cv=cv,
+        )  # fmt: skip
+        self._commit(seq)
         if i + 2 > exc.last:  # the next cycle needs samples k+1, k+2: after the write
             exc.fill(k + 1)
         return trip

@@ -96,7 +96,8 @@ BLOCK = 1024  # samples per block: a refill costs tens of microseconds, once a s
 
 
 class ExcitationTable:
-    """r1, r1' and r2 on the grid t_k = k dt, k = 0..n (one sample past the end for demands),
+    """r1, r1', r2 and the ground acceleration ẍg (``xg``) on the grid t_k = k dt, k = 0..n
+    (one sample past the end for demands),
     held one block at a time: memory and build time do not grow with the test's duration (a
     day at 20 kHz would be 41 GB as whole-test tables).
 
@@ -107,14 +108,26 @@ class ExcitationTable:
     whole grid.
     """
 
-    def __init__(self, r1: Signal, r2: Signal, dt: float, n_cycles: int, block: int = BLOCK):
+    def __init__(
+        self,
+        r1: Signal,
+        r2: Signal,
+        dt: float,
+        n_cycles: int,
+        block: int = BLOCK,
+        xg: Signal | None = None,
+    ):
         self.n_cycles, self.dt, self.block = n_cycles, dt, block
-        self._signals = (r1, r2)
+        self._signals = (r1, r2, xg if xg is not None else NoExcitation())
         self._history = tuple(
-            read_time_history(s) if isinstance(s, TimeHistory) else None for s in (r1, r2)
+            read_time_history(s) if isinstance(s, TimeHistory) else None for s in self._signals
         )
-        self.r1, self.r1_dot, self.r2 = (array("d", bytes(8 * (block + 1))) for _ in range(3))
-        self._views = tuple(np.frombuffer(a, np.float64) for a in (self.r1, self.r1_dot, self.r2))
+        self.r1, self.r1_dot, self.r2, self.xg = (
+            array("d", bytes(8 * (block + 1))) for _ in range(4)
+        )
+        self._views = tuple(
+            np.frombuffer(a, np.float64) for a in (self.r1, self.r1_dot, self.r2, self.xg)
+        )
         self.k0 = self.last = 0
         self.fill(0)
 
@@ -126,11 +139,12 @@ class ExcitationTable:
         lo_pad, hi_pad = max(k - 1, 0), min(hi + 1, n)
         t = np.arange(lo_pad, hi_pad + 1) * self.dt
         cut = slice(k - lo_pad, k - lo_pad + hi - k + 1)
-        (r1, r2), (h1, h2) = self._signals, self._history
+        (r1, r2, xg), (h1, h2, hg) = self._signals, self._history
         v1, d1 = sample(r1, t, h1)
         v2, _ = sample(r2, t, h2)
+        vg, _ = sample(xg, t, hg)
         m = hi - k + 1
-        for view, values in zip(self._views, (v1, d1, v2), strict=True):
+        for view, values in zip(self._views, (v1, d1, v2, vg), strict=True):
             view[:m] = values[cut]
         self.k0, self.last = k, m - 1
 

@@ -10,6 +10,7 @@ per-cycle update runs on one of two kernels chosen by size (:data:`UNROLLED_MAX_
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
@@ -222,3 +223,23 @@ class NumericalModel:
 
     def displacements(self) -> dict[str, float]:
         return dict(zip(self.dofs, self.state, strict=False))
+
+    def displacement_writer(self, buf: bytearray, offset: int) -> Callable[[], None]:
+        """A call that writes every DOF's displacement (float64 little-endian, DOF order) to
+        ``buf[offset:]``: the /rtht/model payload, allocation-free on either kernel (a
+        generated ``pack_into`` of the state list, or a numpy copy between views)."""
+        n = len(self.dofs)
+        if isinstance(self._z, np.ndarray):
+            src = self._z[:n]
+            dst = np.ndarray((n,), "<f8", buffer=buf, offset=offset)
+
+            def write() -> None:
+                dst[...] = src
+
+            return write
+        from sims.linear import define
+
+        zs = ", ".join(f"z[{i}]" for i in range(n))
+        lines = ["def write():", f"    pack(buf, {offset}, {zs})"]
+        pack = struct.Struct(f"<{n}d").pack_into
+        return define("write", lines, "rtht.model", {"pack": pack, "buf": buf, "z": self._z})

@@ -21,6 +21,11 @@ def _errors(signal: np.ndarray, reference: np.ndarray, tail: int) -> dict[str, f
     }
 
 
+def _last(records: np.ndarray, name: str) -> float:
+    """A field's last value; NaN when the log has no such field (a law that declares none)."""
+    return float(records[name][-1]) if name in (records.dtype.names or ()) else float("nan")
+
+
 def test_metrics(log: LogData) -> dict[str, Any]:
     """Fidelity (x_num vs emulated x1), tracking (x_num vs x_meas), gains and trips; each
     error over the whole run and over its last ``TAIL_S`` seconds (at most half the run)."""
@@ -34,10 +39,10 @@ def test_metrics(log: LogData) -> dict[str, Any]:
     out["tail_s"] = tail * dt
     out["tracking"] = _errors(x_meas, x_num, tail)
     sim = log.sim
-    if sim.size and np.any(np.isfinite(sim["emu_x1"])):
+    if sim.size and "emu_x1" in (sim.dtype.names or ()) and np.any(np.isfinite(sim["emu_x1"])):
         n = min(sim.size, c.size)
         out["fidelity"] = _errors(x_num[:n], sim["emu_x1"][:n], min(tail, n))
-    out["gains"] = {"k_final": float(c["k"][-1]), "kr_final": float(c["kr"][-1])}
+    out["gains"] = {"k_final": _last(c, "k"), "kr_final": _last(c, "kr")}
     out["faults"] = [
         {"name": e["name"], "text": e["text"]} for e in log.events if e["name"].startswith("fault")
     ]

@@ -14,17 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import hal
-from rtht.config import RigConfig, Scenario, TestConfig
-from rtht.cycle import Cycle
-from rtht.log.schema import (
-    CYCLE_FIELDS,
-    CYCLE_STRUCT,
-    LEVEL_ERROR,
-    LEVEL_INFO,
-    LEVEL_WARNING,
-    SIM_STRUCT,
-    keyword_method,
-)
+from rtht.config import RigConfig, Scenario, TestConfig, backend_settings
+from rtht.cycle import Cycle, rig_layout
+from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, LogLayout
 from rtht.log.writer import LogWriter
 from rtht.safety import Flag, State
 
@@ -44,25 +36,37 @@ class RunResult:
 
 
 class LogRecorder:
-    """Packs cycle records with the precompiled struct straight into the MCAP writer."""
+    """The fast path's :class:`~rtht.cycle.Recorder`: each record's payloads straight into
+    the MCAP writer."""
 
     def __init__(self, writer: LogWriter, t0_ns: int, dt: float) -> None:
-        self._write_cycle, self._write_sim = writer.write_cycle, writer.write_sim
-        self._pack_cycle, self._pack_sim = CYCLE_STRUCT.pack, SIM_STRUCT.pack
+        self._writer = writer
         self._t0, self._dt_ns = t0_ns, dt * 1e9
-        self._header = b"\x00\x01\x00\x00"
 
-    def _cycle(self, *fields: float) -> None:
-        self._write_cycle(
-            self._t0 + int(fields[0] * self._dt_ns), self._pack_cycle(self._header, *fields)
-        )
+    def open(self, layout: LogLayout) -> bytearray:
+        if layout != self._writer.layout:
+            raise ValueError("the record's layout is not the log's")
+        rec = bytearray(layout.size)
+        view = memoryview(rec)
+        cycle = view[: layout.model_offset]
+        model = view[layout.model_offset : layout.sim_offset]
+        sim = view[layout.sim_offset :]
+        w = self._writer
+        write_cycle, write_model, write_sim = w.write_cycle, w.write_model, w.write_sim
+        t0, dt_ns = self._t0, self._dt_ns
 
-    cycle = keyword_method(CYCLE_FIELDS, "_cycle")  # the record by name (Cycle.step)
+        def commit(seq: int) -> None:
+            t = t0 + int(seq * dt_ns)
+            write_cycle(t, bytes(cycle))
+            write_model(t, bytes(model))
+            if sim:
+                write_sim(t, bytes(sim))
 
-    def sim(self, seq: int, truth: tuple[float, ...]) -> None:
-        self._write_sim(
-            self._t0 + int(seq * self._dt_ns), self._pack_sim(self._header, seq, *truth)
-        )
+        self.commit = commit
+        return rec
+
+    def commit(self, seq: int) -> None:  # replaced by open's, bound to its record
+        raise RuntimeError("open a layout first")
 
 
 def config_metadata(test: TestConfig, rig: RigConfig, mode: str) -> dict[str, str]:
@@ -71,22 +75,9 @@ def config_metadata(test: TestConfig, rig: RigConfig, mode: str) -> dict[str, st
         "test": test.model_dump_json(),
         "rig": rig.model_dump_json(),
         "mode": mode,
-        "format": "rtht-log-1",
+        "format": "rtht-log-2",
         "config_version": "2",  # controllers by kind (version 1: one flat MCS model)
     }
-
-
-def backend_settings(rig: RigConfig) -> dict:
-    """What the rig's backend is built with (hal.base): its section with every default filled
-    in, the limits (``stale_cycles`` sets every backend's STALE health), and each section the
-    backend ``uses`` (``can-emulated``: the ``sim`` rig its emulator plays)."""
-    cls = hal.backend_class(rig.backend)
-    section = getattr(rig, hal.section_of(rig.backend))
-    settings = section.model_dump() if section is not None else {}
-    settings["limits"] = rig.limits.model_dump()
-    for name in cls.uses:
-        settings[name] = getattr(rig, name).model_dump()
-    return settings
 
 
 def run_fast(
@@ -98,18 +89,24 @@ def run_fast(
     """Configure the HAL, run every cycle (or until a trip), and close the log."""
     test, rig = scenario.test, scenario.rig
     dt = 1.0 / rig.loop.rate_hz
+    layout = rig_layout(test, rig)  # a test the rig cannot run stops here, nothing opened
     backend = hal.create(rig.backend, backend_settings(rig), dt)
     backend.configure()
+    t0_ns = time.time_ns()
     try:
-        cycle = Cycle(test, rig, backend, duration)
+        writer = LogWriter(out, config_metadata(test, rig, "sim"), layout)
     except BaseException:
         backend.close()
         raise
-    t0_ns = time.time_ns()
-    writer = LogWriter(out, config_metadata(test, rig, "sim"), with_sim=cycle.with_truth)
+    try:
+        cycle = Cycle(test, rig, backend, LogRecorder(writer, t0_ns, dt), duration)
+    except BaseException:
+        backend.close()
+        writer.close()
+        out.unlink()
+        raise
     result = RunResult(log=out, cycles=0, planned=cycle.n_cycles, completed=False)
     try:
-        cycle.recorder = LogRecorder(writer, t0_ns, dt)
         n = cycle.n_cycles
         backend.activate()
         writer.event(

@@ -261,9 +261,5 @@ class CanRigEmulator:
         """Make :meth:`run` return (from another thread or a signal handler)."""
         self._stopped = True
 
-    def truth(self) -> tuple[float, float, float, float, float, float, float]:
-        r = self.rig
-        return (r.x1, r.x2, r.f, r.x_r2, r.emu_x1, r.emu_x2, r.emu_f)
-
     def close(self) -> None:
         self.bus.shutdown()

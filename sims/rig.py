@@ -1,6 +1,8 @@
 """The paper's two-mass rig as a simulated servo-hydraulic test: actuators, specimen, truth.
 
-Layout (DESIGN.md): ``r1 --(k_b,c_b)-- m_B --(k_c,c_c)-- m_A --(k_a,c_a)-- r2``. The physical
+Layout (DESIGN.md): ``r1 --(k_b,c_b)-- m_B --(k_c,c_c)-- m_A --(k_a,c_a)-- r2``. A rig without
+an excitation actuator (one actuator: the interface's) anchors spring/damper a to the floor
+(r2 = 0 always). The physical
 specimen is spring/damper c, mass A and spring/damper a; actuator b (the interface actuator)
 drives the free end of spring c, actuator a (the excitation actuator) drives r2. The emulated
 whole system adds mass B with spring/damper b and is driven by the same applied boundary
@@ -89,7 +91,7 @@ class SimulatedRig:
         self,
         specimen: Specimen,
         interface: Actuator,
-        excitation: Actuator,
+        excitation: Actuator | None,
         emulated: EmulatedPart | None,
         dt: float,
         substeps: int = SUBSTEPS,
@@ -98,7 +100,10 @@ class SimulatedRig:
         if dt <= 0.0 or substeps < 1:
             raise ValueError("dt must be positive and substeps at least 1")
         self.specimen, self.emulated, self.noise = specimen, emulated, noise
-        self.interface, self.excitation = interface, excitation
+        # No excitation actuator: spring/damper a is anchored to the floor. An ideal rod
+        # commanded to 0 from rest at 0 is exactly that, so the matrices need no second form.
+        self.has_excitation = excitation is not None
+        self.interface, self.excitation = interface, excitation or Actuator(ideal=True)
         self.dt, self.substeps = dt, substeps
         a, b = self._continuous()
         self.phi_h, self.gamma_h = zoh(a, b, dt / substeps)
@@ -156,6 +161,8 @@ class SimulatedRig:
 
     def reset(self, x1: float = 0.0, x_r2: float = 0.0) -> None:
         """Put every mass at rest in static equilibrium with the rods at x1 and x_r2."""
+        if not self.has_excitation and x_r2 != 0.0:
+            raise ValueError("this rig has no excitation actuator: spring a is anchored at 0")
         sp, em = self.specimen, self.emulated or EmulatedPart()
         x2 = (sp.k_c * x1 + sp.k_a * x_r2) / (sp.k_c + sp.k_a)
         kk = np.array([[em.k_b + sp.k_c, -sp.k_c], [-sp.k_c, sp.k_c + sp.k_a]])
@@ -214,7 +221,8 @@ class SimulatedRig:
         self._stuck = self._stuck_excitation = True
 
     def step(self, u: float, u_r2: float, r1: float, r1_dot: float) -> None:
-        """Advance one cycle with the actuator commands and the r1 demand held over it."""
+        """Advance one cycle with the actuator commands and the r1 demand held over it (the
+        emulated system's input). Without an excitation actuator ``u_r2`` must be 0."""
         s, w = self._s, self._w
         if self._stuck:
             w[0] = 0.0 if self.interface.ideal else s[0]
@@ -257,10 +265,11 @@ def build_rig(settings: Mapping[str, Any], dt: float) -> SimulatedRig:
     Shared by the HAL's sim backend and the CAN rig emulator, so both play the same rig.
     """
     em = settings.get("emulated")
+    ex = settings.get("excitation_actuator", {})
     return SimulatedRig(
         specimen=Specimen(**settings.get("specimen", {})),
         interface=Actuator(**settings.get("interface_actuator", {})),
-        excitation=Actuator(**settings.get("excitation_actuator", {})),
+        excitation=None if ex is None else Actuator(**ex),
         emulated=EmulatedPart(**em) if em is not None else None,
         dt=dt,
         substeps=int(settings.get("substeps", SUBSTEPS)),

@@ -29,7 +29,8 @@ from rtht.cli import main
 from rtht.config import ConfigError, RigConfig, load_rig, load_scenario, resolve_rig, validate
 from rtht.log.reader import open_log
 from rtht.report import test_metrics as metrics_of
-from rtht.runner import backend_settings, run_fast
+from rtht.config import backend_settings
+from rtht.runner import run_fast
 from sims.can_emulator import CanRigEmulator
 
 REPO = Path(__file__).resolve().parents[1]
@@ -245,7 +246,7 @@ def test_backend_decodes_every_feedback_signal_at_its_limits() -> None:
                 expected = message.decode(
                     message.encode({**{s.name: 0 for s in message.signals}, name: value})
                 )[name]
-                got = getattr(backend.read(), channel)
+                got = backend.read()[channel]
                 assert got == pytest.approx(expected, abs=1e-12), (ref, value)
     finally:
         backend.close()
@@ -273,11 +274,11 @@ def test_calibration_scale_offset_and_sign() -> None:
         device.send("LC_Force", Force=12.5, Counter=255)
         device.send("EX_Feedback", Position=-0.02, Counter=255)
         s = backend.read()
-        assert s.x1 == pytest.approx(-2.0 * 0.01 + 0.001, abs=1e-12)
-        assert s.f == pytest.approx(-12.5 + 0.5, abs=1e-12)
-        assert s.x_r2 == pytest.approx(-0.02, abs=1e-12)
-        cmd = hal.CommandFrame()
-        cmd.u, cmd.u_r2 = 0.05, 0.03
+        assert s["x1"] == pytest.approx(-2.0 * 0.01 + 0.001, abs=1e-12)
+        assert s["f"] == pytest.approx(-12.5 + 0.5, abs=1e-12)
+        assert s["x_r2"] == pytest.approx(-0.02, abs=1e-12)
+        cmd = backend.new_commands()
+        cmd["u"], cmd["u_r2"] = 0.05, 0.03
         backend.write(cmd)
         got = {}
         while (msg := device.bus.recv(0.1)) is not None and len(got) < 2:
@@ -297,15 +298,15 @@ def test_load_cell_sign_lives_in_the_map(map_sign: int) -> None:
     """The emulated cell reads compression positive; only map sign -1 gives the HAL's F."""
     data = rig_data(sensors={"f": {"signal": "LC_Force.Force", "sign": map_sign}})
     with active_backend(on_can(FIG16, data)) as backend:
-        cmd = hal.CommandFrame()
+        cmd = backend.new_commands()
         for k in range(300):
-            cmd.u = 0.004 * min(1.0, k / 100)
+            cmd["u"] = 0.004 * min(1.0, k / 100)
             s = backend.read()
             backend.write(cmd)
         s = backend.read()
         true_f = backend.emulator.rig.f
         assert abs(true_f) > 0.01  # 10 LSB of the 1 mN field
-        assert s.f == pytest.approx(-map_sign * true_f, abs=1e-3)  # -1: the HAL F
+        assert s["f"] == pytest.approx(-map_sign * true_f, abs=1e-3)  # -1: the HAL F
 
 
 # --- health and faults ------------------------------------------------------------------------
@@ -376,7 +377,7 @@ def test_tolerable_faults_run_to_the_end(tmp_path, faults) -> None:
 def test_lost_frames_are_counted_from_the_echoed_counter() -> None:
     lossy = on_can(FIG12, rig_data(emulator={"faults": {"frame_loss_pct": 5.0}}))
     with active_backend(lossy) as backend:
-        cmd = hal.CommandFrame()
+        cmd = backend.new_commands()
         for _ in range(2000):
             backend.read()
             backend.write(cmd)
@@ -392,7 +393,7 @@ def test_malformed_frames_are_counted_and_set_health() -> None:
             active_backend(on_can(FIG12, data)) as backend,
             can.Bus(interface="virtual", channel=data["can"]["channel"]) as rogue,
         ):
-            cmd = hal.CommandFrame()
+            cmd = backend.new_commands()
             backend.write(cmd)
             assert backend.read().health == 0
             rogue.send(can.Message(arbitration_id=0x555, data=b"\x01", is_extended_id=False))
@@ -405,7 +406,7 @@ def test_malformed_frames_are_counted_and_set_health() -> None:
             c = backend.counters
             assert (c["unknown_id"], c["wrong_length"], c["malformed"]) == (2, 1, 3)
             assert s.health == expect
-            assert abs(s.x1) < 1e-3  # the short frame's bytes never became a value
+            assert abs(s["x1"]) < 1e-3  # the short frame's bytes never became a value
 
 
 def test_devices_that_do_not_answer_stop_configure(capsys, tmp_path) -> None:
@@ -420,7 +421,7 @@ def test_devices_that_do_not_answer_stop_configure(capsys, tmp_path) -> None:
 
 def test_estop_reaches_the_devices_and_shows_as_device_fault() -> None:
     with active_backend(on_can(FIG12, rig_data())) as backend:
-        cmd = hal.CommandFrame()
+        cmd = backend.new_commands()
         for _ in range(5):
             backend.read()
             backend.write(cmd)
@@ -436,14 +437,14 @@ def test_estop_reaches_the_devices_and_shows_as_device_fault() -> None:
 
 def test_deactivate_disables_the_actuators() -> None:
     with active_backend(on_can(FIG12, rig_data())) as backend:
-        cmd = hal.CommandFrame()
-        cmd.u = 0.002
+        cmd = backend.new_commands()
+        cmd["u"] = 0.002
         for _ in range(300):
             backend.read()
             backend.write(cmd)
         held = backend.emulator.rig.x1
         backend.deactivate()
-        cmd.u = 0.004
+        cmd["u"] = 0.004
         for _ in range(300):
             backend.read()
             backend.write(cmd)
@@ -504,11 +505,11 @@ def test_standalone_emulator_in_a_thread_drives_a_paced_backend(sync: bool) -> N
     thread = threading.Thread(target=emulator.run, kwargs={"duration": 30.0}, daemon=True)
     thread.start()
     backend = backend_for(scenario)
-    cmd = hal.CommandFrame()
+    cmd = backend.new_commands()
     try:
         backend.configure()
         backend.activate()
-        cmd.u = 0.005
+        cmd["u"] = 0.005
         k = 0
         while emulator.steps < 300 and k < 20000:
             backend.read()
@@ -519,8 +520,8 @@ def test_standalone_emulator_in_a_thread_drives_a_paced_backend(sync: bool) -> N
             time.sleep(0.002)
             s = backend.read()
         assert emulator.steps >= 300
-        assert s.x1 == pytest.approx(emulator.rig.x1_meas, abs=1e-6)
-        assert 0.004 < s.x1 < 0.0051  # the 20 rad/s actuator moved towards the command
+        assert s["x1"] == pytest.approx(emulator.rig.x1_meas, abs=1e-6)
+        assert 0.004 < s["x1"] < 0.0051  # the 20 rad/s actuator moved towards the command
     finally:
         backend.close()
         emulator.stop()

@@ -201,9 +201,10 @@ def test_the_interlocks_bound_what_the_controller_declares_adaptive(tmp_path):
     """Gains are bounded because MCS declares them adaptive, not because its kind is not
     direct: a direct test never trips on a gain, an MCS one does past the bound."""
     import hal
-    from rtht.config import RigConfig, TestConfig
-    from rtht.cycle import Cycle
-    from rtht.runner import backend_settings
+    from rtht.config import RigConfig, TestConfig, backend_settings
+    from rtht.cycle import Cycle, rig_layout
+    from rtht.log.writer import LogWriter
+    from rtht.runner import LogRecorder
     from rtht.safety import Flag
 
     rig = RigConfig()
@@ -216,7 +217,8 @@ def test_the_interlocks_bound_what_the_controller_declares_adaptive(tmp_path):
                 "substructure": {"kind": "chain", "masses": [1.0], "springs": [100.0],
                                  "dampers": [1.0]},
             })  # fmt: skip
-            locks = Cycle(test, rig, backend).interlocks
+            with LogWriter(tmp_path / f"{ctrl['kind']}.mcap", {}, rig_layout(test, rig)) as w:
+                locks = Cycle(test, rig, backend, LogRecorder(w, 0, 1e-3)).interlocks
             flags = locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3, 1.0, 0)
             assert bool(flags & Flag.GAIN) == trips, ctrl
     finally:

@@ -28,7 +28,7 @@ from hal_util import activated
 import hal
 from hal import HalError, HardwareInterface, Health, Lifecycle
 from rtht.config import RigConfig, resolve_rig, validate
-from rtht.runner import backend_settings
+from rtht.config import backend_settings
 from sims.can_emulator import CanRigEmulator
 
 REPO = Path(__file__).resolve().parents[1]
@@ -143,8 +143,8 @@ def active(name: str, fault: bool = False) -> Iterator[HardwareInterface]:
 
 
 def cycles(backend: HardwareInterface, n: int, u: float = 0.0, paced: bool = False):
-    cmd = hal.CommandFrame()
-    cmd.u = u
+    cmd = backend.new_commands()
+    cmd["u"] = u
     s = backend.sensors
     for _ in range(n):
         s = backend.read()
@@ -215,15 +215,15 @@ def test_lifecycle_transitions_and_refusals(name):
 def test_read_returns_the_same_frame_every_cycle(name):
     with active(name) as backend:
         first = backend.read()
-        backend.write(hal.CommandFrame())
+        backend.write(backend.new_commands())
         assert backend.read() is first is backend.sensors
 
 
 def test_write_read_round_trip_moves_the_rig(name):
     with active(name) as backend:
-        start = cycles(backend, 5).x1
+        start = cycles(backend, 5)["x1"]
         s = cycles(backend, 300, u=0.005, paced=name == "can")
-        assert abs(start) < 1e-4 and 0.001 < s.x1 <= 0.0051, s.x1
+        assert abs(start) < 1e-4 and 0.001 < s["x1"] <= 0.0051, s["x1"]
         assert s.health == 0
 
 
@@ -251,8 +251,8 @@ def test_estop_from_each_state(name, when):
             backend.estop()  # again: still e-stopped, still INACTIVE
             assert backend.state == Lifecycle.INACTIVE
         if when == "active":  # hydraulics off: later commands move nothing
-            held = cycles(backend, 30, u=0.004, paced=name == "can").x1
-            assert cycles(backend, 100, u=0.008, paced=name == "can").x1 == pytest.approx(
+            held = cycles(backend, 30, u=0.004, paced=name == "can")["x1"]
+            assert cycles(backend, 100, u=0.008, paced=name == "can")["x1"] == pytest.approx(
                 held, abs=2e-5
             )
         backend.close()
@@ -274,7 +274,7 @@ def test_close_is_idempotent(name, when):
 
 def test_health_bits_on_a_fault(name):
     with active(name, fault=True) as backend:
-        cmd = hal.CommandFrame()
+        cmd = backend.new_commands()
         health, k = 0, 0
         while not health and k < 2000:
             backend.write(cmd)

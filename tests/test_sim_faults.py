@@ -18,7 +18,8 @@ from hal.base import Health
 from hal.sim import _NEVER, fault_schedule
 from rtht.config import ConfigError, Scenario, load_yaml, validate
 from rtht.log.reader import open_log
-from rtht.runner import backend_settings, run_fast
+from rtht.config import backend_settings
+from rtht.runner import run_fast
 from rtht.safety import Flag, State
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,13 +46,13 @@ def backend(sc: Scenario):
 def drive(sc: Scenario, n: int, u=lambda k: 0.0) -> list[tuple[float, float, float, float, int]]:
     """Read/write n cycles on the HAL with command u(k); (x1, f, x2, x_r2, health) per cycle."""
     be = backend(sc)
-    cmd = hal.CommandFrame()
+    cmd = be.new_commands()
     rows = []
     try:
         for k in range(n):
             s = be.read()
-            rows.append((s.x1, s.f, s.x2, s.x_r2, s.health))
-            cmd.u = u(k)
+            rows.append((s["x1"], s["f"], s["x2"], be.rig.x_r2, s.health))
+            cmd["u"] = u(k)
             be.write(cmd)
     finally:
         be.close()
@@ -177,12 +178,12 @@ def test_stale_sensor_trips_sensor_health_naming_stale(tmp_path):
 def test_stuck_interface_rod_stays_where_it_is():
     sc = scenario([{"kind": "stuck_actuator", "t": 1.0, "actuator": "interface"}])
     be = backend(sc)
-    cmd = hal.CommandFrame()
+    cmd = be.new_commands()
     x1 = []
     for k in range(K + 50):
         be.read()
         x1.append(be.truth()[0])
-        cmd.u = 0.01 * math.sin(2 * math.pi * k * DT)  # a demand the rod would follow
+        cmd["u"] = 0.01 * math.sin(2 * math.pi * k * DT)  # a demand the rod would follow
         be.write(cmd)
     be.close()
     x1 = np.array(x1)
@@ -229,7 +230,7 @@ def test_stall_burst_blocks_each_scheduled_read(tmp_path):
 
 def test_fast_path_returns_to_a_single_compare_after_a_fault_ends():
     be = backend(scenario([{"kind": "force_spike", "t": 0.01, "duration": 0.002, "value": 1.0}]))
-    cmd = hal.CommandFrame()
+    cmd = be.new_commands()
     for _ in range(20):
         be.read()
         be.write(cmd)
@@ -255,10 +256,9 @@ def test_bad_fault_is_a_one_line_config_error(fault):
     assert "\n" not in msg and msg.startswith("test scenario: rig.sim.faults.0")
 
 
-
 def test_estop_locks_both_rods_where_they_are():
     be = backend(scenario([]))
-    cmd = hal.CommandFrame()
+    cmd = be.new_commands()
     rods = []
     for k in range(400):
         if k == 200:
@@ -266,7 +266,9 @@ def test_estop_locks_both_rods_where_they_are():
         be.read()
         x1, _, _, x_r2, *_ = be.truth()
         rods.append((x1, x_r2))
-        cmd.u = cmd.u_r2 = 0.01 * math.sin(2 * math.pi * k * DT)  # demands the rods would follow
+        cmd["u"] = cmd["u_r2"] = 0.01 * math.sin(
+            2 * math.pi * k * DT
+        )  # demands the rods would follow
         be.write(cmd)
     be.close()
     rods = np.array(rods)

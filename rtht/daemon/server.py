@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import hal
 from rtht.config import (
     ConfigError,
     RigConfig,
@@ -37,12 +36,14 @@ from rtht.config import (
     load_test,
     validate,
 )
-from rtht.cycle import cycle_count
+from rtht.cycle import cycle_count, rig_layout
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
+from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
 from rtht.rt.mailbox import Command, Phase, Result
+from rtht.rt.ring import check_fits
 from rtht.runner import config_metadata
 from rtht.safety import State
 
@@ -85,6 +86,7 @@ class Pending:
     loaded: TestConfig | str | None = None  # the test, or why it cannot be loaded
     out: Path | None = None  # its log's path, named beside the others (a stat: in the thread)
     test: TestConfig | None = None
+    layout: LogLayout | None = None  # its log record, laid out for this rig
     handle: TestHandle | None = None
     seq: int | None = None  # mailbox seq once posted
 
@@ -248,28 +250,27 @@ class Daemon:
                 duration = check_duration(duration)
             except ConfigError as exc:
                 return {"ok": False, "error": str(exc)}
-        if not (isinstance(spec, str) and spec and "\0" not in spec) and not isinstance(
-            spec, dict
-        ):
+        if not (isinstance(spec, str) and spec and "\0" not in spec) and not isinstance(spec, dict):
             return {"ok": False, "error": "start needs 'test': a file path or a test mapping"}
         p = Pending(answer, duration, time.monotonic() + LOAD_TIMEOUT_S)
-        p.loader = threading.Thread(
-            target=self._load, args=(p, spec, self.rig.log_dir), daemon=True
-        )
+        p.loader = threading.Thread(target=self._load, args=(p, spec, self.rig), daemon=True)
         p.loader.start()
         self.pending = p
         return None
 
     @staticmethod
-    def _load(p: Pending, spec: str | dict, log_dir: str) -> None:
-        """Worker thread: read and validate the test and name its log (a FIFO or a hung mount
-        blocks here, not the daemon)."""
+    def _load(p: Pending, spec: str | dict, rig: RigConfig) -> None:
+        """Worker thread: read and validate the test, lay out its log record for this rig and
+        name its log (a FIFO or a hung mount blocks here, not the daemon)."""
+        log_dir = rig.log_dir
         try:
             if isinstance(spec, str):
                 test = load_test(spec)
             else:
                 test = validate(TestConfig, spec, "inline test")
                 check_inputs(test, "inline test")
+            p.layout = rig_layout(test, rig)
+            check_fits(p.layout)
             p.out = new_log_path(log_dir, test.name)
             p.loaded = test
         except OSError as exc:
@@ -333,10 +334,8 @@ class Daemon:
 
     def _launch_logger(self, p: Pending) -> None:
         meta = config_metadata(p.test, self.rig, "daemon")
-        need = log_bytes_bound(
-            self._expected_cycles(p), hal.backend_class(self.rig.backend).provides_truth
-        )
-        p.handle = self.host.launch_logger(p.out, meta, need_bytes=need)
+        need = log_bytes_bound(self._expected_cycles(p), p.layout)
+        p.handle = self.host.launch_logger(p.out, meta, p.layout, need_bytes=need)
 
     def _expected_cycles(self, p: Pending) -> int:
         """Cycles the test's log may hold: its running cycles, its ramps at the longest a
@@ -631,7 +630,7 @@ class Daemon:
             cause = f"logger process died (exit code {code})"
             out = h.out.with_name(h.out.stem + "-recovered.mcap")
             meta = config_metadata(self.current_test, self.rig, "daemon-recovery")
-            self.recovery = self.host.launch_logger(out, meta, resume_id=h.test_id)
+            self.recovery = self.host.launch_logger(out, meta, h.layout, resume_id=h.test_id)
         log(f"{self.fault}: aborting the test")
         self.fault_state = State.FAULT_STOP
         self._to_loop(Command.ABORT, cause, Answer())

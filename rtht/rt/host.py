@@ -17,13 +17,14 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 
-import hal
 from rtht.config import RigConfig, TestConfig
+from rtht.cycle import rig_layout
+from rtht.log.schema import LogLayout
 
 from .logger import LoggerSpec, logger_main
 from .loop import LoopSpec, loop_main
 from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
-from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, cycle_ring
+from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, check_fits, cycle_ring
 from .sched import choose_cpus
 from .shm import Layout, SharedBlock, remove_stale
 
@@ -43,6 +44,7 @@ class TestHandle:
     out: Path
     logger: mp.process.BaseProcess
     reports: Connection
+    layout: LogLayout  # the test's record, which its logger (and a recovery logger) writes
     error: str | None = None  # why the logger could not start, or why it stopped writing
     fault_code: str | None = None  # e.g. fault.log_disk: the log cannot be written
     records: int | None = None  # cycle records in the file, once the logger closed it
@@ -195,7 +197,9 @@ class LoopHost:
         ``sequence`` (the daemon: ramp_in, ramp_out, fault_ramp, ramp_rate, hold_after) runs
         the test from hold with ramps; without it the test starts and ends at its own commands.
         """
-        handle = self.launch_logger(out, metadata)
+        layout = rig_layout(test, self.rig)
+        check_fits(layout)
+        handle = self.launch_logger(out, metadata, layout)
         deadline = time.monotonic() + timeout
         while not self.logger_ready(handle):
             time.sleep(0.01)
@@ -206,7 +210,12 @@ class LoopHost:
         return handle
 
     def launch_logger(
-        self, out: Path, metadata: dict[str, str], resume_id: int = 0, need_bytes: int = 0
+        self,
+        out: Path,
+        metadata: dict[str, str],
+        layout: LogLayout,
+        resume_id: int = 0,
+        need_bytes: int = 0,
     ) -> TestHandle:
         """Spawn the logger for the next test (or, with ``resume_id``, a recovery logger that
         drains the rest of that running test into ``out``); poll :meth:`logger_ready`. The
@@ -218,7 +227,7 @@ class LoopHost:
             str(self.block.path),
             str(out),
             metadata,
-            hal.backend_class(self.rig.backend).provides_truth,  # /rtht/sim, as in rtht sim
+            layout,  # /rtht/sim exactly when the backend has truth, as in rtht sim
             self.rig.loop.rate_hz,
             test_id,
             tuple(sorted(self.other_cpus)),
@@ -229,7 +238,7 @@ class LoopHost:
         logger = self.ctx.Process(target=logger_main, args=(spec, tx), name="rtht-logger")
         logger.start()
         tx.close()  # the child holds its end: EOF here once it exits
-        return TestHandle(test_id, out, logger, rx)
+        return TestHandle(test_id, out, logger, rx, layout)
 
     def logger_ready(self, handle: TestHandle) -> bool:
         """True once the logger has its file open; HostError (with the logger's reason) if it

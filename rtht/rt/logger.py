@@ -25,13 +25,12 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
 
-from rtht.log.schema import LEVEL_ERROR, SIM_STRUCT
+from rtht.log.schema import LEVEL_ERROR, LogLayout
 from rtht.log.writer import LogWriter
 
 from .mailbox import StatusBlock
 from .ring import (
     CANCEL,
-    CYCLE_SIZE,
     EPOCH,
     READY,
     TEST_DONE,
@@ -49,7 +48,6 @@ BATCH = 4096
 LIVENESS_CHECK_NS = 50_000_000  # a heartbeat this old: is the loop process still there?
 STALLED_LOOP_TIMEOUT_NS = 60_000_000_000  # alive but silent this long: give up, close the log
 _SEQ = struct.Struct("<Q")
-SIM_END = CYCLE_SIZE + SIM_STRUCT.size
 
 
 @dataclass(frozen=True)
@@ -57,7 +55,7 @@ class LoggerSpec:
     shm_path: str
     out: str
     metadata: dict[str, str]
-    with_sim: bool
+    layout: LogLayout  # the test's record: what each ring slot holds
     rate_hz: float
     test_id: int
     cpus: tuple[int, ...] | None = None
@@ -136,7 +134,7 @@ class Drain:
         self.cycles, self.events = cycle_ring(block), event_ring(block)
         self.status = StatusBlock(block)
         self.dt_ns = 1e9 / spec.rate_hz
-        self.writer = LogWriter(spec.out, spec.metadata, with_sim=spec.with_sim)
+        self.writer = LogWriter(spec.out, spec.metadata, spec.layout)
         self._loop_pid = 0  # from the status block, once read
 
     def run(self) -> None:
@@ -209,15 +207,19 @@ class Drain:
         head = min(head, tail + BATCH)
         epoch = ring.header[EPOCH]  # written before the first record was published
         buf, dt_ns = ring.buf, self.dt_ns
-        write_cycle, write_sim = self.writer.write_cycle, self.writer.write_sim
-        with_sim, seq_of = self.spec.with_sim, _SEQ.unpack_from
+        w = self.writer
+        write_cycle, write_model, write_sim = w.write_cycle, w.write_model, w.write_sim
+        lay = self.spec.layout
+        m0, s0, end = lay.model_offset, lay.sim_offset, lay.size
+        with_sim, seq_of = lay.sim is not None, _SEQ.unpack_from
         base, mask, slot = ring.base, ring.mask, ring.slot
         for i in range(tail, head):
             off = base + (i & mask) * slot
             t = epoch + int(seq_of(buf, off + 4)[0] * dt_ns)
-            write_cycle(t, bytes(buf[off : off + CYCLE_SIZE]))
+            write_cycle(t, bytes(buf[off : off + m0]))
+            write_model(t, bytes(buf[off + m0 : off + s0]))
             if with_sim:
-                write_sim(t, bytes(buf[off + CYCLE_SIZE : off + SIM_END]))
+                write_sim(t, bytes(buf[off + s0 : off + end]))
         ring.release(head)
         return head - tail
 
@@ -229,4 +231,3 @@ class Drain:
             self.writer.event(t_ns, level, name, message)
         ring.release(head)
         return head - tail
-

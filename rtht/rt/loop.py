@@ -30,10 +30,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import hal
-from rtht.config import ConfigError, RigConfig, TestConfig, check_duration, validate
+from rtht.config import (
+    ConfigError,
+    RigConfig,
+    TestConfig,
+    backend_settings,
+    check_duration,
+    validate,
+)
 from rtht.cycle import Cycle
 from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING
-from rtht.runner import backend_settings
 from rtht.safety import TRIP_FLAGS, Flag, State
 
 from .mailbox import (
@@ -115,7 +121,7 @@ class RealtimeLoop:
         self.rig, self.backend, self.rt = rig, backend, rt
         self.status, self.mailbox = status, Mailbox(block)
         self.events = EventWriter(event_ring(block))
-        self.recorder = RingRecorder(cycle_ring(block), with_sim=backend.provides_truth)
+        self.recorder = RingRecorder(cycle_ring(block))
         self.sleeper = DeadlineSleeper(int(rig.loop.spin * 1e9))
         self.supervisor_pid = supervisor_pid
         self.cause = ""  # who or what sent the last STOP/ABORT
@@ -254,10 +260,11 @@ class RealtimeLoop:
         if self.state == State.ESTOP:
             ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) to run again")
             return "rejected"
+
         def build():
             parsed = self._parse_start(arg)
             test, duration = parsed[0], parsed[1]
-            return parsed, Cycle(test, self.rig, self.backend, duration, recorder=self.recorder)
+            return parsed, Cycle(test, self.rig, self.backend, self.recorder, duration)
 
         try:
             (test, duration, test_id, sequence, start_by), cycle = _build_beating(self, build)
@@ -288,7 +295,7 @@ class RealtimeLoop:
         n = cycle.n_cycles
         t0 = time.perf_counter_ns() + START_LEAD_NS
         epoch = time.time_ns() + (t0 - time.perf_counter_ns())
-        self.recorder.begin(test_id, epoch)
+        self.recorder.begin(test_id, epoch, cycle.record)
         for line in self.rt.warnings:
             self.event(LEVEL_WARNING, "warning.rt", line, {"rt": self.rt.bits})
         first = State.RAMP_IN if plan.n_in else State.RUNNING
@@ -435,8 +442,10 @@ class RealtimeLoop:
                     end = self._ramp_out(plan, cycle, seq)
                 elif cmd == "shutdown" and reason == "complete":
                     reason = cmd  # finish the ramp already under way, then exit
-            if not seq & 1023 and getppid() != supervisor and (
-                running or plan.state != State.FAULT_STOP
+            if (
+                not seq & 1023
+                and getppid() != supervisor
+                and (running or plan.state != State.FAULT_STOP)
             ):
                 reason, running = "orphaned", False
                 end = self._fault(plan, cycle, seq, reason, {})

@@ -22,22 +22,35 @@ import json
 import struct
 from typing import Any
 
-from rtht.log.schema import CYCLE_FIELDS, CYCLE_STRUCT, SIM_STRUCT, keyword_method
+from rtht.config import ConfigError
+from rtht.log.schema import FLAGS_OFFSET, LogLayout
 from rtht.safety import Flag
 
 from .shm import RING_HEADER_WORDS, SharedBlock
 
 HEAD, TAIL, DROPPED, EPOCH, TEST_OPEN, TEST_DONE, READY, CANCEL = range(8)
 
-CYCLE_SIZE = CYCLE_STRUCT.size
-#: One cycle slot: the packed /rtht/cycle payload, then the packed /rtht/sim payload.
-CYCLE_SLOT = (CYCLE_SIZE + SIM_STRUCT.size + 7) & ~7
+#: One cycle slot: a test's whole record (LogLayout: the /rtht/cycle, /rtht/model and
+#: /rtht/sim payloads, back to back). 1 KiB holds the paper's record (about 300 B) and a
+#: numerical model of about 90 DOFs; the ring is sized once, before any test is known.
+CYCLE_SLOT = 1024
 EVENT_SLOT = 1024
 _EVENT_HEAD = struct.Struct("<QII")  # t_ns, level, length of the utf-8 text that follows
 _EVENT_TEXT = EVENT_SLOT - _EVENT_HEAD.size
 _CDR = b"\x00\x01\x00\x00"
 _UNCLAIMED = -2
 _OVERFLOW = int(Flag.LOG_OVERFLOW)
+_FLAGS = struct.Struct("<I")
+
+
+def check_fits(layout: LogLayout) -> None:
+    """A test whose record does not fit a ring slot cannot run realtime: say so at START."""
+    if layout.size > CYCLE_SLOT:
+        raise ConfigError(
+            f"the test's log record is {layout.size} B, more than the ring's {CYCLE_SLOT} B slot "
+            f"(a numerical model of {len(layout.model.fields) - 1} DOFs): too large to run "
+            "realtime"
+        )
 
 
 class Ring:
@@ -72,27 +85,30 @@ def event_ring(block: SharedBlock) -> Ring:
 
 
 class RingRecorder:
-    """The loop's :class:`~rtht.cycle.Recorder`: ``pack_into`` the next free slot, or count a drop.
+    """The loop's :class:`~rtht.cycle.Recorder`: copy each record into the next free slot, or
+    count a drop. The Cycle packs the record into its own buffer (``open``); ``begin`` makes
+    that buffer the one each ``commit`` copies, so building a test never touches the ring."""
 
-    ``Cycle.step`` calls :meth:`sim` (if the backend has truth) and then :meth:`cycle` once per
-    cycle; both records share one slot, claimed in whichever comes first.
-    """
-
-    def __init__(self, ring: Ring, with_sim: bool) -> None:
+    def __init__(self, ring: Ring) -> None:
         self._ring = ring
         self._hdr, self._buf = ring.header, ring.buf
-        self._pack_cycle, self._pack_sim = CYCLE_STRUCT.pack_into, SIM_STRUCT.pack_into
         self._cap = ring.capacity
         self._head = ring.header[HEAD]
-        self._off = _UNCLAIMED
         self._gap = False
-        self.with_sim = with_sim
+        self._record = bytearray(0)
+        self._size = 0
         self.dropped = 0
 
-    def begin(self, test_id: int, epoch_ns: int) -> None:
-        """Start a test's records: indices continue; the logger finds the epoch here."""
+    def open(self, layout: LogLayout) -> bytearray:
+        check_fits(layout)
+        return bytearray(layout.size)
+
+    def begin(self, test_id: int, epoch_ns: int, record: bytearray) -> None:
+        """Start a test's records (``record``: its Cycle's buffer); indices continue; the
+        logger finds the epoch here."""
         hdr = self._hdr
         self._head = hdr[HEAD]
+        self._record, self._size = record, len(record)
         self.dropped = 0
         self._gap = False
         hdr[DROPPED] = 0
@@ -102,35 +118,22 @@ class RingRecorder:
     def end(self, test_id: int) -> None:
         self._hdr[TEST_DONE] = test_id
 
-    def _claim(self) -> int:
+    def commit(self, seq: int) -> None:
         head = self._head
         if head - self._hdr[TAIL] >= self._cap:
-            return -1
-        return self._ring.base + (head & self._ring.mask) * self._ring.slot
-
-    def sim(self, seq: int, truth: tuple[float, ...]) -> None:
-        off = self._off = self._claim()
-        if off >= 0:
-            self._pack_sim(self._buf, off + CYCLE_SIZE, _CDR, seq, *truth)
-
-    def _cycle(self, *fields: float) -> None:
-        off = self._off
-        self._off = _UNCLAIMED
-        if off == _UNCLAIMED:
-            off = self._claim()
-        if off < 0:
             self.dropped += 1
             self._hdr[DROPPED] = self.dropped
             self._gap = True
             return
+        ring = self._ring
+        off = ring.base + (head & ring.mask) * ring.slot
+        self._buf[off : off + self._size] = self._record
         if self._gap:  # first record after a drop says so in its flags
             self._gap = False
-            fields = (*fields[:5], int(fields[5]) | _OVERFLOW, *fields[6:])
-        self._pack_cycle(self._buf, off, _CDR, *fields)
-        self._head += 1
+            (flags,) = _FLAGS.unpack_from(self._buf, off + FLAGS_OFFSET)
+            _FLAGS.pack_into(self._buf, off + FLAGS_OFFSET, flags | _OVERFLOW)
+        self._head = head + 1
         self._hdr[HEAD] = self._head
-
-    cycle = keyword_method(CYCLE_FIELDS, "_cycle")  # the record by name (Cycle.step)
 
 
 class EventWriter:
