@@ -18,8 +18,7 @@ from pathlib import Path
 
 import hal
 from rtht.cli import with_rig
-from rtht.config import load_scenario
-from rtht.config import backend_settings
+from rtht.config import backend_settings, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml"

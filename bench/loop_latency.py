@@ -37,12 +37,16 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from hal import CommandFrame, create  # noqa: E402
-from rtht.config import Scenario, load_yaml, validate  # noqa: E402
+from hal import create  # noqa: E402
+from rtht.config import (  # noqa: E402
+    Scenario,
+    backend_settings,  # noqa: E402
+    load_yaml,
+    validate,
+)
 from rtht.log import open_log  # noqa: E402
 from rtht.rt.host import LoopHost  # noqa: E402
 from rtht.rt.sched import choose_cpus  # noqa: E402
-from rtht.config import backend_settings  # noqa: E402
 from rtht.runner import config_metadata  # noqa: E402
 from rtht.safety import Flag  # noqa: E402
 
@@ -132,7 +136,7 @@ def sim_backend_cost(rate: float, n: int = 20000) -> float:
     be = create("sim", backend_settings(sc.rig), 1.0 / rate)
     be.configure()
     be.activate()
-    cmd = CommandFrame()
+    cmd = be.new_commands()
     clock = time.perf_counter_ns
     t = np.empty(n)
     for i in range(n):

@@ -20,8 +20,9 @@ import numpy as np
 from scipy.signal import cont2discrete
 
 from rtht.config import load_scenario
+from rtht.cycle import rig_layout
 from rtht.excitation import sample
-from rtht.log.schema import CDR_HEADER, CYCLE_STRUCT, SIM_STRUCT
+from rtht.log.schema import CDR_HEADER
 from rtht.log.writer import LogWriter
 from rtht.model import continuous_state_space
 from rtht.runner import run_fast
@@ -53,14 +54,21 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     z = np.zeros(2)
     k_gain, kr_gain, int_k, int_kr, r_prev = c.k0, c.kr0, 0.0, 0.0, 0.0
     x_hist = np.zeros(n)
-    writer = LogWriter(out, {"bench": "baseline"}, with_sim=True)
+    layout = rig_layout(test, rig_cfg)  # the same three topics as rtht's log
+    assert layout.cycle.fields[11:] == (
+        "r1", "r2", "x2_meas", "x_r2_meas", "u_r2", "k", "kr", "y_e", "r_prime"
+    )
+    pack_cycle, pack_model = layout.cycle.struct.pack, layout.model.struct.pack
+    pack_sim = layout.sim.struct.pack
+    writer = LogWriter(out, {"bench": "baseline"}, layout)
     t0 = time.perf_counter()
     for k in range(n):
         x_meas = s[0]
         dxb = a_rig[0, 0] * s[0] + b_rig[0, 0] * w[0]
         f = sp.k_c * (s[2] - s[0]) + sp.c_c * (s[3] - dxb)
-        writer.write_sim(k, SIM_STRUCT.pack(CDR_HEADER, k, s[0], s[2], f, s[1], s[4], s[6], f))
+        writer.write_sim(k, pack_sim(CDR_HEADER, k, s[0], s[2], f, s[1], s[4], s[6], f))
         x_num = z[0]
+        writer.write_model(k, pack_model(CDR_HEADER, k, x_num))
         z = ad @ z + bd @ np.array([r1[k], r1d[k], 0.0, f])
         y_e = c.c_e * (x_num - x_meas)
         int_k += y_e * x_meas * dt
@@ -74,29 +82,11 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
             s = phi_h @ s + gam_h @ w
         writer.write_cycle(
             k,
-            CYCLE_STRUCT.pack(
-                CDR_HEADER,
-                k,
-                k * dt,
-                0.0,
-                0.0,
-                3,
-                0,
-                r1[k],
-                r2[k],
-                x_num,
-                0.0,
-                r_prev,
-                x_meas,
-                f,
-                s[2],
-                u,
-                r2[k + 1],
-                k_gain,
-                kr_gain,
-                y_e,
+            pack_cycle(
+                CDR_HEADER, k, k * dt, 0.0, 0.0, 3, 0, x_num, 0.0, x_meas, f, u,
+                r1[k], r2[k], s[2], s[1], r2[k + 1], k_gain, kr_gain, y_e, r_prev,
             ),
-        )
+        )  # fmt: skip
         r_prev = r_next
         x_hist[k] = x_num
     rate = n / (time.perf_counter() - t0)

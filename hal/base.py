@@ -66,7 +66,7 @@ class Lifecycle(IntEnum):
     FINALIZED = 3
 
 
-SENSOR_ROLES = ("interface_displacement", "interface_force", "monitor")
+SENSOR_ROLES = ("interface_displacement", "interface_force", "excitation_displacement", "monitor")
 COMMAND_ROLES = ("interface", "excitation")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -77,9 +77,11 @@ class Channel:
 
     ``role`` says what the cycle does with it. Sensors: ``interface_displacement`` and
     ``interface_force`` (the interface DOF's measured displacement and force on the numerical
-    substructure, in the cycle's core) or ``monitor`` (read, checked for health by the backend
-    and logged as ``<name>_meas``). Commands: ``interface`` (the compensator's command) or
-    ``excitation`` (an actuator playing the test's ``r2`` signal, logged as ``<name>``).
+    substructure, in the cycle's core), ``excitation_displacement`` (the excitation actuator's
+    rod: where it holds when a test starts) or ``monitor`` (read and health-checked by the
+    backend); every sensor beyond the interface pair is logged as ``<name>_meas``. Commands:
+    ``interface`` (the compensator's command) or ``excitation`` (an actuator playing the
+    test's ``r2`` signal, logged as ``<name>``).
     """
 
     name: str
@@ -114,6 +116,9 @@ class Channels:
                 raise HalError(f"{kind} channels must begin with one each of {head}: {names}")
         if sum(c.role == "excitation" for c in self.commands) > 1:
             raise HalError("at most one excitation actuator")
+        rods = sum(c.role == "excitation_displacement" for c in self.sensors)
+        if rods > 1 or (rods and not self.excitation):
+            raise HalError("one excitation_displacement sensor, only with an excitation actuator")
 
     @property
     def excitation(self) -> int:
@@ -121,7 +126,15 @@ class Channels:
         return next((i for i, c in enumerate(self.commands) if c.role == "excitation"), 0)
 
     @property
+    def excitation_rod(self) -> int:
+        """Index of the excitation actuator's position sensor, 0 when there is none."""
+        return next(
+            (i for i, c in enumerate(self.sensors) if c.role == "excitation_displacement"), 0
+        )
+
+    @property
     def monitors(self) -> tuple[Channel, ...]:
+        """The sensors beyond the interface pair (logged as ``<name>_meas``)."""
         return self.sensors[2:]
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -49,7 +50,7 @@ SENSOR_CHANNELS = {
     "x1": Channel("x1", "interface_displacement", "m", "interface actuator position"),
     "f": Channel("f", "interface_force", "N", "load cell"),
     "x2": Channel("x2", "monitor", "m", "specimen displacement (mass A)"),
-    "x_r2": Channel("x_r2", "monitor", "m", "excitation actuator position"),
+    "x_r2": Channel("x_r2", "excitation_displacement", "m", "excitation actuator position"),
 }
 #: The command channels, in frame order; u (the interface actuator) is required.
 COMMAND_CHANNELS = {
@@ -292,10 +293,11 @@ class CanBackend(HardwareInterface):
     @classmethod
     def channels(cls, settings: dict[str, Any]) -> Channels:
         """The mapped channels: x1, f and u always, x2, x_r2 and u_r2 where the map has them."""
-        return Channels(
-            tuple(c for n, c in SENSOR_CHANNELS.items() if n in settings["sensors"]),
-            tuple(c for n, c in COMMAND_CHANNELS.items() if n in settings["commands"]),
-        )
+        commands = tuple(c for n, c in COMMAND_CHANNELS.items() if n in settings["commands"])
+        sensors = tuple(c for n, c in SENSOR_CHANNELS.items() if n in settings["sensors"])
+        if "u_r2" not in settings["commands"]:  # a rod without its actuator: watched only
+            sensors = tuple(replace(c, role="monitor") if c.name == "x_r2" else c for c in sensors)
+        return Channels(sensors, commands)
 
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)

@@ -136,12 +136,13 @@ class SimRigConfig(Settings):
 # --- the backend -------------------------------------------------------------------------------
 
 _NEVER = 1 << 62
-_CHANNELS = {"x1": (0,), "f": (1,), "all": (0, 1, 2)}  # sensor frame indices
+_CHANNELS = {"x1": (0,), "f": (1,), "all": (0, 1, 2, 3)}  # sensor frame indices
 
 SENSORS = (
     Channel("x1", "interface_displacement", "m", "interface actuator rod (spring c's end)"),
     Channel("f", "interface_force", "N", "load cell: spring/damper c on the interface"),
     Channel("x2", "monitor", "m", "mass A"),
+    Channel("x_r2", "excitation_displacement", "m", "excitation actuator (a) rod"),
 )
 INTERFACE = Channel("u", "interface", "m", "interface actuator (b) command")
 EXCITATION = Channel("u_r2", "excitation", "m", "excitation actuator (a) command, plays r2")
@@ -212,9 +213,10 @@ class SimBackend(HardwareInterface):
 
     @classmethod
     def channels(cls, settings: dict[str, Any]) -> Channels:
-        """x1, f, x2; u, and u_r2 unless the rig has no excitation actuator."""
-        two = settings.get("excitation_actuator", {}) is not None
-        return Channels(SENSORS, (INTERFACE, EXCITATION) if two else (INTERFACE,))
+        """x1, f, x2 and u; x_r2 and u_r2 too unless the rig has no excitation actuator."""
+        if settings.get("excitation_actuator", {}) is not None:
+            return Channels(SENSORS, (INTERFACE, EXCITATION))
+        return Channels(SENSORS[:3], (INTERFACE,))
 
     @classmethod
     def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
@@ -252,7 +254,7 @@ class SimBackend(HardwareInterface):
                 self._forces = [f for f in self._forces if f[0] != i]
             elif action == "freeze":
                 for ch in arg:
-                    if ch not in self._frozen:
+                    if ch < len(s.values) and ch not in self._frozen:
                         self._frozen[ch] = (math.nan, k)  # value taken below, after overrides
             elif action == "stick":
                 self.rig.stick_interface(True)
@@ -261,7 +263,7 @@ class SimBackend(HardwareInterface):
             s.values[1] = self._forces[-1][1]
         health, stale = 0, []
         values = s.values
-        for ch, (value, fresh) in self._frozen.items():
+        for ch, (value, fresh) in self._frozen.items():  # ch: a sensor index
             if fresh == k:
                 self._frozen[ch] = (values[ch], k)
                 continue
@@ -282,6 +284,8 @@ class SimBackend(HardwareInterface):
     def _sample(self) -> None:
         rig, v = self.rig, self.sensors.values
         v[0], v[1], v[2] = rig.x1_meas, rig.f_meas, rig.x2_meas
+        if self._two:
+            v[3] = rig.x_r2
 
     def read(self) -> SensorFrame:
         if self._k >= self._next_fault_k:

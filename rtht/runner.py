@@ -51,16 +51,12 @@ class LogRecorder:
         cycle = view[: layout.model_offset]
         model = view[layout.model_offset : layout.sim_offset]
         sim = view[layout.sim_offset :]
-        w = self._writer
-        write_cycle, write_model, write_sim = w.write_cycle, w.write_model, w.write_sim
+        write = self._writer.write_record
         t0, dt_ns = self._t0, self._dt_ns
 
         def commit(seq: int) -> None:
             t = t0 + int(seq * dt_ns)
-            write_cycle(t, bytes(cycle))
-            write_model(t, bytes(model))
-            if sim:
-                write_sim(t, bytes(sim))
+            write(t, cycle, model, sim)
 
         self.commit = commit
         return rec

@@ -1,6 +1,7 @@
 """MCAP log writer for one test: the schemas, channels and metadata of the log contract.
 
-A thin layer over :class:`mcap.writer.Writer`. The test's :class:`~rtht.log.schema.LogLayout`
+A thin layer over :class:`~rtht.log.mcap_writer.ChunkedWriter` (mcap's own ``Writer`` costs
+~5 µs a message; see that module). The test's :class:`~rtht.log.schema.LogLayout`
 gives the schemas of ``/rtht/cycle``, ``/rtht/model`` and ``/rtht/sim`` (absent without truth);
 the per-cycle methods take payloads the caller already packed with the layout's structs and do
 nothing but hand them to mcap, because they run once per cycle for hours.
@@ -15,8 +16,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+from .mcap_writer import ChunkedWriter
 from .schema import (
     LOG_SCHEMA,
     LOG_SCHEMA_NAME,
@@ -48,7 +50,8 @@ _COMPRESSION = {
     "": CompressionType.NONE,
 }
 
-_SEQ_MASK = 0xFFFF_FFFF  # MCAP message sequence is uint32
+_SEQ_MASK = 0xFFFF_FFFF
+Buffer = bytes | bytearray | memoryview  # MCAP message sequence is uint32
 
 
 def _library() -> str:
@@ -101,7 +104,7 @@ class LogWriter:
         self._file = open(self.path, "xb")  # noqa: SIM115 - lives as long as the writer
         self._closed = False
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+            self._writer = ChunkedWriter(self._file, chunk_size=chunk_size, compression=compression)
             self._writer.start(profile=PROFILE, library=_library())
             register_schema = self._writer.register_schema
             register_channel = self._writer.register_channel
@@ -132,6 +135,19 @@ class LogWriter:
         self._sim_seq = self._model_seq = 0
         self._event_seq = 0
         self._flushed = self._file.tell()  # file offset after the last successful flush
+
+    def write_record(self, log_time_ns: int, cycle: Buffer, model: Buffer, sim: Buffer) -> None:
+        """Append one cycle's whole record: its ``/rtht/cycle``, ``/rtht/model`` and (with
+        truth) ``/rtht/sim`` payloads, any bytes-like views (copied into the chunk at once).
+        The hot path of both recorders: one call a cycle, no copy of the payloads first."""
+        seq = self.cycles
+        s = seq & _SEQ_MASK
+        add = self._add_message
+        add(self._cycle_channel, log_time_ns, cycle, log_time_ns, s)
+        add(self._model_channel, log_time_ns, model, log_time_ns, s)
+        if self._sim_channel:
+            add(self._sim_channel, log_time_ns, sim, log_time_ns, s)
+        self.cycles = seq + 1
 
     def write_cycle(self, log_time_ns: int, payload: bytes) -> None:
         """Append one ``/rtht/cycle`` message (payload packed with ``layout.cycle.struct``)."""

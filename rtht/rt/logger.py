@@ -207,19 +207,16 @@ class Drain:
         head = min(head, tail + BATCH)
         epoch = ring.header[EPOCH]  # written before the first record was published
         buf, dt_ns = ring.buf, self.dt_ns
-        w = self.writer
-        write_cycle, write_model, write_sim = w.write_cycle, w.write_model, w.write_sim
+        write = self.writer.write_record
         lay = self.spec.layout
         m0, s0, end = lay.model_offset, lay.sim_offset, lay.size
-        with_sim, seq_of = lay.sim is not None, _SEQ.unpack_from
+        seq_of = _SEQ.unpack_from
         base, mask, slot = ring.base, ring.mask, ring.slot
         for i in range(tail, head):
             off = base + (i & mask) * slot
             t = epoch + int(seq_of(buf, off + 4)[0] * dt_ns)
-            write_cycle(t, bytes(buf[off : off + m0]))
-            write_model(t, bytes(buf[off + m0 : off + s0]))
-            if with_sim:
-                write_sim(t, bytes(buf[off + s0 : off + end]))
+            # views of the slot, copied into the chunk before the slot is released
+            write(t, buf[off : off + m0], buf[off + m0 : off + s0], buf[off + s0 : off + end])
         ring.release(head)
         return head - tail
 

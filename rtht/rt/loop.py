@@ -230,14 +230,15 @@ class RealtimeLoop:
         """The actuators' current position, read at test start: the test runs relative to it."""
         s = self.backend.read()
         stroke = self.rig.limits.stroke
-        x1, x_r2 = s.x1, s.x_r2
+        rod = self.backend.declared.excitation_rod  # 0: no excitation rod sensor
+        x1, x_r2 = s.values[0], s.values[rod] if rod else math.nan
         if s.health or not math.isfinite(x1) or abs(x1) > stroke:
             raise ConfigError(
                 f"cannot hold: interface actuator at {x1!r} m (stroke {stroke} m, "
                 f"health {s.health})"
             )
         if not math.isfinite(x_r2):
-            x_r2 = 0.0  # excitation actuator not instrumented: it holds at its zero
+            x_r2 = 0.0  # no excitation actuator, or not instrumented: it holds at its zero
         elif abs(x_r2) > stroke:
             raise ConfigError(f"cannot hold: excitation actuator at {x_r2!r} m")
         return x1, x_r2

@@ -1,0 +1,228 @@
+"""Channels by role, and the general test they make expressible.
+
+The paper's rig keeps its channels and log field names; a one-actuator rig (interface actuator,
+its displacement and force, no excitation actuator) is declared by its backend, and a 3-DOF
+numerical model under a ground acceleration runs on it in ``rtht sim`` and ``--realtime``
+with the same topics. Logs are read with mcap's own reader, decoded from the file's schemas.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from scipy.signal import cont2discrete
+
+import hal
+from hal import Channel, Channels, HalError
+from rtht import config
+from rtht.config import ConfigError, load_scenario
+from rtht.cycle import rig_layout
+from rtht.log.schema import CYCLE_CORE_FIELDS, MessageLayout
+from rtht.runner import run_fast
+from rtht.safety import State
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "sims" / "scenarios"
+FRAME3 = REPO / "sims" / "examples" / "frame3-one-actuator-ground-motion.yaml"
+
+PAPER_TRUTH = ("seq", "x1", "x2", "f", "x_r2", "emu_x1", "emu_x2", "emu_f")
+
+
+def read_topics(path: Path) -> dict[str, tuple[MessageLayout, np.ndarray]]:
+    """Every fixed-size rtht topic of a log: its layout from the file's schema, its rows."""
+    layouts: dict[str, MessageLayout] = {}
+    rows: dict[str, list[bytes]] = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema.name.startswith("rtht_msgs/"):
+                if channel.topic not in layouts:
+                    layouts[channel.topic] = MessageLayout.from_schema(
+                        schema.name, schema.data.decode()
+                    )
+                rows.setdefault(channel.topic, []).append(message.data)
+    return {t: (lay, np.frombuffer(b"".join(rows[t]), lay.dtype)) for t, lay in layouts.items()}
+
+
+def topics_of(path: Path) -> set[str]:
+    with open(path, "rb") as f:
+        return {c.topic for c in make_reader(f).get_summary().channels.values()}
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem[:5])
+def test_the_paper_scenarios_keep_their_field_names(path):
+    """Version 2 reorders /rtht/cycle (core first) but every paper scenario's field is a
+    version-1 name, plus the excitation rod's measured position x_r2_meas, a channel the
+    paper's rig declares; the controller logs only what it declares."""
+    sc = load_scenario(path)
+    lay = rig_layout(sc.test, sc.rig)
+    ctrl = {"direct": (), "mcs": ("k", "kr", "y_e"), "mcsmd": ("k", "kr", "y_e", "r_prime")}
+    expected = (
+        *CYCLE_CORE_FIELDS, "r1", "r2", "x2_meas", "x_r2_meas", "u_r2",
+        *ctrl[sc.test.controller.kind],
+    )  # fmt: skip
+    assert lay.cycle.fields == expected
+    assert lay.model.fields == ("seq", "B")
+    assert lay.sim.fields == PAPER_TRUTH
+
+
+def test_a_one_actuator_sim_rig_declares_no_excitation_channel():
+    settings = {"excitation_actuator": None, "emulated": None}
+    ch = hal.backend_class("sim").channels(settings)
+    assert [c.name for c in ch.commands] == ["u"]
+    assert [(c.name, c.role) for c in ch.sensors] == [
+        ("x1", "interface_displacement"), ("f", "interface_force"), ("x2", "monitor"),
+    ]  # fmt: skip
+    assert ch.excitation == ch.excitation_rod == 0
+    assert hal.backend_class("sim").truth_fields(settings) == (
+        ("x1", "m, true interface displacement"),
+        ("x2", "m, true displacement of mass A"),
+        ("f", "N, true interface force on the numerical substructure"),
+    )
+    sc = load_scenario(FRAME3)
+    lay = rig_layout(sc.test, sc.rig)
+    assert lay.cycle.fields[len(CYCLE_CORE_FIELDS) :] == (
+        "xg_ddot", "x2_meas", "k", "kr", "y_e", "r_prime",
+    )  # fmt: skip
+    assert lay.model.fields == ("seq", "floor1", "floor2", "floor3")
+    assert lay.sim.fields == ("seq", "x1", "x2", "f")
+
+
+@pytest.mark.parametrize(
+    "sensors, commands, why",
+    [
+        (("f", "x1"), ("u",), "must begin with one each of"),
+        (("x1", "f", "x1"), ("u",), "unique identifiers"),
+        (("x1", "f"), ("u_r2", "u"), "must begin with one each of"),
+        (("x1", "f", "rod"), ("u",), "only with an excitation actuator"),
+    ],
+)
+def test_channel_declarations_that_the_cycle_cannot_use_are_refused(sensors, commands, why):
+    roles = {
+        "x1": "interface_displacement", "f": "interface_force",
+        "rod": "excitation_displacement", "u": "interface", "u_r2": "excitation",
+    }  # fmt: skip
+    with pytest.raises(HalError, match=why):
+        Channels(
+            tuple(Channel(n, roles[n], "m") for n in sensors),
+            tuple(Channel(n, roles[n], "m") for n in commands),
+        )
+
+
+def _frame3(**test_changes) -> object:
+    sc = load_scenario(FRAME3)
+    data = {**sc.test.model_dump(), **test_changes}
+    return sc.model_copy(update={"test": config.TestConfig.model_validate(data)})
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (
+            {"excitation": {"r2": {"kind": "sine", "amplitude": 0.01, "frequency_hz": 1.0}}},
+            "test.excitation.r2: the rig declares no excitation actuator",
+        ),
+        (
+            {"excitation": {"r1": {"kind": "sine", "amplitude": 0.01, "frequency_hz": 1.0}}},
+            "test.excitation.r1: the substructure has no base",
+        ),
+        ({"controller": {"kind": "mcs"}}, "mcs's demand is the base motion r1"),
+    ],
+)
+def test_a_test_its_rig_or_model_cannot_run_is_one_clear_error_and_no_log(
+    tmp_path, rtht_cli, changes, message
+):
+    sc = _frame3(**changes)
+    with pytest.raises(ConfigError, match=message):
+        rig_layout(sc.test, sc.rig)
+    out = tmp_path / "x.mcap"
+    with pytest.raises(ConfigError, match=message):
+        run_fast(sc, out)
+    assert not out.exists()
+    path = tmp_path / "bad.yaml"
+    path.write_text(json.dumps({"test": sc.test.model_dump(), "rig": sc.rig.model_dump()}))
+    for cmd in (("check", path), ("sim", path, "--out", out)):
+        proc = rtht_cli(*cmd)
+        assert proc.returncode == 2, proc.stdout
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(path) in lines[0] and message in lines[0], proc.stderr
+    assert not out.exists()
+
+
+def test_the_one_actuator_rig_anchors_its_specimen_to_the_floor():
+    """Spring/damper a goes to the floor: at rest with the rod at x1, the load cell reads the
+    two springs in series, -k_c k_a / (k_c + k_a) x1, and mass A sits between."""
+    sc = load_scenario(FRAME3)
+    from rtht.config import backend_settings
+
+    be = hal.create("sim", backend_settings(sc.rig), 1e-3)
+    be.configure()
+    cmd = be.new_commands()
+    assert cmd.names == ("u",)
+    cmd["u"] = 0.01
+    for _ in range(100_000):  # 100 s: the rod and the lightly damped mass A settle
+        be.read()
+        be.write(cmd)
+    sp = sc.rig.sim.specimen
+    s = be.read()
+    assert s["x1"] == pytest.approx(0.01, rel=1e-9)
+    assert s["x2"] == pytest.approx(sp.k_c * 0.01 / (sp.k_c + sp.k_a), rel=1e-5)
+    assert s["f"] == pytest.approx(-sp.k_c * sp.k_a / (sp.k_c + sp.k_a) * 0.01, rel=1e-5)
+    be.close()
+
+
+def _independent_floors(test: config.TestConfig, xg: np.ndarray, force: np.ndarray, dt: float):
+    """The 3-DOF model integrated here from its M, C, K (scipy's ZOH, not rtht's kernel),
+    driven by the logged ground acceleration and measured force, from rest."""
+    sub = test.substructure
+    m, c, k = (np.array(a) for a in (sub.m, sub.c, sub.k))
+    n = len(m)
+    minv = np.linalg.inv(m)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ k, -minv @ c]])
+    iota, e = np.ones(n), np.eye(n)[sub.dofs.index(sub.interface)]
+    b = np.vstack([np.zeros((n, 2)), np.column_stack([-iota, minv @ e])])
+    ad, bd, *_ = cont2discrete((a, b, np.eye(2 * n), np.zeros((2 * n, 2))), dt, "zoh")
+    z = np.zeros(2 * n)
+    out = np.empty((len(xg), n))
+    for i in range(len(xg)):
+        out[i] = z[:n]
+        z = ad @ z + bd @ np.array([xg[i], force[i]])
+    return out
+
+
+@pytest.mark.parametrize("mode", ["sim", "realtime"])
+def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cli, mode):
+    """The done-criterion of the seams issue: the test runs in both modes, its log holds
+    /rtht/model with three named floors that an independent integration of the model under
+    the logged ground acceleration and force reproduces, and rtht replay reads it."""
+    out = tmp_path / f"frame3-{mode}.mcap"
+    args = ["sim", FRAME3, "--out", out, "--duration", "3"]
+    proc = rtht_cli(*args, *(["--realtime"] if mode == "realtime" else []))
+    # --realtime on a shared VM may stop at a stall (fault.deadline): the log up to it counts
+    assert proc.returncode in (0, 1), proc.stderr
+    assert out.exists()
+    assert topics_of(out) == {"/rtht/cycle", "/rtht/model", "/rtht/sim", "/rtht/events"}
+    topics = read_topics(out)
+    _, cyc = topics["/rtht/cycle"]
+    lay, model = topics["/rtht/model"]
+    assert lay.fields == ("seq", "floor1", "floor2", "floor3")
+    assert len(cyc) == len(model) >= 100
+    assert (model["seq"] == cyc["seq"]).all()
+    test = load_scenario(FRAME3).test
+    running = cyc["state"] == State.RUNNING  # a fault ramp freezes the model
+    n = int(np.argmin(running)) if not running.all() else len(cyc)
+    xg, f = cyc["xg_ddot"][:n], cyc["f_meas"][:n]
+    expect = _independent_floors(test, xg, f, 1e-3)
+    floors = np.column_stack([model[d][:n] for d in ("floor1", "floor2", "floor3")])
+    scale = np.abs(expect).max()
+    assert scale > 1e-3  # the frame moved
+    assert np.abs(floors - expect).max() <= 1e-9 * scale
+    assert np.array_equal(cyc["x_num"][:n], model["floor1"][:n])  # the interface is floor1
+    assert np.abs(cyc["xg_ddot"][:n]).max() > 0.1  # the ramped sine is on
+    proc = rtht_cli("replay", out, "--json")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["cycles"] == len(cyc)
