@@ -1,10 +1,13 @@
 """Replay throughput: rtht's chunk decoder against mcap-ros2-support's decoded iteration.
 
-Builds (once, cached in the temp dir) a synthetic one-hour log at 1 kHz: 3.6 M ``/rtht/cycle``
-messages plus a few events, written with :class:`rtht.log.writer.LogWriter` exactly as the loop
-writes them (no ``/rtht/sim``: a real-rig log). Then, in the same run:
+Builds (once, cached in the temp dir) a synthetic one-hour log at 1 kHz in the version-2 layout of
+the paper's scenarios (the 19-field ``/rtht/cycle`` of the two-actuator rig under MCSMD, a
+one-DOF ``/rtht/model``): 3.6 M messages on each plus a few events, written with
+:class:`rtht.log.writer.LogWriter` exactly as the loop writes them (no ``/rtht/sim``: a real-rig
+log). The reader builds its decoder from the file's schema records. Then, in the same run:
 
-- rtht: ``open_log`` of the whole file, all fields and a few chosen ones;
+- rtht: ``open_log`` of the whole file: all cycle fields, a few chosen ones, and everything
+  (cycle and model);
 - baseline: ``mcap.reader.make_reader(..., decoder_factories=[mcap_ros2 DecoderFactory])``
   ``.iter_decoded_messages()`` over the first ``--baseline-cycles`` cycle messages (default
   200 000), timed and extrapolated as a rate (the full hour would take minutes);
@@ -40,7 +43,7 @@ fields = None if fields == "ALL" else [f for f in fields.split(",") if f]
 rss0 = hwm()
 tracemalloc.start()
 t0 = time.perf_counter()
-log = open_log(path, cycle_fields=fields, sim_fields=[])
+log = open_log(path, cycle_fields=fields, sim_fields=[], model_fields=[])
 wall = time.perf_counter() - t0
 _, peak = tracemalloc.get_traced_memory()
 tracemalloc.stop()
@@ -49,22 +52,46 @@ print(json.dumps({"cycles": len(log.cycles), "wall_s": wall, "tracemalloc_peak":
 """
 
 
+#: The paper's two-actuator rig under MCSMD as version 2 declares it, after the core fields.
+PAPER_DECLARED = (
+    ("r1", "m, base motion demand at the numerical end"),
+    ("r2", "m, excitation demand r2"),
+    ("x2_meas", "m, measured: mass A"),
+    ("u_r2", "m, excitation actuator command, plays r2"),
+    ("k", "adaptive gain K (dimensionless)"),
+    ("kr", "adaptive gain K_r (dimensionless)"),
+    ("y_e", "C_e times the tracking error"),
+    ("r_prime", "m, MCSMD demand r'"),
+)
+
+
 def make_log(path: Path, n: int) -> None:
     """Write ``n`` cycles of a plausible test (sines, noise-free) with the real writer."""
-    from rtht.log.schema import CDR_HEADER, CYCLE_STRUCT, LEVEL_INFO, LEVEL_WARNING
+    from rtht.log.schema import (
+        CDR_HEADER,
+        LEVEL_INFO,
+        LEVEL_WARNING,
+        LogLayout,
+        cycle_layout,
+        model_layout,
+    )
     from rtht.log.writer import LogWriter
 
+    layout = LogLayout(cycle_layout(PAPER_DECLARED), model_layout(["b"]), None)
+    assert len(layout.cycle.fields) == 19
     tmp = path.with_suffix(".part")
     tmp.unlink(missing_ok=True)
-    pack = CYCLE_STRUCT.pack
+    pack, pack_model = layout.cycle.struct.pack, layout.model.struct.pack
     t0 = 1_700_000_000_000_000_000
     sin, cos = math.sin, math.cos
-    with LogWriter(tmp, {"test": "{}", "rig": "{}"}, with_sim=False) as w:
+    with LogWriter(tmp, {"test": "{}", "rig": "{}", "format": "rtht-log-2"}, layout) as w:
         w.event(t0, LEVEL_INFO, "state", "running", {"state": "running"})
-        write = w.write_cycle
+        write, write_model = w.write_cycle, w.write_model
         for k in range(n):
             t = k * 1e-3
             x = 0.02 * sin(3.14159 * t)
+            # core: seq t lateness compute state flags x_num v_num x_meas f_meas u
+            # declared: r1 r2 x2_meas u_r2 k kr y_e r_prime
             write(
                 t0 + k * 1_000_000,
                 pack(
@@ -75,21 +102,22 @@ def make_log(path: Path, n: int) -> None:
                     2e-5,
                     3,
                     0,
-                    0.0,
-                    0.02 * cos(t),
                     x,
                     0.0,
-                    x,
                     x * 0.99,
                     4.7 * x,
-                    float("nan"),
                     x,
+                    0.0,
+                    0.02 * cos(t),
+                    float("nan"),
                     0.0,
                     0.1,
                     1.0,
                     0.0,
+                    x,
                 ),
             )
+            write_model(t0 + k * 1_000_000, pack_model(CDR_HEADER, k, x))
             if k % 600_000 == 599_999:
                 w.event(t0 + k * 1_000_000, LEVEL_WARNING, "warning.late", "late cycle")
                 w.flush()
@@ -142,7 +170,7 @@ def main() -> int:
 
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"replay-{args.cycles}.mcap"
+    path = cache / f"replay-v2-{args.cycles}.mcap"  # v2: the layout is in the file name
     if not path.exists():
         print(f"writing {args.cycles:,} cycles to {path} (cached for next time) ...", flush=True)
         t0 = time.perf_counter()
@@ -154,9 +182,10 @@ def main() -> int:
     best = math.inf
     for _ in range(3):
         t0 = time.perf_counter()
-        log = open_log(path, sim_fields=[])
+        log = open_log(path, model_fields=[])
         best = min(best, time.perf_counter() - t0)
         assert len(log.cycles) == args.cycles and log.complete, log.error
+        assert len(log.layouts["/rtht/cycle"].fields) == 19
         del log
     rate = args.cycles / best
     print(
@@ -164,9 +193,15 @@ def main() -> int:
         f"({best:.2f} s for the file, best of 3)"
     )
     t0 = time.perf_counter()
-    log = open_log(path, cycle_fields=["t", "x_num", "x_meas"], sim_fields=[])
+    log = open_log(path, cycle_fields=["t", "x_num", "x_meas"], model_fields=[])
     sub = time.perf_counter() - t0
     print(f"rtht open_log, t,x_num,x_meas:    {args.cycles / sub / 1e6:6.2f} M cycles/s")
+    del log
+    t0 = time.perf_counter()
+    log = open_log(path)
+    whole = time.perf_counter() - t0
+    assert len(log.model) == args.cycles
+    print(f"rtht open_log, cycle + model:     {args.cycles / whole / 1e6:6.2f} M cycles/s")
     del log
 
     base, nb = baseline_rate(path, args.baseline_cycles)

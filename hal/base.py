@@ -68,7 +68,7 @@ class Lifecycle(IntEnum):
 
 SENSOR_ROLES = ("interface_displacement", "interface_force", "excitation_displacement", "monitor")
 COMMAND_ROLES = ("interface", "excitation")
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")  # a ROS 2 field name: it is logged
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,9 @@ class Channels:
         ):
             names = [c.name for c in chans]
             if len(set(names)) != len(names) or not all(_NAME.match(n) for n in names):
-                raise HalError(f"{kind} channel names must be unique identifiers: {names}")
+                raise HalError(
+                    f"{kind} channel names must be unique lower-case identifiers: {names}"
+                )
             bad = [c.name for c in chans if c.role not in roles]
             if bad:
                 raise HalError(f"{kind} channels {bad}: role not one of {roles}")

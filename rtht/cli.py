@@ -277,7 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", metavar="OUT.png", help="draw the paper-style figure")
     r.add_argument("--csv", metavar="OUT.csv", help="export channels as CSV")
     r.add_argument("--npz", metavar="OUT.npz", help="export channels as numpy .npz")
-    r.add_argument("--channels", help="comma-separated channels to export (default: main ones)")
+    r.add_argument(
+        "--channels", help="comma-separated channels to export (default: every channel the log has)"
+    )
     r.add_argument("--compare", action="store_true", help="two logs side by side")
     r.add_argument(
         "--specimen",

@@ -25,7 +25,7 @@ from hal.sim import (  # noqa: F401 - the sim rig's models, re-exported for rtht
 )
 
 # The YAML guards live in rtht.yamlsafe; the names other modules import from here stay here.
-from rtht.log.schema import FIELD_NAME
+from rtht.log.schema import FIELD_NAME, dof_field
 from rtht.yamlsafe import MAX_YAML_BYTES as MAX_YAML_BYTES
 from rtht.yamlsafe import MAX_YAML_NODES as MAX_YAML_NODES
 from rtht.yamlsafe import ConfigError as ConfigError
@@ -107,11 +107,13 @@ def _check_dofs(sub: ChainSubstructure | MCKSubstructure, n: int) -> None:
         raise ValueError(f"ground_influence needs {n} entries")
     if dofs is not None and len(dofs) != n:
         raise ValueError(f"dofs needs {n} names")
-    if dofs is not None:  # they name /rtht/model's fields
-        bad = [d for d in dofs if not FIELD_NAME.match(d) or d == "seq"]
-        if bad or len(set(dofs)) != n:
+    if dofs is not None:  # they name /rtht/model's fields, in lower case
+        fields = [dof_field(d) for d in dofs]
+        bad = [d for d, f in zip(dofs, fields, strict=True) if not FIELD_NAME.match(f)]
+        if bad or "seq" in fields or len(set(fields)) != n:
             raise ValueError(
-                f"dofs must be distinct identifiers (letters, digits, _; not 'seq'): {dofs}"
+                f"dofs must be distinct names of letters, digits and single inner underscores, "
+                f"starting with a letter, distinct in lower case, not 'seq': {dofs}"
             )
     if isinstance(interface, str):
         if dofs is None or interface not in dofs:

@@ -26,10 +26,17 @@ import hal
 from hal.base import Health
 from hal.can import CanBackend, FrameCodec, frame_bits
 from rtht.cli import main
-from rtht.config import ConfigError, RigConfig, load_rig, load_scenario, resolve_rig, validate
+from rtht.config import (
+    ConfigError,
+    RigConfig,
+    backend_settings,
+    load_rig,
+    load_scenario,
+    resolve_rig,
+    validate,
+)
 from rtht.log.reader import open_log
 from rtht.report import test_metrics as metrics_of
-from rtht.config import backend_settings
 from rtht.runner import run_fast
 from sims.can_emulator import CanRigEmulator
 

@@ -65,7 +65,7 @@ def test_the_paper_scenarios_keep_their_field_names(path):
         *ctrl[sc.test.controller.kind],
     )  # fmt: skip
     assert lay.cycle.fields == expected
-    assert lay.model.fields == ("seq", "B")
+    assert lay.model.fields == ("seq", "b")  # DOF B, in lower case (a ROS 2 field name)
     assert lay.sim.fields == PAPER_TRUTH
 
 
@@ -95,7 +95,7 @@ def test_a_one_actuator_sim_rig_declares_no_excitation_channel():
     "sensors, commands, why",
     [
         (("f", "x1"), ("u",), "must begin with one each of"),
-        (("x1", "f", "x1"), ("u",), "unique identifiers"),
+        (("x1", "f", "x1"), ("u",), "unique lower-case identifiers"),
         (("x1", "f"), ("u_r2", "u"), "must begin with one each of"),
         (("x1", "f", "rod"), ("u",), "only with an excitation actuator"),
     ],

@@ -27,8 +27,7 @@ from hal_util import activated
 
 import hal
 from hal import HalError, HardwareInterface, Health, Lifecycle
-from rtht.config import RigConfig, resolve_rig, validate
-from rtht.config import backend_settings
+from rtht.config import RigConfig, backend_settings, resolve_rig, validate
 from sims.can_emulator import CanRigEmulator
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,4 +1,5 @@
-"""rtht replay: metrics on signals with known answers, and the CLI on real logs of real runs."""
+"""rtht replay: metrics on signals with known answers, and the CLI on real logs of real runs
+(fresh ``rtht sim`` runs, and the run the version-1 code logged, rewritten in other layouts)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_log import CYCLE as PAPER_CYCLE
+from test_log import SIM as PAPER_SIM
 
 from rtht import replay as rp
-from rtht.log.reader import open_log
-from rtht.log.schema import CDR_HEADER, CYCLE_FIELDS, CYCLE_STRUCT, LEVEL_INFO
+from rtht.log.reader import LogData, open_log
+from rtht.log.schema import (
+    CDR_HEADER,
+    CYCLE_CORE_FIELDS,
+    LEVEL_INFO,
+    TOPIC_CYCLE,
+    TOPIC_MODEL,
+    LogLayout,
+    MessageLayout,
+    cycle_layout,
+    model_layout,
+    sim_layout,
+)
 from rtht.log.writer import LogWriter
 from rtht.metrics import (
     delay_xcorr,
@@ -26,6 +40,7 @@ from rtht.metrics import (
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "sims" / "scenarios"
+V1_LOG = REPO / "tests" / "fixtures" / "v1-fig16-2s.mcap"  # a run logged by the version-1 code
 DT = 1e-3
 T = np.arange(0.0, 20.0, DT)
 
@@ -106,6 +121,221 @@ def test_tone_amplitude_of_a_known_line() -> None:
     assert math.isnan(tone_amplitude(np.full(5, 1.0), DT, f2))
 
 
+# --- writing logs in a chosen layout ----------------------------------------------------------
+
+
+def records(layout: MessageLayout, columns: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """``n`` payloads of ``layout`` (CDR header included) from columns by field name."""
+    rec = np.zeros(n, layout.dtype)
+    rec["_cdr"] = np.frombuffer(CDR_HEADER, "V4")[0]
+    for name in layout.fields:
+        rec[name] = columns[name]
+    return rec
+
+
+def rewrite(
+    log: LogData,
+    dst: Path,
+    cycle: MessageLayout | None = None,
+    sim: MessageLayout | None = None,
+    dofs: dict[str, np.ndarray] | None = None,
+    metadata: dict[str, str] | None = None,
+) -> None:
+    """Write ``log``'s run again with LogWriter: its cycles in ``cycle`` (default: the file's
+    own layout), /rtht/sim in ``sim`` (default: none), /rtht/model with ``dofs`` (default: the
+    file's own model, if any), its events at their times."""
+    cycle = cycle or log.layouts[TOPIC_CYCLE]
+    n = log.cycles.size
+    if dofs is None:
+        names = log.layouts[TOPIC_MODEL].fields[1:] if TOPIC_MODEL in log.layouts else ()
+        dofs = {d: log.model[d] for d in names}
+    model = model_layout(list(dofs))
+    cols = {f: log.cycles[f] for f in log.cycles.dtype.names or ()}
+    cyc = records(cycle, cols, n)
+    mod = records(model, {"seq": log.cycles["seq"], **dofs}, n)
+    sims = records(sim, {f: log.sim[f] for f in sim.fields}, n) if sim is not None else None
+    t0 = log.t0_ns or 0
+    events = sorted(log.events, key=lambda e: e["t_ns"])
+    with LogWriter(dst, metadata or log.metadata, LogLayout(cycle, model, sim)) as w:
+        for i in range(n):
+            t = t0 + i * 1_000_000
+            while events and events[0]["t_ns"] <= t:
+                e = events.pop(0)
+                w.event(e["t_ns"], e["level"], e["name"], e["text"], e["details"])
+            w.write_cycle(t, cyc[i].tobytes())
+            w.write_model(t, mod[i].tobytes())
+            if sims is not None:
+                w.write_sim(t, sims[i].tobytes())
+        for e in events:
+            w.event(e["t_ns"], e["level"], e["name"], e["text"], e["details"])
+
+
+def replay_json(path: Path, *args: str) -> dict:
+    return json.loads(rtht("replay", str(path), "--json", *args).stdout)
+
+
+# --- the version-1 run, in the layouts version 2 writes -----------------------------------------
+
+
+def test_the_v1_run_in_the_v2_layout_replays_to_the_same_metrics(tmp_path: Path) -> None:
+    """The version-1 log's run rewritten as version 2 writes the paper's scenarios (the core
+    fields first, then the declared ones; a /rtht/model): every metric is the same, and the
+    model's DOF is reported besides."""
+    v1 = open_log(V1_LOG)
+    v2 = tmp_path / "v2.mcap"
+    rewrite(v1, v2, PAPER_CYCLE, PAPER_SIM, {"b": v1.cycles["x_num"]})
+    log = open_log(v2)
+    assert log.layouts[TOPIC_CYCLE].fields != v1.layouts[TOPIC_CYCLE].fields  # another order
+    a, b = replay_json(V1_LOG), replay_json(v2)
+    assert "model" not in a  # a version-1 log's JSON keeps version 1's keys
+    model = b.pop("model")
+    a.pop("file"), b.pop("file")
+    assert a == b
+    x = v1.cycles["x_num"]
+    assert model == {
+        "dofs": ["b"],
+        "final_m": {"b": float(x[-1])},
+        "peak_abs_m": {"b": float(np.max(np.abs(x)))},
+    }
+    assert "model DOFs, peak |x|" in rtht("replay", str(v2)).stdout
+
+
+def test_fidelity_recomputed_for_the_v1_run_without_sim_topic(tmp_path: Path) -> None:
+    """The version-1 run rewritten without /rtht/sim, in its own 19-field layout: the emulated
+    system is rebuilt from the logged config, driven by r1 and u_r2, and lands on the truth
+    the version-1 code logged."""
+    v1 = open_log(V1_LOG)
+    bare = tmp_path / "nosim.mcap"
+    rewrite(v1, bare)
+    assert open_log(bare).sim.size == 0
+    with_sim, recomputed = rp.load(V1_LOG), rp.load(bare)
+    assert with_sim.emulated_source == "log" and recomputed.emulated_source == "recomputed"
+    assert np.ptp(with_sim.channels["emu_x1"]) > 1e-4  # the emulated system moves
+    for name in rp.EMULATED:
+        np.testing.assert_allclose(
+            recomputed.channels[name], with_sim.channels[name], rtol=0, atol=1e-12
+        )
+    a, b = rp.analyse(with_sim), rp.analyse(recomputed)
+    assert b["fidelity"]["nrms_pct"] == pytest.approx(a["fidelity"]["nrms_pct"], rel=1e-9)
+
+
+ONE_ACTUATOR = (("xg_ddot", "m/s^2, ground acceleration"),)
+FLOORS = ("floor1", "floor2", "floor3")
+
+
+@pytest.fixture(scope="module")
+def building(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A one-actuator rig under a direct controller: a ground-motion test of a 3-storey model,
+    no r1/r2/u_r2/x2_meas, no gains, truth without an emulated part; no config metadata."""
+    path = tmp_path_factory.mktemp("building") / "building.mcap"
+    cycle = cycle_layout(ONE_ACTUATOR)
+    sim = sim_layout([("x1", ""), ("x2", ""), ("f", "")])
+    n = 6000
+    t = np.arange(n) * DT
+    x = 0.01 * np.sin(2 * np.pi * 1.5 * t)
+    cols = {
+        "seq": np.arange(n),
+        "t": t,
+        "lateness": np.full(n, 2e-5),
+        "compute": np.full(n, 4e-5),
+        "state": np.full(n, 3),
+        "flags": np.zeros(n),
+        "x_num": x,
+        "v_num": np.gradient(x, DT),
+        "x_meas": 0.01 * np.sin(2 * np.pi * 1.5 * (t - 0.008)),
+        "f_meas": 300.0 * x,
+        "u": x,
+        "xg_ddot": np.cos(2 * np.pi * 1.5 * t),
+        "x1": x,
+        "x2": 0.5 * x,
+        "f": 300.0 * x,
+    }
+    floors = {f: (j + 1) * x for j, f in enumerate(FLOORS)}
+    cyc, sims = records(cycle, cols, n), records(sim, cols, n)
+    mod = records(model_layout(FLOORS), {"seq": cols["seq"], **floors}, n)
+    with LogWriter(path, {}, LogLayout(cycle, model_layout(FLOORS), sim)) as w:
+        w.event(0, LEVEL_INFO, "state", "running")
+        for i in range(n):
+            w.write_cycle(i * 1_000_000, cyc[i].tobytes())
+            w.write_model(i * 1_000_000, mod[i].tobytes())
+            w.write_sim(i * 1_000_000, sims[i].tobytes())
+    return path
+
+
+def test_a_log_without_the_paper_rigs_channels_replays(building: Path, tmp_path: Path) -> None:
+    """No r2/u_r2/x2_meas, no gains: every metric of what the log has, null for what it lacks
+    (as the gains of a direct controller always were), the model DOFs reported."""
+    m = replay_json(building)
+    assert m["complete"] and m["cycles"] == 6000 and m["test"]["controller"] is None
+    assert m["gains"] == dict.fromkeys(
+        ("k_start", "kr_start", "k_final", "kr_final", "k_settling_s", "kr_settling_s")
+    )
+    assert m["fidelity"]["source"] is None and m["fidelity"]["nrms_pct"] is None
+    assert "/rtht/sim has no emulated system" in m["fidelity"]["note"]
+    assert m["tracking"]["delay_s"] == pytest.approx(0.008, abs=1e-4)
+    assert m["timing"]["lateness_p50_s"] == pytest.approx(2e-5)
+    assert m["model"]["dofs"] == list(FLOORS)
+    for j, f in enumerate(FLOORS):
+        assert m["model"]["peak_abs_m"][f] == pytest.approx(0.01 * (j + 1), rel=1e-6)
+    text = rtht("replay", str(building)).stdout
+    assert "K start -> final      n/a -> n/a" in text
+    assert "fidelity NRMS         n/a" in text
+    assert "floor3 30 mm" in text
+    # The channels are the log's own: no r1, no k; the DOFs as model.<dof>; the truth.
+    r = rp.load(building)
+    assert list(r.channels) == [
+        *CYCLE_CORE_FIELDS,
+        "xg_ddot",
+        *(f"model.{f}" for f in FLOORS),
+        "x1",
+        "x2",
+        "f",
+    ]
+    assert r.dofs == FLOORS and np.isnan(r.get("k")).all() and r.get("k").size == 6000
+
+
+def test_a_paper_rig_config_does_not_recompute_a_log_without_u_r2(
+    building: Path, tmp_path: Path
+) -> None:
+    """The logged rig is the paper's (its sim has an emulated part), but the log has no r1 or
+    u_r2 to drive it: nothing is recomputed, and the note says why."""
+    v1 = open_log(V1_LOG)
+    log = open_log(building)
+    odd = tmp_path / "odd.mcap"
+    rewrite(log, odd, metadata=v1.metadata)
+    r = rp.load(odd)
+    assert r.rig is not None and r.rig.sim.emulated is not None
+    assert r.emulated_source is None and "emu_x1" not in r.channels
+    assert r.emulated_note == "no /rtht/sim, the log has no r1 or u_r2 to drive the emulated part"
+
+
+def test_every_channel_is_exported_by_default(building: Path, tmp_path: Path) -> None:
+    csv, npz = tmp_path / "all.csv", tmp_path / "all.npz"
+    rtht("replay", str(building), "--csv", str(csv), "--npz", str(npz), "--window", "1:2")
+    r = rp.load(building, (1.0, 2.0))
+    lines = csv.read_text().splitlines()
+    assert lines[0].split(",") == list(r.channels) and len(lines) == 1 + 1001
+    row = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))
+    assert row["seq"] == "1000" and row["state"] == "3"  # integers as integers
+    assert float(row["model.floor2"]) == r.channels["model.floor2"][1000]
+    z = np.load(npz)
+    assert list(z.files) == list(r.channels)
+    np.testing.assert_array_equal(z["model.floor3"], r.window("model.floor3"))
+    bad = rtht("replay", str(building), "--csv", str(csv) + "2", "--channels", "t,k", check=False)
+    assert bad.returncode == 2 and "['k']" in bad.stderr and "model.floor1" in bad.stderr
+
+
+def test_plot_without_gains_draws_the_model(building: Path, tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    png = tmp_path / "fig.png"
+    rtht("replay", str(building), "--plot", str(png))
+    img = mpimg.imread(png)[..., :3].mean(axis=2)
+    h, w = img.shape[0] // 3, img.shape[1] // 2
+    panel = img[h : 2 * h, w:]  # the gains' place: the DOF displacements
+    assert panel.std() > 0.05 and (panel < 0.5).mean() > 0.002
+
+
 # --- real logs of real runs -------------------------------------------------------------------
 
 
@@ -161,10 +391,7 @@ def test_fidelity_recomputed_without_sim_topic(runs: dict[str, Path], tmp_path: 
     and driven by r1 and u_r2, and lands on the logged truth."""
     full = open_log(runs["fig11"])
     bare = tmp_path / "nosim.mcap"
-    with LogWriter(bare, full.metadata, with_sim=False) as w:
-        w.event(0, LEVEL_INFO, "state", "running")
-        for i, row in enumerate(full.cycles):
-            w.write_cycle(i * 1_000_000, row.tobytes())
+    rewrite(full, bare)
     assert open_log(bare).sim.size == 0
     with_sim, recomputed = rp.load(runs["fig11"]), rp.load(bare)
     assert recomputed.emulated_source == "recomputed"
@@ -261,10 +488,14 @@ def test_not_a_log(tmp_path: Path) -> None:
 
 def test_reader_chosen_fields_equal_full_read(runs: dict[str, Path]) -> None:
     full = open_log(runs["fig11"])
-    part = open_log(runs["fig11"], cycle_fields=["x_meas", "t"], sim_fields=["emu_x1"])
+    dof = full.layouts[TOPIC_MODEL].fields[1]
+    part = open_log(
+        runs["fig11"], cycle_fields=["x_meas", "t"], sim_fields=["emu_x1"], model_fields=[dof]
+    )
     assert part.cycles.dtype.names == ("x_meas", "t") and part.sim.dtype.names == ("emu_x1",)
     np.testing.assert_array_equal(part.cycles["x_meas"], full.cycles["x_meas"])
     np.testing.assert_array_equal(part.sim["emu_x1"], full.sim["emu_x1"])
+    np.testing.assert_array_equal(part.model[dof], full.model[dof])
     assert part.cycles.nbytes == 16 * len(full.cycles)
     with pytest.raises(ValueError, match="unknown fields"):
         open_log(runs["fig11"], cycle_fields=["nope"])
@@ -275,16 +506,24 @@ def test_reader_pattern_breaks_are_walked(tmp_path: Path) -> None:
     path = tmp_path / "irregular.mcap"
     rng = np.random.default_rng(7)
     at = set(rng.choice(20_000, 40, replace=False).tolist())
-    with LogWriter(path, {}, with_sim=False, chunk_size=32 * 1024) as w:
+    layout = LogLayout(PAPER_CYCLE, model_layout(["b"]), None)
+    pack, pack_model = PAPER_CYCLE.struct.pack, layout.model.struct.pack
+    with LogWriter(path, {}, layout, chunk_size=32 * 1024) as w:
         for i in range(20_000):
-            vals = [float(i)] * (len(CYCLE_FIELDS) - 6)
-            w.write_cycle(i, CYCLE_STRUCT.pack(CDR_HEADER, i, i * DT, 0.0, 0.0, 3, i % 7, *vals))
+            vals = [float(i)] * (len(PAPER_CYCLE.fields) - 6)
+            w.write_cycle(i, pack(CDR_HEADER, i, i * DT, 0.0, 0.0, 3, i % 7, *vals))
+            if i % 3:  # the model message of every third cycle is missing: more breaks
+                w.write_model(i, pack_model(CDR_HEADER, i, -float(i)))
             if i in at:
                 w.event(i, LEVEL_INFO, "note", "x" * (i % 13))
     log = open_log(path)
     assert log.complete
     np.testing.assert_array_equal(log.cycles["seq"], np.arange(20_000))
     np.testing.assert_array_equal(log.cycles["flags"], np.arange(20_000) % 7)
+    np.testing.assert_array_equal(log.cycles["k"], np.arange(20_000.0))
+    kept = np.flatnonzero(np.arange(20_000) % 3)
+    np.testing.assert_array_equal(log.model["seq"], kept)
+    np.testing.assert_array_equal(log.model["b"], -kept.astype(float))
     assert sorted(e["t_ns"] for e in log.events) == sorted(at)
 
 
@@ -322,10 +561,12 @@ def test_damaged_log_is_replayed_with_a_warning(runs: dict[str, Path], tmp_path:
 def test_wrong_schema_log_is_one_error_line(tmp_path: Path) -> None:
     """CRC-valid messages of the wrong size are another schema: exit 2, one line, no traceback."""
     path = tmp_path / "wrong.mcap"
-    with LogWriter(path, {}, with_sim=False) as w:
+    with LogWriter(path, {}, LogLayout(PAPER_CYCLE, model_layout(["b"]), None)) as w:
         for i in range(50):
-            vals = [0.0] * (len(CYCLE_FIELDS) - 6)
-            w.write_cycle(i, CYCLE_STRUCT.pack(CDR_HEADER, i, i * DT, 0.0, 0.0, 3, 0, *vals)[:-8])
+            vals = [0.0] * (len(PAPER_CYCLE.fields) - 6)
+            w.write_cycle(
+                i, PAPER_CYCLE.struct.pack(CDR_HEADER, i, i * DT, 0.0, 0.0, 3, 0, *vals)[:-8]
+            )
     proc = rtht("replay", str(path), check=False)
     assert proc.returncode == 2 and "schema mismatch" in proc.stderr
     assert proc.stderr.startswith("rtht: error:") and proc.stderr.count("\n") == 1

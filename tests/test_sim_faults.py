@@ -16,9 +16,8 @@ import pytest
 import hal
 from hal.base import Health
 from hal.sim import _NEVER, fault_schedule
-from rtht.config import ConfigError, Scenario, load_yaml, validate
+from rtht.config import ConfigError, Scenario, backend_settings, load_yaml, validate
 from rtht.log.reader import open_log
-from rtht.config import backend_settings
 from rtht.runner import run_fast
 from rtht.safety import Flag, State
 

@@ -8,6 +8,7 @@ from .reader import (
     read_cycles,
     read_events,
     read_metadata,
+    read_model,
     read_sim,
 )
 from .schema import (
@@ -50,6 +51,7 @@ __all__ = [
     "read_cycles",
     "read_events",
     "read_metadata",
+    "read_model",
     "read_sim",
     "sim_layout",
 ]

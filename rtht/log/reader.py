@@ -6,12 +6,21 @@ One linear pass over the file's records, in file order, with no per-message Pyth
   the rest of the summary are skipped, except the Statistics record (to check the count);
 - each chunk is decompressed once, and its records are walked; as soon as a ``/rtht/cycle``
   message follows another one, the records between them are taken as a pattern (at 1 kHz:
-  ``sim, cycle`` or just ``cycle``) and every later repetition of the pattern in the chunk is
-  verified at once with numpy (opcode, length and channel of each record header). Checking
-  every header of the run is exactly what the sequential walk would do, so the result is the
-  same; the walk resumes at the first record that breaks the pattern (an event, a new channel);
+  ``cycle, model, sim`` or ``cycle, model``) and every later repetition of the pattern in the
+  chunk is verified at once with numpy (opcode, length and channel of each record header).
+  Checking every header of the run is exactly what the sequential walk would do, so the result
+  is the same; the walk resumes at the first record that breaks the pattern (an event, a new
+  channel);
 - every run of fixed-size messages is then a strided numpy view of the decompressed chunk, and
   only the chosen fields are copied out, so memory stays proportional to the chosen channels.
+
+The decoder comes from the file. Every Schema record (top level, in chunks, and in a verified
+summary) is kept by id, and each Channel record of ``/rtht/cycle``, ``/rtht/model`` or
+``/rtht/sim`` turns the schema it names into a :class:`~rtht.log.schema.MessageLayout` (its
+fields in wire order, its packed numpy dtype), which is what that topic's runs are viewed with.
+So a version-1 log (fixed 19-field Cycle, no Model) and a log with fields this version of rtht
+never heard of read alike, each by the names its own schema gives; a schema that is not a flat
+message of fixed-size primitives is a :class:`SchemaError`.
 
 A complete file and a truncated one (no summary, no footer, maybe half a chunk at the end) go
 through the same code: every chunk that is whole on disk is kept. mcap's seeking reader would buy
@@ -24,9 +33,9 @@ that fails it, or does not decompress, is skipped and reported by its time range
 length running past the end of the file, an unknown opcode, a record that does not parse) makes
 the pass scan forward for the next chunk whose framing and CRC both validate, and resume there;
 when there is none, the file ends there. When the footer's summary CRC validates, the summary
-seeds the channels (so a damaged first chunk, which holds the channel records, loses only its
-own messages) and its chunk index gives verified time ranges and catches chunks that were never
-seen. A chunk with CRC 0 ("not set" in the MCAP spec) cannot be verified: it is read, all or
+seeds the schemas and channels (so a damaged first chunk, which holds those records, loses only
+its own messages) and its chunk index gives verified time ranges and catches chunks that were
+never seen. A chunk with CRC 0 ("not set" in the MCAP spec) cannot be verified: it is read, all or
 nothing, and counted in ``LogData.unverified_chunks``.
 """
 
@@ -47,16 +56,18 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Metadata
+from mcap.records import Channel, Metadata, Schema
 
 from .schema import (
     CDR_HEADER,
-    CYCLE_DTYPE,
     METADATA_NAME,
-    SIM_DTYPE,
+    SCHEMA_ENCODING,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
+    TOPIC_MODEL,
     TOPIC_SIM,
+    MessageLayout,
+    cycle_layout,
     decode_event,
     decode_event_details,
 )
@@ -74,15 +85,20 @@ __all__ = [
     "read_cycles",
     "read_events",
     "read_metadata",
+    "read_model",
     "read_sim",
 ]
 
 MAGIC = b"\x89MCAP0\r\n"
-OP_FOOTER, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x04, 0x05, 0x06
+OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
 OP_STATISTICS, OP_METADATA = 0x0B, 0x0C
-OP_LAST = 0x0F  # DataEnd: the highest opcode of the MCAP spec; anything above it is damage here
+OP_DATA_END = 0x0F  # the highest opcode of the MCAP spec; anything above it is damage here
+
+#: The fixed-size topics, each read into one structured array by its own schema.
+FIXED_TOPICS = (TOPIC_CYCLE, TOPIC_MODEL, TOPIC_SIM)
 
 _OPLEN = struct.Struct("<BQ")  # record opcode and content length
+_OPLEN_CH = struct.Struct("<QH")  # a message record's content length and channel id
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
@@ -119,10 +135,13 @@ class Damage:
 
 @dataclass
 class LogData:
-    """Everything read from one log. ``cycles`` and ``sim`` hold only the chosen fields."""
+    """Everything read from one log. ``cycles``, ``model`` and ``sim`` hold only the chosen
+    fields, named and typed by the file's own schemas (``layouts``); a topic the file does not
+    have is an empty array (see :func:`open_log`)."""
 
     cycles: np.ndarray
     sim: np.ndarray
+    model: np.ndarray
     events: list[dict[str, Any]]
     metadata: dict[str, str]
     #: True when the file ends with a footer, nothing in it was damaged, and every message the
@@ -138,30 +157,62 @@ class LogData:
     damaged: list[Damage] = field(default_factory=list)
     #: Chunks read without a CRC to check them against (CRC 0: the writer did not set one).
     unverified_chunks: int = 0
+    #: Topic -> the layout its schema record gives, for each fixed-size topic the file has:
+    #: the fields it holds (``layouts[TOPIC_MODEL].fields[1:]`` are the DOF names).
+    layouts: dict[str, MessageLayout] = field(default_factory=dict)
 
 
 class _Truncated(EOFError):
     pass
 
 
-class _Topic:
-    """One fixed-size topic: the fields wanted from it and the per-chunk pieces read so far."""
+class _UnknownFields(ValueError):
+    """Fields asked for that the file's schema does not have: the caller's mistake, raised as
+    soon as the schema is known (never taken for damage)."""
 
-    def __init__(self, dtype: np.dtype, fields: Sequence[str] | None, name: str) -> None:
-        self.dtype, self.name = dtype, name
+
+_SEQ_ONLY = np.dtype([("_cdr", "V4"), ("seq", "<u8")])
+_CORE_DTYPE = cycle_layout([]).dtype
+
+
+def _absent(topic: str, fields: Sequence[str] | None) -> np.ndarray:
+    """What a topic the file does not have (or whose channel was lost) reads as: no rows, with
+    the fields asked for (all: those every version-2 file has, the core cycle fields or just
+    ``seq``), typed as the contract types them and float64 otherwise, so that indexing a column
+    of an empty read works as on a full one."""
+    base = _CORE_DTYPE if topic == TOPIC_CYCLE else _SEQ_ONLY
+    if fields is None:
+        return np.empty(0, base)
+    names = base.names or ()
+    return np.empty(0, [(f, base[f] if f in names else "<f8") for f in dict.fromkeys(fields)])
+
+
+class _Topic:
+    """One fixed-size topic: its layout (from the file's schema record), the fields wanted from
+    it and the per-chunk pieces read so far."""
+
+    def __init__(self, layout: MessageLayout, fields: Sequence[str] | None, name: str) -> None:
+        self.layout, self.name = layout, name
+        self.dtype = dtype = layout.dtype
         if fields is None:
             self.out_dtype = dtype
             self.fields: tuple[str, ...] = dtype.names or ()
         else:
-            unknown = [f for f in fields if f not in (dtype.names or ())]
+            unknown = [f for f in fields if f not in layout.fields]
             if unknown:
-                raise ValueError(f"{name}: unknown fields {unknown}; known: {dtype.names[1:]}")
+                raise _UnknownFields(
+                    f"{name}: unknown fields {unknown}; this log's {layout.schema_name} has: "
+                    + ", ".join(layout.fields)
+                )
             self.fields = tuple(dict.fromkeys(fields))
             self.out_dtype = np.dtype([(f, dtype[f]) for f in self.fields])
         self.pieces: list[np.ndarray] = []
         self.count = 0
         self.t0_ns: int | None = None
         self.data_len = dtype.itemsize
+        # Whole records are copied as opaque bytes: numpy's structured assignment goes field
+        # by field, about 7 times slower for the same bytes.
+        self._record = np.dtype(f"V{dtype.itemsize}")
         # Sized from the summary when the file has one: each record is copied once, into place.
         self.out: np.ndarray | None = None
 
@@ -181,7 +232,9 @@ class _Topic:
             target = np.empty(count, self.out_dtype)
             self.pieces.append(target)
         if self.out_dtype is self.dtype:
-            target[...] = view
+            target.view(self._record)[...] = np.ndarray(
+                (count,), self._record, buf, start, (stride,)
+            )
         else:
             for f in self.fields:
                 target[f] = view[f]
@@ -208,8 +261,12 @@ class _Topic:
 
 
 class SchemaError(ValueError):
-    """A message whose size or header does not match the contract, in a chunk whose CRC holds:
-    the file was written with another schema (not damage, not a truncation)."""
+    """A message whose size or header does not match its schema, in a chunk whose CRC holds, or
+    a schema that is not a flat fixed-size message: the file is not an rtht log this reader
+    can decode (not damage, not a truncation)."""
+
+
+_NOT_DAMAGE = (SchemaError, _UnknownFields)
 
 
 class _BadChunk(Exception):
@@ -224,10 +281,12 @@ class _BadChunk(Exception):
 class _Scan:
     """State of the one pass over a file."""
 
-    def __init__(self, cycle_fields: Sequence[str] | None, sim_fields: Sequence[str] | None):
-        self.cycle = _Topic(CYCLE_DTYPE, cycle_fields, TOPIC_CYCLE)
-        self.sim = _Topic(SIM_DTYPE, sim_fields, TOPIC_SIM)
-        self.channels: dict[int, str] = {}
+    def __init__(self, wanted: dict[str, Sequence[str] | None]) -> None:
+        self.wanted = wanted  # fixed-size topic -> fields to keep (None: all)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, str] = {}  # channel id -> topic
+        self.topics: dict[int, _Topic] = {}  # channel id -> its fixed-size topic's decoder
+        self.by_topic: dict[str, _Topic] = {}
         self.metadata: dict[str, str] = {}
         self.events: list[dict[str, Any]] = []
         self.n_messages = 0
@@ -237,32 +296,64 @@ class _Scan:
 
     # -- records -----------------------------------------------------------------------------
 
+    def schema(self, content: bytes) -> None:
+        sc = Schema.read(ReadDataStream(io.BytesIO(content)))
+        self.schemas[sc.id] = sc
+
     def channel(self, content: bytes) -> None:
         ch = Channel.read(ReadDataStream(io.BytesIO(content)))
-        self.channels[ch.id] = ch.topic
+        self.add_channel(ch.id, ch.topic, ch.schema_id)
 
-    def topic_of(self, channel_id: int) -> _Topic | None:
-        topic = self.channels.get(channel_id)
-        if topic == TOPIC_CYCLE:
-            return self.cycle
-        if topic == TOPIC_SIM:
-            return self.sim
-        return None
+    def add_channel(self, channel_id: int, topic: str, schema_id: int) -> None:
+        self.channels[channel_id] = topic
+        if topic in FIXED_TOPICS:
+            self.topics[channel_id] = self._decoder(topic, schema_id)
+
+    def _decoder(self, topic: str, schema_id: int) -> _Topic:
+        """The topic's decoder, built from the schema record its channel names (the first time;
+        a repeated channel record, as in the summary, must name the same layout)."""
+        sc = self.schemas.get(schema_id)
+        if sc is None:
+            raise SchemaError(
+                f"{topic}: its channel names schema {schema_id}, and no such schema record "
+                "precedes it; cannot decode it"
+            )
+        if sc.encoding != SCHEMA_ENCODING:
+            raise SchemaError(
+                f"{topic}: schema {sc.name!r} is encoded as {sc.encoding!r}, not "
+                f"{SCHEMA_ENCODING}; not an rtht log"
+            )
+        try:
+            layout = MessageLayout.from_schema(sc.name, sc.data.decode())
+        except ValueError as exc:  # UnicodeDecodeError too
+            raise SchemaError(
+                f"{topic}: schema {sc.name!r} is not a flat message of fixed-size primitives "
+                f"laid out without CDR padding, which is all rtht logs hold ({exc})"
+            ) from None
+        have = self.by_topic.get(topic)
+        if have is None:
+            have = self.by_topic[topic] = _Topic(layout, self.wanted.get(topic), topic)
+        elif have.layout.dtype != layout.dtype:
+            raise SchemaError(
+                f"{topic}: two channels with different layouts, {list(have.layout.fields)} "
+                f"and {list(layout.fields)}"
+            )
+        return have
 
     def message(self, buf: bytes, p: int, end: int) -> None:
         """One message record at ``buf[p:end]`` outside a run."""
         self.n_messages += 1
         (ch,) = _U16.unpack_from(buf, p + 9)
-        topic = self.channels.get(ch)
-        if topic == TOPIC_EVENTS:
-            self.event(buf, p, end)
-        elif topic in (TOPIC_CYCLE, TOPIC_SIM):
-            t = self.cycle if topic == TOPIC_CYCLE else self.sim
+        t = self.topics.get(ch)
+        if t is not None:
             if end - p - _MSG_HEAD != t.data_len:
                 raise SchemaError(
-                    f"{topic}: messages are not all {t.data_len} bytes; schema mismatch"
+                    f"{t.name}: a message of {end - p - _MSG_HEAD} bytes where its schema "
+                    f"{t.layout.schema_name} says {t.data_len}; schema mismatch"
                 )
             t.take(buf, p + _MSG_HEAD, 1, 1)
+        elif self.channels.get(ch) == TOPIC_EVENTS:
+            self.event(buf, p, end)
 
     def event(self, buf: bytes, p: int, end: int) -> None:
         (log_time,) = _U64.unpack_from(buf, p + 15)
@@ -315,29 +406,24 @@ class _Scan:
     def chunk(self, content: bytes) -> None:
         """One chunk, all or nothing: a chunk whose records do not parse leaves no trace."""
         buf = self.decompress(content)
-        mark = (
-            self.cycle.mark(),
-            self.sim.mark(),
-            len(self.events),
-            self.n_messages,
-            self.n_events,
-            dict(self.channels),
-        )
+        maps = (dict(self.schemas), dict(self.channels), dict(self.topics), dict(self.by_topic))
+        marks = [(t, t.mark()) for t in self.by_topic.values()]
+        counts = (len(self.events), self.n_messages, self.n_events)
         try:
             self.records(buf)
-        except SchemaError:
+        except _NOT_DAMAGE:
             raise
         except _DAMAGE as exc:  # CRC 0, or a writer that wrote what it checksummed wrongly
-            cyc, sim, n_ev, self.n_messages, self.n_events, self.channels = mark
-            self.cycle.restore(cyc)
-            self.sim.restore(sim)
+            self.schemas, self.channels, self.topics, self.by_topic = maps
+            for t, m in marks:
+                t.restore(m)
+            n_ev, self.n_messages, self.n_events = counts
             del self.events[n_ev:]
             raise _BadChunk(f"chunk records do not parse ({type(exc).__name__}: {exc})") from None
 
     def records(self, buf: bytes) -> None:
         """Walk the records of one decompressed chunk; strided runs go through numpy at once."""
         n = len(buf)
-        u8 = np.frombuffer(buf, np.uint8)
         p = 0
         since: list[int] = []  # record offsets since the last cycle message
         last_cycle = -1
@@ -352,7 +438,7 @@ class _Scan:
                 if ch == cycle_ch or self.channels.get(ch) == TOPIC_CYCLE:
                     cycle_ch = ch
                     if last_cycle >= 0:
-                        reps = self._run(buf, u8, since, p)
+                        reps = self._run(buf, since, p)
                         if reps:
                             p += reps * (p - since[0])
                             since = []
@@ -368,9 +454,11 @@ class _Scan:
                     since.append(p)
                 if op == OP_CHANNEL:
                     self.channel(bytes(buf[p + 9 : end]))
+                elif op == OP_SCHEMA:
+                    self.schema(bytes(buf[p + 9 : end]))
             p = end
 
-    def _run(self, buf: bytes, u8: np.ndarray, pattern: list[int], cur: int) -> int:
+    def _run(self, buf: bytes, pattern: list[int], cur: int) -> int:
         """Repetitions of the record pattern ``pattern`` (which ends where ``cur`` begins)
         found from ``cur`` on; all their messages are taken. 0 when the pattern breaks at once."""
         if any(buf[q] != OP_MESSAGE for q in pattern):
@@ -379,33 +467,37 @@ class _Scan:
         m_max = (len(buf) - cur) // stride
         if m_max == 0:
             return 0
-        heads = [(q - pattern[0], u8[q : q + 11]) for q in pattern]
-        view = np.lib.stride_tricks.as_strided(
-            u8[cur:], shape=(m_max, stride), strides=(stride, 1), writeable=False
-        )
+        # Each record's header as the pattern has it: opcode, length, channel (its 11 bytes).
+        heads = [(q - pattern[0], buf[q], *_OPLEN_CH.unpack_from(buf, q + 1)) for q in pattern]
 
-        def good(rows: np.ndarray) -> int:
-            ok = np.ones(len(rows), bool)
-            for r, head in heads:
-                ok &= (rows[:, r : r + len(head)] == head).all(axis=1)
-            return len(ok) if ok.all() else int(np.argmin(ok))
+        def good(lo: int, hi: int) -> int:
+            """Repetitions lo..hi-1 whose every header matches: how many before the first
+            that does not. One typed strided view per header field, no 2-D reduction."""
+            count = hi - lo
+            ok = np.ones(count, bool)
+            for r, op, ln, ch in heads:
+                q = cur + lo * stride + r
+                ok &= np.ndarray((count,), np.uint8, buf, q, (stride,)) == op
+                ok &= np.ndarray((count,), "<u8", buf, q + 1, (stride,)) == ln
+                ok &= np.ndarray((count,), "<u2", buf, q + 9, (stride,)) == ch
+            return count if ok.all() else int(np.argmin(ok))
 
-        reps = good(view[:_PROBE])
+        reps = good(0, min(_PROBE, m_max))
         if reps == min(_PROBE, m_max) and m_max > _PROBE:
-            reps = _PROBE + good(view[_PROBE:])
+            reps = _PROBE + good(_PROBE, m_max)
         if reps == 0:
             return 0
-        for r, _ in heads:
+        for r, *_ in heads:
             q = cur + r
             self.n_messages += reps
             (ch,) = _U16.unpack_from(buf, q + 9)
-            topic = self.topic_of(ch)
+            topic = self.topics.get(ch)
             if topic is not None:
                 (ln,) = _U64.unpack_from(buf, q + 1)
                 if ln + 9 - _MSG_HEAD != topic.data_len:
                     raise SchemaError(
-                        f"{topic.name}: messages are not all {topic.data_len} bytes; "
-                        "schema mismatch"
+                        f"{topic.name}: messages of {ln + 9 - _MSG_HEAD} bytes where its schema "
+                        f"{topic.layout.schema_name} says {topic.data_len}; schema mismatch"
                     )
                 topic.take(buf, q + _MSG_HEAD, stride, reps)
             elif self.channels.get(ch) == TOPIC_EVENTS:
@@ -447,11 +539,11 @@ def _summary_counts(summary: Any) -> dict[str, int]:
     counts = summary.statistics.channel_message_counts
     # A count the chunks cannot hold is a damaged summary: trust it no further than that.
     room = sum(ci.uncompressed_size for ci in summary.chunk_indexes) // _MSG_HEAD
-    return {
-        ch.topic: counts.get(cid, 0)
-        for cid, ch in summary.channels.items()
-        if 0 <= counts.get(cid, 0) <= room
-    }
+    out: dict[str, int] = {}
+    for cid, ch in summary.channels.items():
+        if 0 <= counts.get(cid, 0) <= room:
+            out[ch.topic] = out.get(ch.topic, 0) + counts.get(cid, 0)
+    return out
 
 
 class _Stream(McapError):
@@ -493,11 +585,12 @@ def _scan(
     path: str | Path,
     *,
     messages: bool = True,
-    cycle_fields: Sequence[str] | None = None,
-    sim_fields: Sequence[str] | None = None,
+    fields: dict[str, Sequence[str] | None] | None = None,
 ) -> LogData:
-    """The one pass: metadata, and (if ``messages``) the three topics."""
-    scan = _Scan(cycle_fields, sim_fields)
+    """The one pass: metadata, and (if ``messages``) the four topics; ``fields`` maps a
+    fixed-size topic to the fields to keep (missing or None: all)."""
+    wanted = {topic: (fields or {}).get(topic) for topic in FIXED_TOPICS}
+    scan = _Scan(wanted)
     expected_messages: int | None = None
     end_error: str | None = None
     footer = False
@@ -512,16 +605,17 @@ def _scan(
         summary, summary_ok = _summary(f, size) if messages else (None, None)
         index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         if summary is not None:
-            # The channel records live in the first chunk: a verified summary keeps the rest
-            # of the file readable when that chunk is damaged.
-            scan.channels.update({cid: ch.topic for cid, ch in summary.channels.items()})
+            # The schema and channel records live in the first chunk: a verified summary keeps
+            # the rest of the file readable when that chunk is damaged.
+            scan.schemas.update(summary.schemas)
+            for cid, ch in summary.channels.items():
+                scan.add_channel(cid, ch.topic, ch.schema_id)
             for topic, n in _summary_counts(summary).items():
-                if topic == TOPIC_CYCLE:
-                    scan.cycle.reserve(n)
-                elif topic == TOPIC_SIM:
-                    scan.sim.reserve(n)
+                if topic in scan.by_topic:
+                    scan.by_topic[topic].reserve(n)
         f.seek(8)
         mm: mmap.mmap | None = None
+        data_end = False  # past DataEnd: the summary's copies of schemas and channels follow
         while True:
             at = f.tell()
             try:
@@ -533,7 +627,7 @@ def _scan(
                 op, ln = _OPLEN.unpack(head)
                 if ln > size - f.tell():  # a cut-off record, or a damaged length field
                     raise _Truncated(f"record of {ln} bytes runs past the end of the file")
-                if op == 0 or op > OP_LAST:
+                if op == 0 or op > OP_DATA_END:
                     raise _Stream(f"unknown opcode 0x{op:02x}")
                 if op == OP_FOOTER:
                     f.seek(ln, 1)
@@ -541,11 +635,14 @@ def _scan(
                         raise _Truncated("bad magic after the footer")
                     footer = True
                     break
-                if op in (OP_CHUNK, OP_CHANNEL, OP_MESSAGE, OP_METADATA, OP_STATISTICS):
+                data_end = data_end or op == OP_DATA_END
+                if op in (OP_CHUNK, OP_MESSAGE, OP_METADATA, OP_STATISTICS) or (
+                    op in (OP_SCHEMA, OP_CHANNEL) and messages and not data_end
+                ):
                     content = f.read(ln)
                     if len(content) < ln:
                         raise _Truncated("record cut off")
-                else:  # message indexes, schemas, summary indexes: not needed
+                else:  # message indexes, the summary's copies, summary indexes: not needed
                     f.seek(ln, 1)
                     continue
                 if op == OP_CHUNK:
@@ -560,6 +657,8 @@ def _scan(
                             good.append((at, *_TIMES.unpack_from(content)))
                 elif op == OP_CHANNEL:
                     scan.channel(content)
+                elif op == OP_SCHEMA:
+                    scan.schema(content)
                 elif op == OP_MESSAGE:  # a message outside chunks (an unchunked file)
                     if messages:
                         buf = head + content
@@ -570,7 +669,7 @@ def _scan(
                         scan.metadata.update(md.metadata)
                 else:
                     (expected_messages,) = _U64.unpack_from(content, 0)
-            except SchemaError:
+            except _NOT_DAMAGE:
                 raise
             except _DAMAGE as exc:
                 why = f"{type(exc).__name__}: {exc}"
@@ -602,21 +701,25 @@ def _scan(
     if not errors and messages and expected_messages not in (None, scan.n_messages):
         errors.append(f"summary counts {expected_messages} messages, read {scan.n_messages}")
     error = "; ".join(errors) or None
+    topics = scan.by_topic
+    arrays = {
+        name: topics[name].array() if name in topics else _absent(name, wanted[name])
+        for name in FIXED_TOPICS
+    }
+    counts = {name: topics[name].count if name in topics else 0 for name in FIXED_TOPICS}
     return LogData(
-        cycles=scan.cycle.array(),
-        sim=scan.sim.array(),
+        cycles=arrays[TOPIC_CYCLE],
+        sim=arrays[TOPIC_SIM],
+        model=arrays[TOPIC_MODEL],
         events=scan.events,
         metadata=scan.metadata,
         complete=error is None,
         error=error,
-        counts={
-            TOPIC_CYCLE: scan.cycle.count,
-            TOPIC_SIM: scan.sim.count,
-            TOPIC_EVENTS: scan.n_events,
-        },
-        t0_ns=scan.cycle.t0_ns,
+        counts={**counts, TOPIC_EVENTS: scan.n_events},
+        t0_ns=topics[TOPIC_CYCLE].t0_ns if TOPIC_CYCLE in topics else None,
         damaged=damaged,
         unverified_chunks=scan.unverified,
+        layouts={name: topics[name].layout for name in FIXED_TOPICS if name in topics},
     )
 
 
@@ -675,14 +778,19 @@ def open_log(
     path: str | Path,
     cycle_fields: Sequence[str] | None = None,
     sim_fields: Sequence[str] | None = None,
+    model_fields: Sequence[str] | None = None,
 ) -> LogData:
     """Read a log; ``complete`` says whether its writer finished it.
 
-    ``cycle_fields`` / ``sim_fields`` choose the fields to keep (default: every field, with the
-    CDR header, so a record re-packs to the logged bytes); an empty list reads none of that
-    topic's data (its messages are still counted).
+    Each topic is decoded by the file's own schema (``LogData.layouts``). ``cycle_fields`` /
+    ``sim_fields`` / ``model_fields`` choose the fields to keep (default: every field, with the
+    CDR header ``_cdr``, so a record re-packs to the logged bytes); an empty list reads none of
+    that topic's data (its messages are still counted). A field the file's schema does not have
+    is a ValueError naming the fields it has. A topic the file does not have reads as an empty
+    array of the fields asked for (all: the core cycle fields, or ``seq``).
     """
-    return _scan(path, cycle_fields=cycle_fields, sim_fields=sim_fields)
+    fields = {TOPIC_CYCLE: cycle_fields, TOPIC_SIM: sim_fields, TOPIC_MODEL: model_fields}
+    return _scan(path, fields=fields)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
@@ -691,12 +799,18 @@ def read_metadata(path: str | Path) -> dict[str, str]:
 
 
 def read_cycles(path: str | Path) -> np.ndarray:
-    """All ``/rtht/cycle`` messages as a ``CYCLE_DTYPE`` array, in file order."""
+    """All ``/rtht/cycle`` messages, every field of the file's Cycle schema, in file order."""
     return _scan(path).cycles
 
 
+def read_model(path: str | Path) -> np.ndarray:
+    """All ``/rtht/model`` messages: ``seq`` and one float64 per DOF, by DOF name (empty for a
+    version-1 log, which has no such topic)."""
+    return _scan(path).model
+
+
 def read_sim(path: str | Path) -> np.ndarray:
-    """All ``/rtht/sim`` messages as a ``SIM_DTYPE`` array (empty without a sim channel)."""
+    """All ``/rtht/sim`` messages, by the file's SimTruth schema (empty without a sim channel)."""
     return _scan(path).sim
 
 

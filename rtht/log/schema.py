@@ -34,6 +34,7 @@ __all__ = [
     "CYCLE_CORE_FIELDS",
     "CYCLE_SCHEMA_NAME",
     "FIELD_NAME",
+    "dof_field",
     "FLAGS_OFFSET",
     "LOG_SCHEMA",
     "LOG_SCHEMA_NAME",
@@ -100,8 +101,15 @@ _PRIMITIVES: dict[str, tuple[str, str, int]] = {
 #: A field: (name, ros2msg type, comment with the unit).
 FieldSpec = tuple[str, str, str]
 
-#: A field name a schema may use (a ros2msg identifier); DOF and channel names must be such.
-FIELD_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+#: A field name ROS 2 (and so Foxglove and mcap-ros2-support) accepts: lower case, starting
+#: with a letter, no double or trailing underscore. Channel names must be such; a DOF's field
+#: is its name in lower case (:func:`dof_field`).
+FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+
+
+def dof_field(dof: str) -> str:
+    """The /rtht/model field of a DOF: its name in lower case (the paper's ``B`` is ``b``)."""
+    return dof.lower()
 
 
 class MessageLayout:
@@ -211,9 +219,9 @@ def cycle_layout(declared: Sequence[tuple[str, str]]) -> MessageLayout:
 
 
 def model_layout(dofs: Sequence[str]) -> MessageLayout:
-    """/rtht/model: ``seq``, then every DOF's displacement by DOF name."""
+    """/rtht/model: ``seq``, then every DOF's displacement, by DOF name (in lower case)."""
     spec = (("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),)
-    spec += tuple((d, "float64", f"m, displacement of DOF {d}") for d in dofs)
+    spec += tuple((dof_field(d), "float64", f"m, displacement of DOF {d}") for d in dofs)
     return MessageLayout(
         MODEL_SCHEMA_NAME, "rtht: numerical substructure displacements, one per cycle.", spec
     )

@@ -8,12 +8,13 @@ metrics, :mod:`.text` formats them (summary, comparison, JSON), :mod:`.exports` 
 and :mod:`.plots` draws the figure (the only module that imports matplotlib, when it draws).
 """
 
-from rtht.replay.analysis import FORMAT, analyse, damage_report
+from rtht.replay.analysis import FORMAT, analyse, damage_report, model_report
 from rtht.replay.exports import DEFAULT_EXPORT, export, parse_channels
 from rtht.replay.loader import (
-    CHANNELS,
     EMULATED,
-    SIM_CHANNELS,
+    EMULATION_INPUTS,
+    MODEL_PREFIX,
+    SIM_PREFIX,
     Replay,
     ReplayError,
     emulate,
@@ -24,11 +25,12 @@ from rtht.replay.plots import plot
 from rtht.replay.text import format_compare, format_damage, format_summary, to_json
 
 __all__ = [
-    "CHANNELS",
     "DEFAULT_EXPORT",
     "EMULATED",
+    "EMULATION_INPUTS",
     "FORMAT",
-    "SIM_CHANNELS",
+    "MODEL_PREFIX",
+    "SIM_PREFIX",
     "Replay",
     "ReplayError",
     "analyse",
@@ -39,6 +41,7 @@ __all__ = [
     "format_damage",
     "format_summary",
     "load",
+    "model_report",
     "parse_channels",
     "parse_window",
     "plot",

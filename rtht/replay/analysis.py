@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from rtht.log.reader import LogData
+from rtht.log.schema import TOPIC_MODEL
 from rtht.metrics import (
     delay_xcorr,
     frequency_evaluation_index,
@@ -18,7 +19,7 @@ from rtht.metrics import (
     settling_time,
     tracking_indicator,
 )
-from rtht.replay.loader import Replay
+from rtht.replay.loader import MODEL_PREFIX, Replay
 from rtht.safety import Flag, State
 
 FORMAT = "rtht-replay-1"
@@ -60,8 +61,27 @@ def _pct(a: np.ndarray, q: float) -> float | None:
     return _num(np.percentile(a, q)) if a.size else None
 
 
+def _peak(a: np.ndarray) -> float | None:
+    a = a[np.isfinite(a)]
+    return _num(np.max(np.abs(a))) if a.size else None
+
+
+def model_report(rp: Replay) -> dict[str, Any]:
+    """The numerical model's DOFs over the window (from /rtht/model): names, final and peak
+    absolute displacement, so a multi-DOF test's response is seen without exporting it."""
+    n = rp.i1 - rp.i0
+    disp = {dof: rp.window(MODEL_PREFIX + dof) for dof in rp.dofs}
+    return {
+        "dofs": list(rp.dofs),
+        "final_m": {d: _num(x[-1]) if n else None for d, x in disp.items()},
+        "peak_abs_m": {d: _peak(x) for d, x in disp.items()},
+    }
+
+
 def analyse(rp: Replay) -> dict[str, Any]:
-    """The summary as one JSON-ready dict with the stable keys of docs/replay.md."""
+    """The summary as one JSON-ready dict with the stable keys of docs/replay.md. A metric of
+    a channel the log does not have (the gains of a direct controller) is None, as for a
+    channel logged as NaN; ``model`` is there only when the log has /rtht/model."""
     w = rp.window
     t = w("t")
     n = int(t.size)
@@ -149,7 +169,7 @@ def analyse(rp: Replay) -> dict[str, Any]:
     else:
         fid.update(nrms_pct=None, peak_pct=None, peak_m=None)
     out["fidelity"] = fid
-    k, kr = w("k"), w("kr")
+    k, kr = rp.get("k"), rp.get("kr")
     out["gains"] = {
         "k_start": _num(k[0]) if n else None,
         "kr_start": _num(kr[0]) if n else None,
@@ -158,4 +178,6 @@ def analyse(rp: Replay) -> dict[str, Any]:
         "k_settling_s": _num(settling_time(t, k)) if n else None,
         "kr_settling_s": _num(settling_time(t, kr)) if n else None,
     }
+    if TOPIC_MODEL in rp.log.layouts:  # a version-1 log has none: its JSON keeps its keys
+        out["model"] = model_report(rp)
     return out

@@ -1,5 +1,12 @@
 """Reading one rtht log into the replay structure: its channels, its config and (when the log
-has no /rtht/sim) the emulated system's response, recomputed."""
+has no /rtht/sim and the rig is the paper's) the emulated system's response, recomputed.
+
+The channels are whatever the log holds, named as its own schemas name them (a version-1 log
+and a version-2 log of any rig read alike): every ``/rtht/cycle`` field by its name (``t``,
+``x_meas``, ``r1``, ``k``, ...), every ``/rtht/sim`` field but ``seq`` by its name (``x1``,
+``emu_x1``, ...; ``sim.<name>`` if a cycle field already has that name) and every
+``/rtht/model`` DOF as ``model.<dof>``. All are aligned to the cycles by ``seq``: one sample
+per cycle read, NaN where a topic lost the message of that cycle."""
 
 from __future__ import annotations
 
@@ -13,12 +20,16 @@ from pydantic import ValidationError
 
 from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
 from rtht.log.reader import LogData, SchemaError, open_log
-from rtht.log.schema import CYCLE_FIELDS, SIM_FIELDS
+from rtht.log.schema import TOPIC_MODEL, TOPIC_SIM
 
 #: Channels that the emulated-system recomputation provides when the log has no /rtht/sim.
 EMULATED = ("x_r2", "emu_x1", "emu_x2", "emu_f")
-SIM_CHANNELS = tuple(f for f in SIM_FIELDS if f != "seq")
-CHANNELS = (*CYCLE_FIELDS, *SIM_CHANNELS)
+#: The cycle fields the recomputation is driven by (the paper's two-actuator rig has them).
+EMULATION_INPUTS = ("r1", "u_r2")
+#: ``model.<dof>``: a numerical-model DOF's displacement (from /rtht/model).
+MODEL_PREFIX = "model."
+#: ``sim.<name>``: a /rtht/sim field whose name a cycle field already has.
+SIM_PREFIX = "sim."
 
 
 class ReplayError(ValueError):
@@ -34,7 +45,8 @@ class Replay:
     test: TestConfig | None
     rig: RigConfig | None
     dt: float
-    #: Channel name -> full-length array: the cycle fields, then /rtht/sim or recomputed.
+    #: Channel name -> full-length array: the cycle fields, the model DOFs (``model.<dof>``),
+    #: then /rtht/sim or the recomputed emulated system (see the module docstring).
     channels: dict[str, np.ndarray]
     #: Where the emulated response came from: "log" (/rtht/sim), "recomputed", or None.
     emulated_source: str | None
@@ -42,9 +54,19 @@ class Replay:
     #: Index range [i0, i1) of the analysis window.
     i0: int = 0
     i1: int = 0
+    #: The numerical model's DOF names, in /rtht/model order (empty: a version-1 log).
+    dofs: tuple[str, ...] = ()
 
     def window(self, name: str) -> np.ndarray:
         return self.channels[name][self.i0 : self.i1]
+
+    def get(self, name: str) -> np.ndarray:
+        """The window of a channel, or NaN over the window when the log has no such channel
+        (a direct controller has no gains, a one-actuator rig no ``u_r2``): a metric of it
+        is then NaN, as it is for a channel logged as NaN."""
+        if name in self.channels:
+            return self.window(name)
+        return np.full(self.i1 - self.i0, np.nan)
 
     def has(self, name: str) -> bool:
         return name in self.channels and bool(np.any(np.isfinite(self.channels[name])))
@@ -149,6 +171,45 @@ def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ia, ib
 
 
+def _aligned(path: Path, topic: str, log: LogData, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """A per-cycle topic's fields (but ``seq``) on the cycles' axis: row i of the result is the
+    message with cycle i's ``seq``, NaN where the topic has none (a truncated end, a chunk
+    that was skipped as damaged)."""
+    c = log.cycles
+    n = c.size
+    names = [f for f in rows.dtype.names or () if f not in ("_cdr", "seq")]
+    m = min(n, rows.size)
+    if np.array_equal(rows["seq"][:m], c["seq"][:m]):
+        at = src = np.arange(m)
+    elif log.damaged and _increasing(c["seq"]) and _increasing(rows["seq"]):
+        # A skipped chunk can cut a cycle from its other messages: pair them by sequence.
+        at, src = _pair(c["seq"], rows["seq"])
+    else:
+        raise ReplayError(f"{path}: {topic} and /rtht/cycle sequences do not line up")
+    out = {}
+    for name in names:
+        arr = np.full(n, np.nan)
+        arr[at] = rows[name][src]
+        out[name] = arr
+    return out
+
+
+def _cannot_recompute(model: SimRigConfig | None, channels: dict[str, np.ndarray]) -> str | None:
+    """Why the emulated system cannot be recomputed for this log, or None when it can: only
+    the paper's two-actuator rig (an excitation actuator and an emulated part in the sim
+    model, r1 and u_r2 in the log) has one to recompute."""
+    if model is None:
+        return "no specimen model (pass --specimen)"
+    if getattr(model, "emulated", None) is None:
+        return "the specimen model has no emulated part"
+    if getattr(model, "excitation_actuator", None) is None:
+        return "the specimen model has no excitation actuator to drive the emulated part"
+    missing = [name for name in EMULATION_INPUTS if name not in channels]
+    if missing:
+        return f"the log has no {' or '.join(missing)} to drive the emulated part"
+    return None
+
+
 def load(
     path: str | Path,
     window: tuple[float, float] | None = None,
@@ -162,38 +223,37 @@ def load(
     try:
         log = open_log(path)
     except SchemaError as exc:  # CRC-valid messages of another layout: not ours to analyse
-        raise ReplayError(f"{path}: not an rtht log of this version ({exc})") from None
+        raise ReplayError(f"{path}: not an rtht log ({exc})") from None
     test, rig, note = _configs(log)
     c = log.cycles
-    channels: dict[str, np.ndarray] = {name: c[name] for name in CYCLE_FIELDS}
+    channels: dict[str, np.ndarray] = {
+        name: c[name] for name in c.dtype.names or () if name != "_cdr"
+    }
     if rig is not None:
         dt = 1.0 / rig.loop.rate_hz
     elif c.size > 1:
         dt = float(np.median(np.diff(c["t"])))
     else:
         dt = 1e-3
-    source: str | None = None
     n = c.size
-    sim = log.sim
-    if sim.size and np.any(np.isfinite(sim["emu_x1"])):
-        m = min(n, sim.size)
-        if np.array_equal(sim["seq"][:m], c["seq"][:m]):
-            at, src = np.arange(m), np.arange(m)
-        elif log.damaged and _increasing(c["seq"]) and _increasing(sim["seq"]):
-            # A skipped chunk can cut a cycle from its sim message: pair them by sequence.
-            at, src = _pair(c["seq"], sim["seq"])
-        else:
-            raise ReplayError(f"{path}: /rtht/sim and /rtht/cycle sequences do not line up")
-        for name in SIM_CHANNELS:
-            arr = np.full(n, np.nan)
-            arr[at] = sim[name][src]
-            channels[name] = arr
+    dofs: tuple[str, ...] = ()
+    if TOPIC_MODEL in log.layouts:
+        dofs = log.layouts[TOPIC_MODEL].fields[1:]
+        disp = _aligned(path, TOPIC_MODEL, log, log.model)
+        channels.update({MODEL_PREFIX + dof: disp[dof] for dof in dofs})
+    source: str | None = None
+    sim = _aligned(path, TOPIC_SIM, log, log.sim) if log.sim.size else {}
+    for name, arr in sim.items():
+        channels[SIM_PREFIX + name if name in channels else name] = arr
+    if "emu_x1" in sim and np.any(np.isfinite(sim["emu_x1"])):
         source, note = "log", "from /rtht/sim"
     else:
-        model = specimen or (rig.sim if rig is not None else None)
-        if model is not None and model.emulated is not None and n:
+        spec = specimen or (rig.sim if rig is not None else None)
+        why = _cannot_recompute(spec, channels)
+        if why is None and n:
+            assert spec is not None
             r1dot = _r1_dot(test, c["t"], c["r1"], dt)
-            channels.update(emulate(model, dt, c["r1"], r1dot, c["u_r2"]))
+            channels.update(emulate(spec, dt, c["r1"], r1dot, c["u_r2"]))
             source = "recomputed"
             note = (
                 "recomputed with sims from the "
@@ -201,11 +261,12 @@ def load(
                 + "; x_r2 from u_r2 through the excitation actuator model"
             )
         else:
-            note = note or "no /rtht/sim and no specimen model (pass --specimen)"
+            head = "/rtht/sim has no emulated system" if sim else "no /rtht/sim"
+            note = note or (f"{head}, {why}" if why else "no cycles")
     missing = [e for e in extra if e not in channels]
     if missing:
         raise ReplayError(f"channels {missing} are not in this log (and cannot be recomputed)")
-    rp = Replay(path, log, test, rig, dt, channels, source, note, 0, n)
+    rp = Replay(path, log, test, rig, dt, channels, source, note, 0, n, dofs)
     if window is not None and n:
         t = c["t"]
         rp.i0 = int(np.searchsorted(t, window[0], "left"))

@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from rtht.log.reader import LogData
-from rtht.replay.loader import Replay
+from rtht.replay.loader import MODEL_PREFIX, Replay
 
 _MAX_POINTS = 20_000  # per line: a denser line draws the same pixels, only slower
+_MAX_DOF_LINES = 10  # model DOFs drawn in the gains' place (a legend of more is unreadable)
 
 
 def _thin(n: int) -> slice:
@@ -23,8 +24,9 @@ def _plot_state(log: LogData) -> str:
 
 def plot(rp: Replay, out: str | Path) -> None:
     """Paper-style figure: interface displacement (numerical, emulated, measured) and their
-    differences, interface force, the gains K and K_r, the synchronization subspace plot and
-    the lateness histogram. Six panels, large fonts, SI units scaled to mm and ms."""
+    differences, interface force, the gains K and K_r (for a controller without gains: the
+    model's DOF displacements), the synchronization subspace plot and the lateness histogram.
+    Six panels, large fonts, SI units scaled to mm and ms."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,10 +63,28 @@ def plot(rp: Replay, out: str | Path) -> None:
         a.set(title="Interface force", xlabel="time (s)", ylabel="force (N)")
         a.legend(loc="upper right")
         a = ax[1, 1]
-        a.plot(ts, w("k")[sl], label="$K$")
-        a.plot(ts, w("kr")[sl], label="$K_r$")
-        a.set(title="Adaptive gains", xlabel="time (s)", ylabel="gain (-)")
-        a.legend(loc="upper right")
+        gains = [(n, lab) for n, lab in (("k", "$K$"), ("kr", "$K_r$")) if rp.has(n)]
+        if gains or not rp.dofs:
+            for name, label in gains:
+                a.plot(ts, w(name)[sl], label=label)
+            a.set(title="Adaptive gains", xlabel="time (s)", ylabel="gain (-)")
+            if gains:
+                a.legend(loc="upper right")
+            else:
+                a.text(
+                    0.5, 0.5, "no adaptive gains in this log", transform=a.transAxes, ha="center"
+                )
+        else:  # a controller without gains: the model's response in their place
+            for dof in rp.dofs[:_MAX_DOF_LINES]:
+                a.plot(ts, 1e3 * w(MODEL_PREFIX + dof)[sl], label=dof)
+            more = len(rp.dofs) - _MAX_DOF_LINES
+            a.set(
+                title="Model DOF displacements"
+                + (f" (first {_MAX_DOF_LINES})" if more > 0 else ""),
+                xlabel="time (s)",
+                ylabel="displacement (mm)",
+            )
+            a.legend(loc="upper right")
         a = ax[2, 0]
         a.plot(1e3 * w("x_num")[sl], 1e3 * w("x_meas")[sl], lw=0.8)
         a.set(

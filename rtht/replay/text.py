@@ -90,9 +90,21 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
             f"(settled at {_f(g['kr_settling_s'], ' s')})",
         ),
     ]
+    if "model" in m:
+        rows.append(("model DOFs, peak |x|", _dofs(m["model"])))
     if m["window_s"]:
         rows.insert(4, ("window", f"{m['window_s'][0]:g} to {m['window_s'][1]:g} s"))
     return rows
+
+
+_MAX_DOFS = 6  # on the summary line; --json has them all
+
+
+def _dofs(model: dict[str, Any]) -> str:
+    peaks = model["peak_abs_m"]
+    shown = [f"{d} {_f(peaks[d], ' mm', 1e3)}" for d in model["dofs"][:_MAX_DOFS]]
+    more = len(model["dofs"]) - _MAX_DOFS
+    return ", ".join(shown) + (f", +{more} more (--json)" if more > 0 else "") or "none"
 
 
 def format_summary(m: dict[str, Any]) -> str:
