@@ -367,7 +367,10 @@ class RigConfig(Model):
         backend = data.get("backend", cls.model_fields["backend"].default)
         needed: tuple[str, ...] = ()
         unusable: set[str] = set()  # the named backend cannot be loaded: said once, below
-        if isinstance(backend, str):
+        if isinstance(backend, str) and backend in fixed:  # a plug-in named like a rig key
+            errors.append(_error(("backend",), f"{backend!r} is a rig key, not a backend name"))
+            unusable.add(backend)
+        elif isinstance(backend, str):
             try:
                 needed = (hal.section_of(backend), *hal.backend_class(backend).uses)
             except hal.HalError as exc:
@@ -443,10 +446,28 @@ class Scenario(Model):
 # --- loading ----------------------------------------------------------------------------------
 
 
-def _format_error(path: Path | str, err: ValidationError) -> str:
+def _file_path(loc: tuple, data: Any) -> tuple:
+    """``loc`` without pydantic's union tags: ``test.controller.mcsmd.alpah`` is the file's
+    ``test.controller.alpah`` (the tag names the kind the section says it is, not a key)."""
+    out, node = [], data
+    for part in loc:
+        if isinstance(node, dict) and part not in node and node.get("kind") == part:
+            continue
+        out.append(part)
+        if isinstance(node, dict):
+            node = node.get(part)
+        elif isinstance(node, list) and isinstance(part, int) and -len(node) <= part < len(node):
+            node = node[part]
+        else:
+            node = None
+    return tuple(out)
+
+
+def _format_error(path: Path | str, err: ValidationError, data: Any = None) -> str:
     # A misspelt key also makes its intended key "missing": name the misspelling first.
     errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
+    first = {**first, "loc": _file_path(first["loc"], data)}
     # A key is the user's text: quote any that would not print on one line.
     loc = (
         ".".join(
@@ -489,7 +510,7 @@ def validate(model: type[Model], data: Any, origin: str | Path) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_format_error(origin, exc)) from None
+        raise ConfigError(_format_error(origin, exc, data)) from None
     except (TypeError, ValueError, RecursionError) as exc:  # pragma: no cover - defensive
         raise ConfigError(f"{origin}: {exc}") from None
 

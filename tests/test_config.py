@@ -56,17 +56,28 @@ BAD_FILES: dict[str, tuple[str, str]] = {
     ),
     "negative-mass": (
         edited("masses: [1.0]", "masses: [-1.0]"),
-        "test.substructure.chain.masses.0",
+        "test.substructure.masses.0",
     ),
-    "nan-mass": (edited("masses: [1.0]", "masses: [.nan]"), "test.substructure.chain.masses.0"),
-    "typo-in-controller": (
-        edited("alpha: 5.0,", "alpah: 5.0,"), "test.controller.mcsmd.alpah"  # tagged, like
-    ),  # the substructure's kinds
+    "nan-mass": (edited("masses: [1.0]", "masses: [.nan]"), "test.substructure.masses.0"),
+    # the file's path, not pydantic's (which has the union's tag: test.controller.mcsmd.alpah)
+    "typo-in-controller": (edited("alpha: 5.0,", "alpah: 5.0,"), "test.controller.alpah: "),
     "wrong-type": (edited("duration: 100.0", "duration: long"), "test.duration"),
     "zero-duration": (edited("duration: 100.0", "duration: 0"), "test.duration"),
     "spring-count": (
         edited("springs: [100.0]", "springs: [100.0, 5.0]"),
-        "test.substructure.chain",
+        "test.substructure: Value error, springs and dampers need one entry per mass",
+    ),
+    "dof-not-a-field-name": (
+        edited("dofs: [B]", "dofs: [B_]"),
+        "test.substructure: Value error, dofs must be",
+    ),
+    "r2-without-an-excitation-actuator": (
+        edited("excitation_actuator: {bandwidth: 20.0}", "excitation_actuator: null"),
+        "test.excitation.r2: the rig declares no excitation actuator",
+    ),
+    "backend-named-like-a-rig-key": (
+        edited("  backend: sim", "  backend: loop"),
+        "rig.backend: 'loop' is a rig key, not a backend name",
     ),
     "interface-not-a-dof": (edited("interface: B", "interface: C"), "'C'"),
     "unknown-excitation": (edited("r1: {kind: none}", "r1: {kind: square}"), "test.excitation.r1"),
@@ -470,7 +481,7 @@ def test_an_mck_substructure_scenario_runs(tmp_path, capsys):
 def test_a_bad_mass_matrix_is_named(tmp_path, capsys, m):
     path = write(tmp_path, "mck", edited(CHAIN_SUB, MCK_SUB.format(m=m)))
     assert main(["check", str(path)]) == 2
-    assert_one_line_error(capsys.readouterr().err, path, "test.substructure.mck")
+    assert_one_line_error(capsys.readouterr().err, path, "test.substructure: Value error, m ")
 
 
 def test_a_rig_without_gain_bound_trips_past_the_shipped_rigs_bound(tmp_path):

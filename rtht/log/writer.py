@@ -121,7 +121,7 @@ class LogWriter:
             if layout.sim is not None:
                 self._sim_channel = channel(TOPIC_SIM, layout.sim)
             self._writer.add_metadata(METADATA_NAME, dict(metadata))
-            self._file.flush()  # header, schemas, channels, config: on disk before any data
+            self._file.flush()  # the header and the config on disk (schemas, channels: in chunk 1)
         except BaseException:
             self._file.close()
             self.path.unlink()  # we created it exclusively: a half-written header is no log
