@@ -31,8 +31,8 @@ from .shm import RING_HEADER_WORDS, SharedBlock
 HEAD, TAIL, DROPPED, EPOCH, TEST_OPEN, TEST_DONE, READY, CANCEL = range(8)
 
 #: One cycle slot: a test's whole record (LogLayout: the /rtht/cycle, /rtht/model and
-#: /rtht/sim payloads, back to back). 1 KiB holds the paper's record (about 300 B) and a
-#: numerical model of about 90 DOFs; the ring is sized once, before any test is known.
+#: /rtht/sim payloads, back to back). 1 KiB holds the paper's record (244 B) and a
+#: numerical model of some 100 DOFs; the ring is sized once, before any test is known.
 CYCLE_SLOT = 1024
 EVENT_SLOT = 1024
 _EVENT_HEAD = struct.Struct("<QII")  # t_ns, level, length of the utf-8 text that follows
