@@ -26,17 +26,22 @@ RIG = REPO / "deploy/rig-can-virtual.yaml"
 
 
 def sine_commands(k: int, cmd: hal.CommandFrame) -> None:
-    cmd.u = 0.01 * ((k % 1000) / 1000.0 - 0.5)
-    cmd.u_r2 = -cmd.u
+    c = cmd.values
+    c[0] = 0.01 * ((k % 1000) / 1000.0 - 0.5)
+    if len(c) > 1:
+        c[1] = -c[0]
 
 
 def time_backend(backend: hal.HardwareInterface, n: int, split_emulator: bool) -> list[int]:
     backend.configure()
     backend.activate()
     emulator = getattr(backend, "emulator", None) if split_emulator else None
-    if emulator is not None:
-        backend.emulator = None  # step it ourselves, outside the timed region
-    cmd, clock, out = hal.CommandFrame(), time.perf_counter_ns, []
+    write = backend.write
+    if emulator is not None:  # the CAN backend's own write; the emulator stepped untimed
+        from hal.can import CanBackend
+
+        write = CanBackend.write.__get__(backend)
+    cmd, clock, out = backend.new_commands(), time.perf_counter_ns, []
     gc.collect()
     gc.freeze()
     try:
@@ -44,16 +49,14 @@ def time_backend(backend: hal.HardwareInterface, n: int, split_emulator: bool) -
             sine_commands(k, cmd)
             t0 = clock()
             s = backend.read()
-            backend.write(cmd)
+            write(cmd)
             out.append(clock() - t0)
             if emulator is not None:
-                emulator.step(cmd.r1, cmd.r1_dot)
+                emulator.step(backend.drive.r1, backend.drive.r1_dot)
             if s.health:
                 raise SystemExit(f"health went bad at cycle {k}: {backend.health_text()}")
     finally:
         gc.unfreeze()
-        if emulator is not None:
-            backend.emulator = emulator
         backend.close()
     return out
 
@@ -77,7 +80,7 @@ def main() -> None:
     can_scenario = with_rig(scenario, str(RIG))
     print(f"bench/can_overhead: {args.cycles} cycles of read+write, {Path(args.scenario).name}")
     sim = hal.create("sim", backend_settings(scenario.rig), dt)
-    can_ = hal.create("can", backend_settings(can_scenario.rig), dt)
+    can_ = hal.create("can-emulated", backend_settings(can_scenario.rig), dt)
     sim_ns = time_backend(sim, args.cycles, False)
     can_ns = time_backend(can_, args.cycles, True)
     m_sim = summary("sim backend (baseline)", sim_ns)

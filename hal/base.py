@@ -68,7 +68,10 @@ class Lifecycle(IntEnum):
 
 SENSOR_ROLES = ("interface_displacement", "interface_force", "excitation_displacement", "monitor")
 COMMAND_ROLES = ("interface", "excitation")
-_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")  # a ROS 2 field name: it is logged
+#: A field name ROS 2 (and so Foxglove and mcap-ros2-support) accepts: lower case, starting
+#: with a letter, no double or trailing underscore. Channels are logged, so their names are
+#: such; the log schema (rtht.log.schema) checks every field against it.
+FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,7 @@ class Channels:
             ("command", self.commands, COMMAND_ROLES, ("interface",)),
         ):
             names = [c.name for c in chans]
-            if len(set(names)) != len(names) or not all(_NAME.match(n) for n in names):
+            if len(set(names)) != len(names) or not all(FIELD_NAME.match(n) for n in names):
                 raise HalError(
                     f"{kind} channel names must be unique lower-case identifiers: {names}"
                 )

@@ -151,6 +151,11 @@ class CanConfig(Settings):
         missing += [c for c in ("u",) if c not in self.commands]
         if missing:
             raise ValueError(f"map needs channels {missing}")
+        if "u_r2" not in self.commands and not self.sync:
+            raise ValueError(
+                "a map without u_r2 (one actuator) needs sync: true: without SYNC the devices "
+                "sample on the excitation actuator's command frame, which it never sends"
+            )
         return self
 
     def resolved(self, base: Path) -> CanConfig:
@@ -736,6 +741,20 @@ class EmulatedCanBackend(CanBackend):
 
     uses = ("sim",)
     provides_truth = True
+
+    @classmethod
+    def channels(cls, settings: dict[str, Any]) -> Channels:
+        """The map's channels, which must be the emulated rig's: no excitation actuator in
+        the map when the ``sim`` rig has none (its anchor would otherwise be commanded)."""
+        declared = super().channels(settings)
+        no_ex = settings["sim"].get("excitation_actuator", {}) is None
+        mapped = set(settings["commands"]) | set(settings["sensors"])
+        if no_ex and {"u_r2", "x_r2"} & mapped:
+            raise HalError(
+                "can-emulated: the sim rig has no excitation actuator (excitation_actuator: "
+                "null), so the CAN map must not name u_r2 or x_r2"
+            )
+        return declared
 
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)

@@ -15,7 +15,7 @@ from time import perf_counter_ns
 from typing import Any, Protocol
 
 import hal
-from hal import Channels, HardwareInterface
+from hal import Channels, HalError, HardwareInterface
 from rtht.config import ConfigError, MCKSubstructure, RigConfig, TestConfig, backend_settings
 from rtht.control import CONTROLLERS, make_compensator
 from rtht.excitation import ExcitationTable
@@ -81,6 +81,12 @@ def log_layout(
     elif exc.r2.kind != "none":
         raise ConfigError("test.excitation.r2: the rig declares no excitation actuator")
     if exc.ground_acceleration.kind != "none":
+        if truth and any(n.startswith("emu_") for n, _ in truth):
+            raise ConfigError(
+                "test.excitation.ground_acceleration: the simulated rig's emulated system is "
+                "driven by r1 alone, so it would be no reference for a ground-motion test "
+                "(set sim.emulated: null)"
+            )
         declared.append(("xg_ddot", "m/s^2, ground acceleration"))
     declared += [(f"{c.name}_meas", f"{c.unit}, measured: {c.doc}") for c in channels.monitors]
     if ex:
@@ -155,6 +161,11 @@ class Cycle:
         self.channels = channels = hal.declared
         self.with_truth = hal.provides_truth  # the backend's declaration: /rtht/sim or not
         truth = type(hal).truth_fields(hal.settings) if self.with_truth else None
+        if self.with_truth and (not truth or len(hal.truth() or ()) != len(truth)):
+            raise HalError(
+                f"backend {type(hal).__name__} provides truth but its truth() does not give "
+                f"the {len(truth or ())} values of its truth_fields()"
+            )
         self.layout = layout = log_layout(test, channels, truth)
         self.model: NumericalSubstructure = NumericalModel(test.substructure, dt)
         compensator = make_compensator(test.controller, dt)

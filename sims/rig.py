@@ -222,8 +222,11 @@ class SimulatedRig:
 
     def step(self, u: float, u_r2: float, r1: float, r1_dot: float) -> None:
         """Advance one cycle with the actuator commands and the r1 demand held over it (the
-        emulated system's input). Without an excitation actuator ``u_r2`` must be 0."""
+        emulated system's input). Without an excitation actuator ``u_r2`` is ignored: spring a
+        stays anchored whatever a caller (the CAN emulator, say) passes."""
         s, w = self._s, self._w
+        if not self.has_excitation:
+            u_r2 = 0.0
         if self._stuck:
             w[0] = 0.0 if self.interface.ideal else s[0]
         else:

@@ -226,3 +226,115 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert report["cycles"] == len(cyc)
+
+
+# --- what a rig cannot be -------------------------------------------------------------------
+
+
+def test_the_anchor_of_a_one_actuator_rig_never_moves_whatever_is_commanded():
+    from sims.rig import Actuator, SimulatedRig, Specimen
+
+    rig = SimulatedRig(Specimen(), Actuator(), None, None, 1e-3)
+    for _ in range(2000):
+        rig.step(0.0, 0.02, 0.0, 0.0)  # a u_r2 no actuator plays (a CAN emulator's EX frame)
+    assert rig.x_r2 == 0.0 and abs(rig.x2) < 1e-15
+
+
+def _virtual_can(sim: dict, **can: object) -> dict:
+    import yaml
+
+    data = yaml.safe_load((REPO / "deploy" / "rig-can-virtual.yaml").read_text())
+    data["can"]["dbc"] = str(REPO / "deploy" / "can" / "rtht-rig.dbc")
+    data["can"].update(can)
+    return {**data, "sim": sim}
+
+
+def test_a_can_map_that_disagrees_with_the_emulated_rig_is_refused(tmp_path, rtht_cli):
+    """The emulated rig has one actuator: a map with the excitation actuator would command
+    its anchor (the CAN emulator plays EX_Command)."""
+    data = _virtual_can({"excitation_actuator": None, "emulated": None})
+    path = tmp_path / "rig.yaml"
+    path.write_text(json.dumps(data))
+    proc = rtht_cli("sim", FRAME3, "--rig", path, "--out", tmp_path / "x.mcap")
+    assert proc.returncode == 2, proc.stdout
+    assert "the CAN map must not name u_r2 or x_r2" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
+
+
+def test_a_one_actuator_can_map_needs_sync(tmp_path, rtht_cli):
+    """Without SYNC the devices sample on EX_Command, which a one-actuator rig never sends."""
+    from rtht.config import RigConfig, validate
+
+    sensors = {"x1": {"signal": "IF_Feedback.Position"},
+               "f": {"signal": "LC_Force.Force", "sign": -1}}  # fmt: skip
+    commands = {"u": {"signal": "IF_Command.Position"}}
+    sim = {"excitation_actuator": None, "emulated": None}
+    data = _virtual_can(sim, sensors=sensors, commands=commands, sync=False)
+    with pytest.raises(ConfigError, match="needs sync: true"):
+        validate(RigConfig, data, "rig.yaml")
+    data = _virtual_can(sim, sensors=sensors, commands=commands, sync=True)
+    path = tmp_path / "rig.yaml"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "frame3-can.mcap"
+    proc = rtht_cli("sim", FRAME3, "--rig", path, "--out", out, "--duration", "2")
+    assert proc.returncode == 0, proc.stderr
+    topics = read_topics(out)
+    cyc = topics["/rtht/cycle"][1]
+    assert len(cyc) == 2000 and "u_r2" not in cyc.dtype.names
+    assert topics["/rtht/sim"][0].fields == ("seq", "x1", "x2", "f")
+
+
+def test_a_ground_motion_is_refused_on_a_rig_whose_reference_ignores_it():
+    """The simulated rig's emulated system is driven by r1 alone: beside a ground-motion test
+    it would be a reference of another test, so the test is refused, not judged against it."""
+    sc = load_scenario(FRAME3)
+    rig = sc.rig.model_copy(
+        update={"sim": sc.rig.sim.model_copy(update={"emulated": config.EmulatedConfig()})}
+    )
+    with pytest.raises(ConfigError, match="ground_acceleration: the simulated rig's emulated"):
+        rig_layout(sc.test, rig)
+
+
+def test_a_backend_that_declares_truth_it_does_not_give_is_refused(tmp_path):
+    from hal.sim import SimBackend
+    from rtht.cycle import Cycle
+    from rtht.log.writer import LogWriter
+    from rtht.runner import LogRecorder
+
+    class Truthless(SimBackend):
+        def truth(self):
+            return (0.0, 0.0)
+
+    sc = load_scenario(FRAME3)
+    from rtht.config import backend_settings
+
+    be = Truthless(backend_settings(sc.rig), 1e-3)
+    be.configure()
+    try:
+        w = LogWriter(tmp_path / "t.mcap", {}, rig_layout(sc.test, sc.rig))
+        with w, pytest.raises(HalError, match="does not give the 3 values of its truth_fields"):
+            Cycle(sc.test, sc.rig, be, LogRecorder(w, 0, 1e-3))
+    finally:
+        be.close()
+
+
+def test_a_declared_excitation_rod_that_reads_nan_is_no_hold_position():
+    """The daemon holds the excitation actuator where its rod is; a rod it cannot read is a
+    refused START, never a command to 0 from an unknown place."""
+    from types import SimpleNamespace
+
+    from rtht.config import RigConfig, backend_settings
+    from rtht.rt.loop import RealtimeLoop
+
+    rig = RigConfig()
+    be = hal.create("sim", backend_settings(rig), 1e-3)
+    be.configure()
+    try:
+        loop = SimpleNamespace(backend=be, rig=rig)
+        assert RealtimeLoop._hold_position(loop) == (0.0, 0.0)
+        be.sensors.values[be.declared.excitation_rod] = float("nan")
+        be.read = lambda: be.sensors  # the frame as it stands (the read would refresh it)
+        with pytest.raises(ConfigError, match="cannot hold: excitation actuator at nan"):
+            RealtimeLoop._hold_position(loop)
+    finally:
+        be.close()

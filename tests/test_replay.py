@@ -570,3 +570,25 @@ def test_wrong_schema_log_is_one_error_line(tmp_path: Path) -> None:
     proc = rtht("replay", str(path), check=False)
     assert proc.returncode == 2 and "schema mismatch" in proc.stderr
     assert proc.stderr.startswith("rtht: error:") and proc.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("missing", ["state", "x_num", "t"])
+def test_a_cycle_schema_without_a_core_field_is_not_an_rtht_log(tmp_path: Path, missing: str):
+    """The reader decodes any flat schema; replay needs the core fields every rtht log has
+    (version 1 and 2): without one it says so in one line, never a traceback."""
+    from rtht.log.schema import CYCLE_CORE, CYCLE_SCHEMA_NAME
+
+    spec = [f for f in CYCLE_CORE if f[0] != missing]
+    if missing == "state":  # keep the uint32 pair aligned: flags stands alone, drop it too
+        spec = [f for f in spec if f[0] != "flags"]
+    cycle = MessageLayout(CYCLE_SCHEMA_NAME, "not quite rtht", spec)
+    path = tmp_path / "odd.mcap"
+    rows = records(cycle, {f[0]: np.arange(10) for f in spec}, 10)
+    with LogWriter(path, {}, LogLayout(cycle, model_layout(["b"]), None)) as w:
+        for i in range(10):
+            w.write_cycle(i, rows[i].tobytes())
+    proc = rtht("replay", str(path), check=False)
+    assert proc.returncode == 2, proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"/rtht/cycle has no {missing}" in lines[0] and "not an rtht log" in lines[0]

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hal import HalError
 from rtht.config import (
     ConfigError,
     RigConfig,
@@ -184,11 +185,11 @@ class Daemon:
         return host
 
     def _start_loop(self) -> None:
-        self._new_host()
         try:
-            self.host.start()
+            self._new_host().start()
         except HostError as exc:
-            self.host.shutdown()
+            if self.host is not None:
+                self.host.shutdown()
             self.host = None
             raise DaemonError(str(exc)) from None
 
@@ -263,14 +264,18 @@ class Daemon:
         """Worker thread: read and validate the test, lay out its log record for this rig and
         name its log (a FIFO or a hung mount blocks here, not the daemon)."""
         log_dir = rig.log_dir
+        origin = spec if isinstance(spec, str) else "inline test"
         try:
             if isinstance(spec, str):
                 test = load_test(spec)
             else:
-                test = validate(TestConfig, spec, "inline test")
-                check_inputs(test, "inline test")
-            p.layout = rig_layout(test, rig)
-            check_fits(p.layout)
+                test = validate(TestConfig, spec, origin)
+                check_inputs(test, origin)
+            try:  # the test on this rig: named by its origin, as a config error is
+                p.layout = rig_layout(test, rig)
+                check_fits(p.layout)
+            except (ConfigError, HalError) as exc:
+                raise ConfigError(f"{origin}: {exc}") from None
             p.out = new_log_path(log_dir, test.name)
             p.loaded = test
         except OSError as exc:

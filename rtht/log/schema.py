@@ -21,12 +21,13 @@ Cycle, no Model) is read the same way.
 from __future__ import annotations
 
 import json
-import re
 import struct
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from hal.base import FIELD_NAME
 
 __all__ = [
     "CDR_HEADER",
@@ -101,10 +102,8 @@ _PRIMITIVES: dict[str, tuple[str, str, int]] = {
 #: A field: (name, ros2msg type, comment with the unit).
 FieldSpec = tuple[str, str, str]
 
-#: A field name ROS 2 (and so Foxglove and mcap-ros2-support) accepts: lower case, starting
-#: with a letter, no double or trailing underscore. Channel names must be such; a DOF's field
-#: is its name in lower case (:func:`dof_field`).
-FIELD_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+# A field name must be a ROS 2 one (hal.base.FIELD_NAME); a DOF's field is its name in lower
+# case (:func:`dof_field`).
 
 
 def dof_field(dof: str) -> str:
@@ -257,18 +256,6 @@ class LogLayout:
 
     def __hash__(self) -> int:
         return hash((self.cycle, self.model, self.sim))
-
-
-def keyword_method(fields: tuple[str, ...], target: str):
-    """A method ``m(self, *, f1, ..., fn)`` that calls ``self.<target>(f1, ..., fn)``: the
-    schema's field names become keyword-only parameters, so a record is written by name and
-    Python checks every call against the field list (a missing, unknown or misspelt name is
-    a TypeError), with no per-call dict. Generated once, at import."""
-    names = ", ".join(fields)
-    src = f"def method(self, *, {names}):\n    return self.{target}({names})\n"
-    namespace: dict[str, Any] = {}
-    exec(compile(src, f"<{target} by name>", "exec"), namespace)  # noqa: S102 - our own names
-    return namespace["method"]
 
 
 _TIME_DEFINITION = "int32 sec\nuint32 nanosec\n"

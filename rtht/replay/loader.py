@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
 from rtht.log.reader import LogData, SchemaError, open_log
-from rtht.log.schema import TOPIC_MODEL, TOPIC_SIM
+from rtht.log.schema import CYCLE_CORE_FIELDS, TOPIC_CYCLE, TOPIC_MODEL, TOPIC_SIM
 
 #: Channels that the emulated-system recomputation provides when the log has no /rtht/sim.
 EMULATED = ("x_r2", "emu_x1", "emu_x2", "emu_f")
@@ -207,6 +207,8 @@ def _cannot_recompute(model: SimRigConfig | None, channels: dict[str, np.ndarray
     missing = [name for name in EMULATION_INPUTS if name not in channels]
     if missing:
         return f"the log has no {' or '.join(missing)} to drive the emulated part"
+    if "xg_ddot" in channels:
+        return "the emulated part is driven by r1 alone, and this test has a ground motion"
     return None
 
 
@@ -226,6 +228,9 @@ def load(
         raise ReplayError(f"{path}: not an rtht log ({exc})") from None
     test, rig, note = _configs(log)
     c = log.cycles
+    missing = [f for f in CYCLE_CORE_FIELDS if f not in (c.dtype.names or ())]
+    if missing and TOPIC_CYCLE in log.layouts:  # every rtht log, v1 and v2, has the core
+        raise ReplayError(f"{path}: /rtht/cycle has no {', '.join(missing)}: not an rtht log")
     channels: dict[str, np.ndarray] = {
         name: c[name] for name in c.dtype.names or () if name != "_cdr"
     }

@@ -26,9 +26,9 @@ from .loop import LoopSpec, loop_main
 from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
 from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, check_fits, cycle_ring
 from .sched import choose_cpus
-from .shm import Layout, SharedBlock, remove_stale
+from .shm import SHM_DIR, Layout, SharedBlock, remove_stale
 
-RING_CAPACITY = 1 << 16  # cycle slots: 65 s at 1 kHz, 13 s at 5 kHz of logger stall
+RING_CAPACITY = 1 << 15  # 1 KiB cycle slots (32 MiB): 32 s at 1 kHz, 8 s at 4096 Hz of stall
 EVENT_CAPACITY = 256
 
 
@@ -74,9 +74,14 @@ class LoopHost:
     ) -> None:
         remove_stale()
         self.rig = rig
-        self.block = SharedBlock.create(
-            Layout(ring_capacity, CYCLE_SLOT, event_capacity, EVENT_SLOT)
-        )
+        layout = Layout(ring_capacity, CYCLE_SLOT, event_capacity, EVENT_SLOT)
+        try:
+            self.block = SharedBlock.create(layout)
+        except OSError as exc:  # /dev/shm too small (a container's 64 MiB default), say
+            raise HostError(
+                f"cannot allocate the {layout.size / 2**20:.0f} MiB shared-memory block in "
+                f"{SHM_DIR}: {exc.strerror or exc}"
+            ) from None
         self.mailbox = Mailbox(self.block)
         self.status_block = StatusBlock(self.block)
         self.ring_header = cycle_ring(self.block).header

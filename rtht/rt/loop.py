@@ -231,15 +231,15 @@ class RealtimeLoop:
         s = self.backend.read()
         stroke = self.rig.limits.stroke
         rod = self.backend.declared.excitation_rod  # 0: no excitation rod sensor
-        x1, x_r2 = s.values[0], s.values[rod] if rod else math.nan
+        x1, x_r2 = s.values[0], s.values[rod]
         if s.health or not math.isfinite(x1) or abs(x1) > stroke:
             raise ConfigError(
                 f"cannot hold: interface actuator at {x1!r} m (stroke {stroke} m, "
                 f"health {s.health})"
             )
-        if not math.isfinite(x_r2):
-            x_r2 = 0.0  # no excitation actuator, or not instrumented: it holds at its zero
-        elif abs(x_r2) > stroke:
+        if not rod:
+            x_r2 = 0.0  # no excitation rod sensor (or no actuator): it holds at its zero
+        elif not math.isfinite(x_r2) or abs(x_r2) > stroke:
             raise ConfigError(f"cannot hold: excitation actuator at {x_r2!r} m")
         return x1, x_r2
 

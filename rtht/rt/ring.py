@@ -37,8 +37,6 @@ CYCLE_SLOT = 1024
 EVENT_SLOT = 1024
 _EVENT_HEAD = struct.Struct("<QII")  # t_ns, level, length of the utf-8 text that follows
 _EVENT_TEXT = EVENT_SLOT - _EVENT_HEAD.size
-_CDR = b"\x00\x01\x00\x00"
-_UNCLAIMED = -2
 _OVERFLOW = int(Flag.LOG_OVERFLOW)
 _FLAGS = struct.Struct("<I")
 

@@ -80,7 +80,8 @@ class SharedBlock:
         path = SHM_DIR / f"{prefix}-{os.getpid()}-{secrets.token_hex(4)}"
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
         try:
-            os.ftruncate(fd, layout.size)
+            # allocated now: a full tmpfs is ENOSPC here, not SIGBUS at the first touch later
+            os.posix_fallocate(fd, 0, layout.size)
         except BaseException:
             os.close(fd)
             path.unlink()
