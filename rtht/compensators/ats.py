@@ -53,8 +53,9 @@ class ATSIdentifier:
 
     Excitation. With S the normal matrix (sum of phi phi^T over the window) and
     C = D^-1/2 S D^-1/2, D = diag(S), the measure is det(C) = det(S)/prod(S_jj) in [0, 1]:
-    1 for orthogonal regressors, 0 for collinear ones (a single sine makes x and xddot
-    collinear: two equations cannot fix three coefficients). The coefficients are kept (not
+    1 for orthogonal regressors, 0 for linearly dependent ones (a single sine spans only sin
+    and cos, so three regressors are dependent: a gain and a phase cannot fix three
+    coefficients; order 1 identifies from one sine). The coefficients are kept (not
     updated) when det(C) < ``min_excitation``, or when a derivative channel is below
     :data:`ROUNDING_FLOOR` of the displacement's (a constant or a ramp), or on NaN. The last
     det(C) computed is ``excitation`` (0 when the channel check failed).

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import warnings
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -75,14 +76,16 @@ def zoh(num_s: Coeffs, den_s: Coeffs, dt: float) -> tuple[np.ndarray, np.ndarray
     direct feedthrough (num[0]/den[0] if biproper, else 0) rather than its state-space round
     trip. Returns (num_z, den_z), den_z[0] == 1.
     """
-    from scipy.signal import cont2discrete
+    from scipy.signal import BadCoefficients, cont2discrete
 
     if not dt > 0.0:
         raise ValueError(f"dt must be > 0, got {dt}")
     b, a = _proper(num_s, den_s, "continuous")
     if len(a) == 1:  # a static gain: nothing to hold
         return np.array([b[0] / a[0]]), np.array([1.0])
-    num_d, den_d, _ = cont2discrete((b, a), dt, method="zoh")
+    with warnings.catch_warnings():  # about the ~1e-17 leading coefficient replaced below
+        warnings.simplefilter("ignore", BadCoefficients)
+        num_d, den_d, _ = cont2discrete((b, a), dt, method="zoh")
     num_z = np.asarray(num_d, dtype=float).ravel()
     den_z = np.asarray(den_d, dtype=float).ravel()
     num_z = np.concatenate([np.zeros(len(den_z) - len(num_z)), num_z]) / den_z[0]
@@ -184,6 +187,11 @@ class DiscreteTF:
     no bound-method object): straight-line code with the coefficients as float literals
     for order <= UNROLL_MAX (exact zeros dropped, unit coefficients without a multiply),
     a loop above. ``source`` holds the generated code (None for the loop).
+
+    Numerics: a transfer function in coefficient form is sensitive when its poles cluster
+    near z = 1, i.e. bandwidth far below the sample rate at high order (a 4th-order 1 rad/s
+    filter at 1 kHz: ~1e-6 relative in its response). Keep orders low, or cascade several
+    DiscreteTF of order 1-2 (second-order sections).
     """
 
     step: Callable[[float], float]
@@ -220,6 +228,8 @@ class DiscreteTF:
             self._set([0.0] * self.order)
             return
         y0 = float(y0)
+        if not math.isfinite(y0):
+            raise ValueError(f"reset({y0}): the output to hold must be finite")
         sa, sb = math.fsum(self.den), math.fsum(self.num)
         if sa == 0.0:
             u = 0.0
