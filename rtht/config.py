@@ -137,7 +137,50 @@ class GainStage(Model):
     offset: Finite = 0.0
 
 
-Stage = Annotated[GainStage, Field(discriminator="kind")]
+class TransferFunction(Model):
+    """Numerator and denominator coefficients, in descending powers (of s, or of z)."""
+
+    num: list[Finite] = Field(min_length=1)
+    den: list[Finite] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _proper(self) -> TransferFunction:
+        num, den = _strip(self.num), _strip(self.den)
+        if not den:
+            raise ValueError("den must not be all zeros")
+        if len(num) > len(den):
+            raise ValueError("improper: the numerator's degree exceeds the denominator's")
+        return self
+
+
+def _strip(c: list[float]) -> list[float]:
+    i = 0
+    while i < len(c) and c[i] == 0.0:
+        i += 1
+    return c[i:]
+
+
+class TFStage(TransferFunction):
+    """A discrete transfer function on the command: given in s (discretized at configure time
+    by Tustin or ZOH at the loop rate) or in z (used as given). A controller designed
+    elsewhere, pasted in; a phase lead after MCSMD."""
+
+    kind: Literal["tf"]
+    domain: Literal["s", "z"] = "s"
+    method: Literal["tustin", "zoh"] = "tustin"
+
+
+class ExtrapolationStage(Model):
+    """Polynomial extrapolation (Horiuchi et al. 1999): the command becomes its own value
+    ``delay`` seconds ahead, predicted by the polynomial of ``order`` through its last
+    order + 1 samples (delay need not be a whole number of samples)."""
+
+    kind: Literal["extrapolation"]
+    order: int = Field(default=2, ge=1, le=3)
+    delay: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+
+Stage = Annotated[GainStage | TFStage | ExtrapolationStage, Field(discriminator="kind")]
 
 
 class DirectControl(Model):
@@ -173,7 +216,77 @@ class MCSMDControl(MCSControl):
     b_m: PositiveFloat = 40.0
 
 
-ControllerConfig = Annotated[DirectControl | MCSControl | MCSMDControl, Field(discriminator="kind")]
+#: The RTHS benchmark's sample controller (Silva et al. 2020): the phase lead on the target.
+BENCHMARK_LEAD = TransferFunction(num=[50.8316, 8570.40], den=[1.0, 8570.40])
+
+
+class PILeadControl(Model):
+    """``pi_lead``: the RTHS benchmark's sample controller. A phase lead on the target (the
+    model's next displacement), then a PI (kp + ki/s) on lead output - measured displacement,
+    both by Tustin at the loop rate; the defaults are the benchmark's published ones."""
+
+    kind: Literal["pi_lead"]
+    lead: TransferFunction = BENCHMARK_LEAD
+    kp: Finite = 2.0
+    ki: Finite = 95.0
+    stages: list[Stage] = []
+
+
+class FeedforwardControl(Model):
+    """``feedforward``: inverts a low-order model of the transfer system, ``plant`` = b0 /
+    (c2 s^2 + c1 s + c0) from command to rod displacement, with the numerical model's own
+    displacement, velocity and acceleration: u = (c0 x + c1 x' + c2 x'') / b0 (in the manner
+    of Chen and Ricles 2009's inverse compensation, and Phillips and Spencer 2013's model-based
+    feedforward), plus an optional PI feedback (kp, ki) on x_num - x_meas."""
+
+    kind: Literal["feedforward"]
+    plant: TransferFunction
+    kp: Finite = 0.0
+    ki: Finite = 0.0
+    stages: list[Stage] = []
+
+    @model_validator(mode="after")
+    def _invertible(self) -> FeedforwardControl:
+        num, den = _strip(self.plant.num), _strip(self.plant.den)
+        if len(num) != 1 or len(den) > 3 or not den[-1]:
+            raise ValueError(
+                "plant must be b0 / (c2 s^2 + c1 s + c0) (or first order) with c0 != 0: its "
+                "inverse is made of the model's displacement, velocity and acceleration"
+            )
+        return self
+
+
+class ATSControl(Model):
+    """``ats``: adaptive time-series compensation (Chae, Kazemibidokhti and Ricles 2013):
+    u = a0 x + a1 x' + a2 x'' of the target, a0..a2 identified online by least squares over a
+    moving window of the commands sent and the measured response, each clamped to its bounds."""
+
+    kind: Literal["ats"]
+    order: Literal[1, 2] = 2
+    window: int = Field(default=1000, ge=3, le=100_000)
+    initial: list[Finite] | None = None  # default (1, 0, 0): direct control until identified
+    bounds: list[tuple[Finite, Finite]] | None = None
+    min_excitation: float = Field(default=1e-3, ge=0.0, lt=1.0)
+    # Hz: the same low-pass on the commands and the measured displacement before the
+    # regression (null: none). Sensor noise, differenced, biases the fit (errors in variables);
+    # one filter on both sides leaves the identified input-output map unchanged.
+    filter_hz: PositiveFloat | None = None
+    stages: list[Stage] = []
+
+    @model_validator(mode="after")
+    def _sizes(self) -> ATSControl:
+        n = self.order + 1
+        for name in ("initial", "bounds"):
+            v = getattr(self, name)
+            if v is not None and len(v) != n:
+                raise ValueError(f"{name} needs {n} entries for order {self.order}")
+        return self
+
+
+ControllerConfig = Annotated[
+    DirectControl | MCSControl | MCSMDControl | PILeadControl | FeedforwardControl | ATSControl,
+    Field(discriminator="kind"),
+]
 
 
 def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:

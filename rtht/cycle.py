@@ -290,7 +290,7 @@ class Cycle:
         i = k - exc.k0  # the excitation block holds samples k0 .. k0 + last
         r1, xg = exc.r1[i], exc.xg[i]
         model.advance(r1, exc.r1_dot[i], xg, f_meas)
-        u = self._command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v) + h
+        u = self._command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v, model.a) + h
         u_r2 = exc.r2[i + 1] + self.hold_u_r2
         gk, gkr = ctrl.k, ctrl.kr
         x_num += h  # logged and checked in rig coordinates, like every position
