@@ -118,7 +118,7 @@ class Compensator:
                 steps.pop()
             steps.append(step)
         namespace: dict[str, object] = {"law": law.command}
-        lines = [f"def command({_ARGS}):", f"    u = law({_ARGS})"]
+        lines = [f"def command({_ARGS}=0.0):", f"    u = law({_ARGS})"]  # a_next: as the law
         for i, step in enumerate(steps):
             if isinstance(step, tuple):
                 lines.append(f"    u = {step[0]!r} * u + {step[1]!r}")
