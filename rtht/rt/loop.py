@@ -60,6 +60,8 @@ from .mailbox import (
     Result,
     StatusBlock,
 )
+from .profile import ENV as PROFILE_ENV
+from .profile import PhaseProfiler
 from .ring import EventWriter, RingRecorder, cycle_ring, event_ring
 from .sched import DeadlineSleeper, RtReport, apply_rt
 from .shm import SharedBlock
@@ -279,6 +281,10 @@ class RealtimeLoop:
         if why_not:
             ack(seq, Result.REJECTED, why_not)
             return "rejected"
+        profile = os.environ.get(PROFILE_ENV)  # bench/loop_profile.py: time every phase
+        if profile:
+            profiler = PhaseProfiler(cycle, cycle.n_cycles)
+            self.sleeper.sleep_until = profiler.timed_sleep(self.sleeper.sleep_until)
         self.backend.activate()
         if sequence is None:  # rtht sim --realtime: the test's own commands, no ramps
             plan = RampPlan.immediate(cycle)
@@ -336,6 +342,10 @@ class RealtimeLoop:
         finally:
             gc.enable()
             gc.unfreeze()
+            if profile:
+                del self.sleeper.sleep_until  # the class's again
+                with contextlib.suppress(OSError):
+                    profiler.dump(profile)
         if reason != "estop":
             self.backend.deactivate()
         self._finish(cycle, test, test_id, reason, k, n, info)
