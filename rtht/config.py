@@ -292,7 +292,9 @@ ControllerConfig = Annotated[
 def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
     """A rig as a version-1 log's metadata holds it in today's shape: the CAN section's
     ``data_bitrate: null`` (now its default) and ``emulator.in_process`` (now the backend
-    ``can-emulated``) go."""
+    ``can-emulated``) go. Anything but a mapping is left for validation to refuse."""
+    if not isinstance(data, dict):
+        return data
     can = data.get("can")
     if not isinstance(can, dict):
         return data
@@ -311,6 +313,8 @@ def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
 def migrate_test_v1(data: dict[str, Any]) -> dict[str, Any]:
     """A test as a version-1 log's metadata holds it (one flat controller model: every kind
     carried every MCS field) in today's shape: only the fields its kind has."""
+    if not isinstance(data, dict):
+        return data
     ctrl = data.get("controller")
     if isinstance(ctrl, dict):
         keep = {

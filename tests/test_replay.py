@@ -592,3 +592,16 @@ def test_a_cycle_schema_without_a_core_field_is_not_an_rtht_log(tmp_path: Path, 
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert f"/rtht/cycle has no {missing}" in lines[0] and "not an rtht log" in lines[0]
+
+
+def test_metadata_that_is_no_config_is_a_note_not_a_traceback(tmp_path: Path) -> None:
+    """A version-1 style log (no config_version) whose metadata holds JSON that is not a
+    mapping: replay reads the cycles and says the config is not valid."""
+    log = open_log(V1_LOG)
+    dst = tmp_path / "odd-metadata.mcap"
+    rewrite(log, dst, metadata={"test": "[]", "rig": "[1, 2]", "format": "rtht-log-1"})
+    proc = rtht("replay", str(dst), "--json", check=False)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["cycles"] == log.cycles.size
+    assert "Traceback" not in proc.stderr
