@@ -145,7 +145,7 @@ class TransferFunction(Model):
 
     @model_validator(mode="after")
     def _proper(self) -> TransferFunction:
-        num, den = _strip(self.num), _strip(self.den)
+        num, den = strip_zeros(self.num), strip_zeros(self.den)
         if not den:
             raise ValueError("den must not be all zeros")
         if len(num) > len(den):
@@ -153,7 +153,8 @@ class TransferFunction(Model):
         return self
 
 
-def _strip(c: list[float]) -> list[float]:
+def strip_zeros(c: list[float]) -> list[float]:
+    """Coefficients without their leading zeros (the degree they really have)."""
     i = 0
     while i < len(c) and c[i] == 0.0:
         i += 1
@@ -247,7 +248,7 @@ class FeedforwardControl(Model):
 
     @model_validator(mode="after")
     def _invertible(self) -> FeedforwardControl:
-        num, den = _strip(self.plant.num), _strip(self.plant.den)
+        num, den = strip_zeros(self.plant.num), strip_zeros(self.plant.den)
         if len(num) != 1 or len(den) > 3 or not den[-1]:
             raise ValueError(
                 "plant must be b0 / (c2 s^2 + c1 s + c0) (or first order) with c0 != 0: its "

@@ -25,7 +25,14 @@ from typing import ClassVar
 from rtht.compensators.ats import ATSIdentifier
 from rtht.compensators.discrete import DiscreteTF, tustin, zoh
 from rtht.compensators.extrapolation import PolynomialExtrapolator
-from rtht.config import ConfigError, ControllerConfig, ExtrapolationStage, GainStage, Stage
+from rtht.config import (
+    ConfigError,
+    ControllerConfig,
+    ExtrapolationStage,
+    GainStage,
+    Stage,
+    strip_zeros,
+)
 from sims.linear import define
 
 NAN = float("nan")
@@ -205,11 +212,7 @@ class FeedforwardController(Controller):
 
     def reset(self) -> None:
         cfg = self.cfg
-        num = [v for v in cfg.plant.num if v != 0.0] or [0.0]
-        den = list(cfg.plant.den)
-        while den and den[0] == 0.0:
-            den.pop(0)
-        b0 = num[0]
+        (b0,), den = strip_zeros(cfg.plant.num), strip_zeros(cfg.plant.den)  # validated shapes
         c = [0.0] * (3 - len(den)) + den  # c2, c1, c0
         self._c2, self._c1, self._c0 = c[0] / b0, c[1] / b0, c[2] / b0
         self._fb = DiscreteTF(*tustin([cfg.kp, cfg.ki], [1.0, 0.0], self.dt)).step

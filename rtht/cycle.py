@@ -177,6 +177,7 @@ class Cycle:
         )
         self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(ctrl.adaptive))
         self.commands = hal.new_commands()
+        self._cv = self.commands.values  # the list the backend's write reads
         self._je = channels.excitation  # the excitation actuator's command index, 0: none
         self.drive = hal.drive  # the boundary inputs a simulated rig's reference runs on
         self.recorder = recorder
@@ -261,7 +262,7 @@ class Cycle:
         k = seq - self.seq0
         exc = self.excitation
         i = exc.index(k)
-        drive, cv = self.drive, self.commands.values
+        drive, cv = self.drive, self._cv
         drive.r1, drive.r1_dot, drive.xg_ddot = exc.r1[i], 0.0, 0.0
         cv[0] = u
         if self._je:
@@ -304,7 +305,7 @@ class Cycle:
             self.state = State.FAULT_STOP
         if lateness > self.dt:
             flags |= Flag.LATE
-        drive, cv = self.drive, self.commands.values
+        drive, cv = self.drive, self._cv
         drive.r1, drive.r1_dot, drive.xg_ddot = r1, exc.r1_dot[i], xg
         cv[0] = u
         if self._je:

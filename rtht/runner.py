@@ -40,29 +40,24 @@ class LogRecorder:
     the MCAP writer."""
 
     def __init__(self, writer: LogWriter, t0_ns: int, dt: float) -> None:
-        self._writer = writer
+        self._writer, self._write = writer, writer.write_record
         self._t0, self._dt_ns = t0_ns, dt * 1e9
 
     def open(self, layout: LogLayout) -> bytearray:
         if layout != self._writer.layout:
             raise ValueError("the record's layout is not the log's")
         rec = bytearray(layout.size)
-        view = memoryview(rec)
-        cycle = view[: layout.model_offset]
-        model = view[layout.model_offset : layout.sim_offset]
-        sim = view[layout.sim_offset :]
-        write = self._writer.write_record
-        t0, dt_ns = self._t0, self._dt_ns
-
-        def commit(seq: int) -> None:
-            t = t0 + int(seq * dt_ns)
-            write(t, cycle, model, sim)
-
-        self.commit = commit
+        view = memoryview(rec)  # the three payloads' views, cut once
+        self._parts = (
+            view[: layout.model_offset],
+            view[layout.model_offset : layout.sim_offset],
+            view[layout.sim_offset :],
+        )
         return rec
 
-    def commit(self, seq: int) -> None:  # replaced by open's, bound to its record
-        raise RuntimeError("open a layout first")
+    def commit(self, seq: int) -> None:
+        t = self._t0 + int(seq * self._dt_ns)
+        self._write(t, *self._parts)
 
 
 def config_metadata(test: TestConfig, rig: RigConfig, mode: str) -> dict[str, str]:

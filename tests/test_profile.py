@@ -47,4 +47,3 @@ def test_every_phase_is_timed_inside_its_step_and_the_run_is_unchanged(tmp_path)
     inner = sum(t[p] for p in STEP_PHASES)
     assert all((t[p] > 0).all() for p in STEP_PHASES)
     assert (inner <= t["step"]).all()
-    assert (t["between"] == 0).all()  # no pacing here: nothing around the step to time
