@@ -32,6 +32,7 @@ from hal.base import (
     HardwareInterface,
     Health,
     Lifecycle,
+    NumericalPart,
     ReferenceDrive,
     SensorFrame,
 )
@@ -96,6 +97,7 @@ __all__ = [
     "HardwareInterface",
     "Health",
     "Lifecycle",
+    "NumericalPart",
     "ReferenceDrive",
     "SensorFrame",
     "backend_class",

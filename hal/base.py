@@ -196,6 +196,24 @@ class ReferenceDrive:
         self.r1 = self.r1_dot = self.xg_ddot = 0.0
 
 
+@dataclass(frozen=True)
+class NumericalPart:
+    """The test's numerical substructure as plain numbers, given to a backend with
+    ``provides_truth`` (:meth:`HardwareInterface.prepare`) so that a simulated rig can assemble
+    the emulated whole system from it: M x'' + C x' + K x = k_r r1 + c_r r1' - M ι ẍg + e_i F.
+    ``ground_motion``: whether the test drives ẍg. Not part of the hardware contract."""
+
+    dofs: tuple[str, ...]
+    m: tuple[tuple[float, ...], ...]
+    c: tuple[tuple[float, ...], ...]
+    k: tuple[tuple[float, ...], ...]
+    base_stiffness: tuple[float, ...]
+    base_damping: tuple[float, ...]
+    ground_influence: tuple[float, ...]
+    interface: int
+    ground_motion: bool = False
+
+
 class HardwareInterface(ABC):
     """Base of every backend; subclasses implement the ``on_*`` hooks, read and write."""
 
@@ -223,10 +241,18 @@ class HardwareInterface(ABC):
         raise HalError(f"{cls.__name__} declares no channels")
 
     @classmethod
-    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    def truth_fields(
+        cls, settings: dict[str, Any], part: NumericalPart | None = None
+    ) -> tuple[tuple[str, str], ...]:
         """With ``provides_truth``: the (name, comment) of each value :meth:`truth` returns,
-        the fields of ``/rtht/sim``."""
+        the fields of ``/rtht/sim``, for a test with this numerical part (None: none, the rig
+        alone). HalError for a test whose truth the rig cannot give."""
         return ()
+
+    def prepare(self, part: NumericalPart) -> None:  # noqa: B027 - optional hook
+        """With ``provides_truth``: the test's numerical part, before its first cycle (a
+        simulated rig assembles its emulated reference from it; :meth:`truth` then gives
+        ``truth_fields(settings, part)``)."""
 
     def _move(self, allowed: tuple[Lifecycle, ...], target: Lifecycle, hook) -> None:
         if self.state not in allowed:

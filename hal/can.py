@@ -41,6 +41,7 @@ from hal.base import (
     HalError,
     HardwareInterface,
     Health,
+    NumericalPart,
     SensorFrame,
 )
 from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
@@ -775,13 +776,22 @@ class EmulatedCanBackend(CanBackend):
 
     def write(self, commands: CommandFrame) -> None:
         super().write(commands)
-        self.emulator.step(self.drive.r1, self.drive.r1_dot)
+        d = self.drive
+        self.emulator.step(d.r1, d.r1_dot, d.xg_ddot)
 
     @classmethod
-    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    def truth_fields(
+        cls, settings: dict[str, Any], part: NumericalPart | None = None
+    ) -> tuple[tuple[str, str], ...]:
         from hal.sim import truth_fields
 
-        return truth_fields(settings["sim"])
+        return truth_fields(settings["sim"], part)
+
+    def prepare(self, part: NumericalPart) -> None:
+        from hal.sim import prepare_reference
+
+        if self.emulator is not None:
+            prepare_reference(self.emulator.rig, self.settings["sim"], part)
 
     def truth(self):
         return self._truth(self.emulator.rig) if self.emulator is not None else None

@@ -31,9 +31,18 @@ import time
 from operator import attrgetter
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, create_model
+from pydantic import Discriminator, Field, Tag, create_model, model_validator
 
-from hal.base import Channel, Channels, CommandFrame, HardwareInterface, Health, SensorFrame
+from hal.base import (
+    Channel,
+    Channels,
+    CommandFrame,
+    HalError,
+    HardwareInterface,
+    Health,
+    NumericalPart,
+    SensorFrame,
+)
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
 from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_rig
 
@@ -42,8 +51,69 @@ from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_ri
 
 
 class ActuatorConfig(Settings):
+    """``first_order`` (the default kind): the paper's lag bandwidth / (s + bandwidth), or an
+    ideal rod; an assembled rig's may saturate (``stroke`` end stops, ``velocity``)."""
+
+    kind: Literal["first_order"] = "first_order"
     bandwidth: PositiveFloat = Actuator.bandwidth
     ideal: bool = Actuator.ideal
+    stroke: PositiveFloat | None = None  # m
+    velocity: PositiveFloat | None = None  # m/s
+
+    @model_validator(mode="after")
+    def _ideal(self) -> ActuatorConfig:
+        if self.ideal and (self.stroke is not None or self.velocity is not None):
+            raise ValueError("an ideal actuator has no saturation (stroke, velocity)")
+        return self
+
+
+class TransferFunctionActuatorConfig(Settings):
+    """Any strictly proper transfer function num(s) / den(s) from command to rod (descending
+    powers of s)."""
+
+    kind: Literal["transfer_function"]
+    num: list[Finite] = Field(min_length=1)
+    den: list[Finite] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _proper(self) -> TransferFunctionActuatorConfig:
+        from sims.actuators import TransferFunction
+
+        TransferFunction(tuple(self.num), tuple(self.den))  # ValueError: not strictly proper
+        return self
+
+
+class ServoHydraulicConfig(Settings):
+    """The servo-hydraulic actuator with control-structure interaction (the RTHS benchmark's;
+    its nominal values are the defaults): u_sv = g u - x, Q = a1b0 / (s² + beta1 s + beta2)
+    u_sv, F' = Q - a2 ẋ - a3 F, pushing the specimen (which needs mass at its attachment)."""
+
+    kind: Literal["servo_hydraulic"]
+    g: PositiveFloat = 1.0261
+    a1b0: PositiveFloat = 2.1283e13
+    a2: NonNegFloat = 4.2297e6
+    a3: NonNegFloat = 3.3
+    beta1: NonNegFloat = 425.0
+    beta2: PositiveFloat = 9.9976e4
+    force_limit: PositiveFloat | None = None  # N, |F| saturates there
+
+
+def _kind_or(default: str):
+    """A discriminator that reads ``kind``, ``default`` when the section gives none."""
+
+    def kind(value: Any) -> str:
+        got = value.get("kind", default) if isinstance(value, dict) else getattr(value, "kind", default)
+        return got if isinstance(got, str) else "?"
+
+    return Discriminator(kind)
+
+
+ActuatorSpec = Annotated[
+    Annotated[ActuatorConfig, Tag("first_order")]
+    | Annotated[TransferFunctionActuatorConfig, Tag("transfer_function")]
+    | Annotated[ServoHydraulicConfig, Tag("servo_hydraulic")],
+    _kind_or("first_order"),
+]
 
 
 def _physical(name: str, part: type, doc: str) -> type[Settings]:
@@ -56,8 +126,126 @@ def _physical(name: str, part: type, doc: str) -> type[Settings]:
     return create_model(name, __base__=Settings, __doc__=doc, __module__=__name__, **fields)
 
 
-SpecimenConfig = _physical("SpecimenConfig", Specimen, "The simulated specimen (c, mass A, a).")
+_TwoMassFields = _physical("_TwoMassFields", Specimen, "The paper's specimen (c, mass A, a).")
+
+
+class SpecimenConfig(_TwoMassFields):
+    """``two_mass`` (the default kind): the paper's specimen, spring/damper c, mass A and
+    spring/damper a to the excitation actuator (or the floor); with its own emulated part."""
+
+    kind: Literal["two_mass"] = "two_mass"
+
+
 EmulatedConfig = _physical("EmulatedConfig", EmulatedPart, "The emulated system's mass B (B, b).")
+
+Matrix = list[list[Finite]]
+
+
+class LinearSpecimenConfig(Settings):
+    """M, C, K of the specimen (DOF 0 the attachment the actuator drives), or scalars for an
+    SDOF. On a displacement-driven actuator the attachment has no mass; on the
+    servo-hydraulic one every DOF has."""
+
+    kind: Literal["linear"]
+    m: NonNegFloat | Matrix = 0.0
+    c: NonNegFloat | Matrix = 0.0
+    k: NonNegFloat | Matrix = 0.0
+
+    @model_validator(mode="after")
+    def _shapes(self) -> LinearSpecimenConfig:
+        from sims.specimens import Linear
+
+        Linear(self.m, self.c, self.k).matrices()  # ValueError: shapes, symmetry, mass
+        return self
+
+
+class BoucWenConfig(Settings):
+    """A Bouc-Wen hysteretic spring with viscous damping c: restoring force
+    c ẋ + alpha k x + (1 - alpha) k z, ż = A ẋ - beta |ẋ| |z|^(n-1) z - gamma ẋ |z|^n."""
+
+    kind: Literal["bouc_wen"]
+    k: PositiveFloat
+    alpha: Annotated[float, Field(ge=0.0, le=1.0)]
+    A: PositiveFloat = 1.0  # noqa: N815 - the model's own name
+    beta: Finite
+    gamma: Finite
+    n: Annotated[float, Field(ge=1.0, le=20.0)] = 1.0
+    c: NonNegFloat = 0.0
+    m: NonNegFloat = 0.0
+
+    @model_validator(mode="after")
+    def _bounded(self) -> BoucWenConfig:
+        if self.beta + self.gamma <= 0.0:
+            raise ValueError("beta + gamma must be positive (else z grows without bound)")
+        return self
+
+
+def _mr_default(name: str) -> Any:
+    from sims.specimens import MRDamper
+
+    return MRDamper.__dataclass_fields__[name].default
+
+
+class MRDamperConfig(Settings):
+    """A passive MR damper: Spencer, Dyke, Sain and Carlson (1997)'s phenomenological model
+    at a fixed ``voltage``; the parameters default to that paper's identified set (SI)."""
+
+    kind: Literal["mr_damper"]
+    voltage: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
+    c0a: NonNegFloat = _mr_default("c0a")
+    c0b: NonNegFloat = _mr_default("c0b")
+    k0: NonNegFloat = _mr_default("k0")
+    c1a: PositiveFloat = _mr_default("c1a")
+    c1b: NonNegFloat = _mr_default("c1b")
+    k1: NonNegFloat = _mr_default("k1")
+    alpha_a: NonNegFloat = _mr_default("alpha_a")
+    alpha_b: NonNegFloat = _mr_default("alpha_b")
+    gamma: Finite = _mr_default("gamma")
+    beta: Finite = _mr_default("beta")
+    A: NonNegFloat = _mr_default("A")  # noqa: N815 - the model's own name
+    n: Annotated[float, Field(ge=1.0, le=20.0)] = _mr_default("n")
+    m: NonNegFloat = 0.0
+
+    @model_validator(mode="after")
+    def _bounded(self) -> MRDamperConfig:
+        if self.beta + self.gamma <= 0.0:
+            raise ValueError("beta + gamma must be positive (else z grows without bound)")
+        return self
+
+
+SpecimenSpec = Annotated[
+    Annotated[SpecimenConfig, Tag("two_mass")]
+    | Annotated[LinearSpecimenConfig, Tag("linear")]
+    | Annotated[BoucWenConfig, Tag("bouc_wen")]
+    | Annotated[MRDamperConfig, Tag("mr_damper")],
+    _kind_or("two_mass"),
+]
+
+
+class SensorConfig(Settings):
+    """One channel's sensor: white noise (``gaussian`` of std ``sigma``, or ``uniform`` of
+    half-width ``peak``), the A/D's saturation at ±``range`` and quantization (``bits`` over
+    the span, or an explicit ``quantum``), and a ``delay`` in samples; reproducible by
+    ``seed``."""
+
+    noise: Literal["none", "gaussian", "uniform"] = "none"
+    sigma: NonNegFloat = 0.0
+    peak: NonNegFloat = 0.0
+    range: PositiveFloat | None = None
+    bits: int | None = Field(default=None, ge=1, le=32)
+    quantum: PositiveFloat | None = None
+    delay: int = Field(default=0, ge=0, le=10_000)
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SensorConfig:
+        self.spec()  # ValueError from sims: bits without range, bits and quantum, ...
+        return self
+
+    def spec(self):
+        from sims.sensors import SensorSpec
+
+        return SensorSpec(**self.model_dump())
 
 
 class NoiseConfig(Settings):
@@ -120,17 +308,63 @@ SimFault = Annotated[
 ]
 
 
-class SimRigConfig(Settings):
-    """The simulated rig: the sim backend's settings, and what the CAN rig emulator plays."""
+_PAPER_ONLY = ("emulated", "excitation_actuator", "noise")
 
-    specimen: SpecimenConfig = SpecimenConfig()
+
+class SimRigConfig(Settings):
+    """The simulated rig: the sim backend's settings, and what the CAN rig emulator plays.
+
+    Two families (docs/user-guide.md, "Writing a rig"). The paper's ``two_mass`` specimen
+    (the default) keeps its own emulated part, an optional excitation actuator and uniform
+    ``noise``, as every paper scenario and old log has them. Any other specimen makes an
+    assembled rig (:mod:`sims.assembly`): one interface actuator of any kind, per-channel
+    ``sensors``, and the emulated reference assembled from each test's numerical substructure.
+    """
+
+    specimen: SpecimenSpec = SpecimenConfig()
     emulated: EmulatedConfig | None = EmulatedConfig()
-    interface_actuator: ActuatorConfig = ActuatorConfig()
+    interface_actuator: ActuatorSpec = ActuatorConfig()
     # null: a one-actuator rig, spring/damper a anchored to the floor (no u_r2, no r2)
     excitation_actuator: ActuatorConfig | None = ActuatorConfig()
     substeps: int = Field(default=SUBSTEPS, ge=1, le=1000)
-    noise: NoiseConfig = NoiseConfig()
+    noise: NoiseConfig | None = NoiseConfig()  # the two_mass rig's; None on an assembled one
+    sensors: dict[Literal["x1", "f"], SensorConfig] = {}
     faults: list[SimFault] = []  # injected by the sim backend (here), never by sims
+
+    @model_validator(mode="before")
+    @classmethod
+    def _family(cls, data: Any) -> Any:
+        """An assembled rig has no paper-only section: refused when given, else none."""
+        if not isinstance(data, dict):
+            return data
+        spec = data.get("specimen")
+        kind = spec.get("kind", "two_mass") if isinstance(spec, dict) else getattr(spec, "kind", "two_mass")
+        if kind == "two_mass":
+            return data
+        given = [k for k in _PAPER_ONLY if data.get(k) is not None]
+        if given:
+            raise ValueError(
+                f"{given}: only for the paper's two_mass specimen; an assembled rig has one "
+                "actuator, per-channel sensors and a reference assembled from the test"
+            )
+        return {**data, **dict.fromkeys(_PAPER_ONLY)}
+
+    @model_validator(mode="after")
+    def _paper_rig(self) -> SimRigConfig:
+        if not self.assembled:
+            act = self.interface_actuator
+            if act.kind != "first_order" or act.stroke is not None or act.velocity is not None:
+                raise ValueError(
+                    "the paper's two_mass rig has first-order actuators without saturation; "
+                    "for other actuators use an assembled rig (a linear specimen, say)"
+                )
+            if self.sensors:
+                raise ValueError("the two_mass rig has its uniform noise; sensors are for assembled rigs")
+        return self
+
+    @property
+    def assembled(self) -> bool:
+        return self.specimen.kind != "two_mass"
 
 
 # --- the backend -------------------------------------------------------------------------------
@@ -182,9 +416,34 @@ def fault_schedule(settings: dict[str, Any], dt: float) -> list[tuple[int, int, 
     return sorted((e for e in events if e[0] < _NEVER), key=lambda e: (e[0], e[1]))
 
 
-def truth_fields(settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
-    """/rtht/sim of a simulated rig (a ``sim`` section): its true values, and the emulated
-    whole system's where the rig has one. Shared with the CAN rig emulator (``can-emulated``)."""
+def _assembled(settings: dict[str, Any]) -> bool:
+    return settings.get("specimen", {}).get("kind", "two_mass") != "two_mass"
+
+
+def truth_fields(
+    settings: dict[str, Any], part: NumericalPart | None = None
+) -> tuple[tuple[str, str], ...]:
+    """/rtht/sim of a simulated rig (a ``sim`` section) for a test with this numerical part:
+    its true values, and the emulated whole system's where the rig has one (the paper rig's
+    own emulated part, or an assembled rig's reference assembled from ``part``). Shared with
+    the CAN rig emulator (``can-emulated``). HalError for a ground motion on the paper rig's
+    emulated part, which r1 alone drives."""
+    if _assembled(settings):
+        fields = [
+            ("x1", "m, true interface displacement"),
+            ("f", "N, true interface force on the numerical substructure"),
+        ]
+        if part is not None:
+            fields += [
+                ("emu_x1", "m, emulated (whole) system: the interface DOF"),
+                ("emu_f", "N, emulated (whole) system: the specimen's force on the interface"),
+            ]
+            fields += [
+                (f"emu_{d.lower()}", f"m, emulated (whole) system: DOF {d}")
+                for i, d in enumerate(part.dofs)
+                if i != part.interface
+            ]
+        return tuple(fields)
     fields = [
         ("x1", "m, true interface displacement"),
         ("x2", "m, true displacement of mass A"),
@@ -193,6 +452,12 @@ def truth_fields(settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
     if settings.get("excitation_actuator", {}) is not None:
         fields.append(("x_r2", "m, true displacement of the r2 actuator"))
     if settings.get("emulated", {}) is not None:
+        if part is not None and part.ground_motion:
+            raise HalError(
+                "the paper rig's emulated system is driven by r1 alone, so it would be no "
+                "reference for a ground-motion test (set sim.emulated: null, or use an "
+                "assembled rig, whose reference takes the ground motion)"
+            )
         fields += [
             ("emu_x1", "m, emulated (whole) system: displacement of mass B"),
             ("emu_x2", "m, emulated (whole) system: displacement of mass A"),
@@ -202,9 +467,22 @@ def truth_fields(settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
 
 
 def truth_getter(settings: dict[str, Any]) -> attrgetter:
-    """``getter(rig)`` -> the truth tuple: the SimulatedRig attributes of the truth fields'
-    names, in one C call a cycle."""
+    """``getter(rig)`` -> the truth values: the SimulatedRig attributes of the truth fields'
+    names, in one C call a cycle (an assembled rig keeps them in one list)."""
+    if _assembled(settings):
+        return attrgetter("truth_values")
     return attrgetter(*(n for n, _ in truth_fields(settings)))
+
+
+def prepare_reference(rig: Any, settings: dict[str, Any], part: NumericalPart) -> None:
+    """Give an assembled rig the reference for this test (the paper rig has its own)."""
+    if _assembled(settings):
+        from sims.assembly import numerical_reference
+
+        try:
+            rig.set_reference(numerical_reference(rig.specimen, part))
+        except ValueError as exc:
+            raise HalError(f"sim: cannot assemble the emulated reference: {exc}") from None
 
 
 class SimBackend(HardwareInterface):
@@ -213,18 +491,28 @@ class SimBackend(HardwareInterface):
 
     @classmethod
     def channels(cls, settings: dict[str, Any]) -> Channels:
-        """x1, f, x2 and u; x_r2 and u_r2 too unless the rig has no excitation actuator."""
+        """x1, f, x2 and u; x_r2 and u_r2 too unless the rig has no excitation actuator. An
+        assembled rig: x1, f and u."""
+        if _assembled(settings):
+            return Channels(SENSORS[:2], (INTERFACE,))
         if settings.get("excitation_actuator", {}) is not None:
             return Channels(SENSORS, (INTERFACE, EXCITATION))
         return Channels(SENSORS[:3], (INTERFACE,))
 
     @classmethod
-    def truth_fields(cls, settings: dict[str, Any]) -> tuple[tuple[str, str], ...]:
-        return truth_fields(settings)
+    def truth_fields(
+        cls, settings: dict[str, Any], part: NumericalPart | None = None
+    ) -> tuple[tuple[str, str], ...]:
+        return truth_fields(settings, part)
+
+    def prepare(self, part: NumericalPart) -> None:
+        prepare_reference(self.rig, self.settings, part)
+        self._sample()
 
     def on_configure(self) -> None:
         self.rig = build_rig(self.settings, self.dt)
         self._two = self.rig.has_excitation
+        self._monitor = not _assembled(self.settings)
         self._truth = truth_getter(self.settings)
         self.stale_cycles = int(self.settings["limits"]["stale_cycles"])
         self._schedule = fault_schedule(self.settings, self.dt)
@@ -283,7 +571,9 @@ class SimBackend(HardwareInterface):
 
     def _sample(self) -> None:
         rig, v = self.rig, self.sensors.values
-        v[0], v[1], v[2] = rig.x1_meas, rig.f_meas, rig.x2_meas
+        v[0], v[1] = rig.x1_meas, rig.f_meas
+        if self._monitor:
+            v[2] = rig.x2_meas
         if self._two:
             v[3] = rig.x_r2
 
@@ -294,7 +584,7 @@ class SimBackend(HardwareInterface):
 
     def write(self, commands: CommandFrame) -> None:
         c, d = commands.values, self.drive
-        self.rig.step(c[0], c[1] if self._two else 0.0, d.r1, d.r1_dot)
+        self.rig.step(c[0], c[1] if self._two else 0.0, d.r1, d.r1_dot, d.xg_ddot)
         self._sample()
         self._k += 1
 

@@ -27,7 +27,7 @@ from rtht.log.schema import (
     model_layout,
     sim_layout,
 )
-from rtht.model import NumericalModel, NumericalSubstructure, dof_names
+from rtht.model import NumericalModel, NumericalSubstructure, dof_names, numerical_part
 from rtht.safety import Flag, Interlocks, State
 from sims.linear import define
 
@@ -81,12 +81,6 @@ def log_layout(
     elif exc.r2.kind != "none":
         raise ConfigError("test.excitation.r2: the rig declares no excitation actuator")
     if exc.ground_acceleration.kind != "none":
-        if truth and any(n.startswith("emu_") for n, _ in truth):
-            raise ConfigError(
-                "test.excitation.ground_acceleration: the simulated rig's emulated system is "
-                "driven by r1 alone, so it would be no reference for a ground-motion test "
-                "(set sim.emulated: null)"
-            )
         declared.append(("xg_ddot", "m/s^2, ground acceleration"))
     declared += [(f"{c.name}_meas", f"{c.unit}, measured: {c.doc}") for c in channels.monitors]
     if ex:
@@ -114,8 +108,21 @@ def rig_layout(test: TestConfig, rig: RigConfig) -> LogLayout:
     what the supervisor gives the logger process."""
     cls = hal.backend_class(rig.backend)
     settings = backend_settings(rig)
-    truth = cls.truth_fields(settings) if cls.provides_truth else None
-    return log_layout(test, cls.channels(settings), truth)
+    return log_layout(test, cls.channels(settings), test_truth(cls, settings, test))
+
+
+def test_truth(
+    cls: type[HardwareInterface], settings: dict, test: TestConfig
+) -> tuple[tuple[str, str], ...] | None:
+    """The /rtht/sim fields of this test on a backend (None: it provides no truth); a test
+    whose truth the rig cannot give (a ground motion on the paper rig's emulated part) is a
+    ConfigError."""
+    if not cls.provides_truth:
+        return None
+    try:
+        return cls.truth_fields(settings, numerical_part(test))
+    except HalError as exc:
+        raise ConfigError(f"test.excitation: {exc}") from None
 
 
 _MODEL_HEAD = struct.Struct("<4sQ")
@@ -160,7 +167,9 @@ class Cycle:
         self.hal = hal
         self.channels = channels = hal.declared
         self.with_truth = hal.provides_truth  # the backend's declaration: /rtht/sim or not
-        truth = type(hal).truth_fields(hal.settings) if self.with_truth else None
+        truth = test_truth(type(hal), hal.settings, test)
+        if self.with_truth:
+            hal.prepare(numerical_part(test))  # a simulated rig's reference for this test
         if self.with_truth and (not truth or len(hal.truth() or ()) != len(truth)):
             raise HalError(
                 f"backend {type(hal).__name__} provides truth but its truth() does not give "

@@ -16,7 +16,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rtht.config import ChainSubstructure, MCKSubstructure
+from hal.base import NumericalPart
+from rtht.config import ChainSubstructure, MCKSubstructure, TestConfig
 
 INPUTS = ("r1", "r1_dot", "xg_ddot", "force")  # the held inputs, in this order
 
@@ -88,6 +89,24 @@ def mck_matrices(
     iota = np.array(sub.ground_influence if sub.ground_influence is not None else np.ones(n))
     idx = sub.dofs.index(sub.interface) if isinstance(sub.interface, str) else sub.interface
     return m, c, k, kr, cr, iota, idx % n
+
+
+def numerical_part(test: TestConfig) -> NumericalPart:
+    """The test's numerical substructure as plain numbers, for a simulated rig's emulated
+    reference (:class:`hal.NumericalPart`)."""
+    m, c, k, kr, cr, iota, idx = mck_matrices(test.substructure)
+
+    def rows(a: np.ndarray) -> tuple[tuple[float, ...], ...]:
+        return tuple(tuple(float(x) for x in r) for r in a)
+
+    def vec(a: np.ndarray) -> tuple[float, ...]:
+        return tuple(float(x) for x in a)
+
+    return NumericalPart(
+        dofs=dof_names(test.substructure), m=rows(m), c=rows(c), k=rows(k),
+        base_stiffness=vec(kr), base_damping=vec(cr), ground_influence=vec(iota),
+        interface=int(idx), ground_motion=test.excitation.ground_acceleration.kind != "none",
+    )  # fmt: skip
 
 
 def dof_names(sub: ChainSubstructure | MCKSubstructure) -> tuple[str, ...]:

@@ -220,10 +220,11 @@ class SimulatedRig:
         """E-stop: pressure off, the servo valves closed, both rods locked where they are."""
         self._stuck = self._stuck_excitation = True
 
-    def step(self, u: float, u_r2: float, r1: float, r1_dot: float) -> None:
+    def step(self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0) -> None:
         """Advance one cycle with the actuator commands and the r1 demand held over it (the
-        emulated system's input). Without an excitation actuator ``u_r2`` is ignored: spring a
-        stays anchored whatever a caller (the CAN emulator, say) passes."""
+        emulated system's input; this rig's emulated part takes no ground motion ``xg``).
+        Without an excitation actuator ``u_r2`` is ignored: spring a stays anchored whatever a
+        caller (the CAN emulator, say) passes."""
         s, w = self._s, self._w
         if not self.has_excitation:
             u_r2 = 0.0
@@ -262,19 +263,35 @@ class SimulatedRig:
         self.f_meas = self.f + uniform(-nz.force, nz.force) if nz.force > 0.0 else self.f
 
 
-def build_rig(settings: Mapping[str, Any], dt: float) -> SimulatedRig:
-    """Build the simulated rig from a ``sim`` settings mapping (the rig file's ``sim`` section).
+def _first_order(settings: Mapping[str, Any]) -> Actuator:
+    """The paper rig's actuator from its settings (a first-order one, unsaturated: the
+    config refuses anything else for this rig)."""
+    return Actuator(
+        bandwidth=settings.get("bandwidth", Actuator.bandwidth),
+        ideal=settings.get("ideal", Actuator.ideal),
+    )
+
+
+def build_rig(settings: Mapping[str, Any], dt: float):
+    """Build the simulated rig from a ``sim`` settings mapping (the rig file's ``sim`` section):
+    the paper's two-mass rig (:class:`SimulatedRig`), or for any other specimen kind an
+    assembled one (:class:`sims.assembly.AssembledRig`).
 
     Shared by the HAL's sim backend and the CAN rig emulator, so both play the same rig.
     """
+    specimen = dict(settings.get("specimen", {}))
+    if specimen.pop("kind", "two_mass") != "two_mass":
+        from sims.assembly import build_assembled
+
+        return build_assembled(settings, dt)
     em = settings.get("emulated")
     ex = settings.get("excitation_actuator", {})
     return SimulatedRig(
-        specimen=Specimen(**settings.get("specimen", {})),
-        interface=Actuator(**settings.get("interface_actuator", {})),
-        excitation=None if ex is None else Actuator(**ex),
+        specimen=Specimen(**specimen),
+        interface=_first_order(settings.get("interface_actuator", {})),
+        excitation=None if ex is None else _first_order(ex),
         emulated=EmulatedPart(**em) if em is not None else None,
         dt=dt,
         substeps=int(settings.get("substeps", SUBSTEPS)),
-        noise=Noise(**settings.get("noise", {})),
+        noise=Noise(**(settings.get("noise") or {})),
     )

@@ -291,7 +291,7 @@ def test_a_ground_motion_is_refused_on_a_rig_whose_reference_ignores_it():
     rig = sc.rig.model_copy(
         update={"sim": sc.rig.sim.model_copy(update={"emulated": config.EmulatedConfig()})}
     )
-    with pytest.raises(ConfigError, match="ground_acceleration: the simulated rig's emulated"):
+    with pytest.raises(ConfigError, match="test.excitation: the paper rig's emulated system is driven by r1 alone"):
         rig_layout(sc.test, rig)
 
 

@@ -210,7 +210,7 @@ REFERENCE_RIG = (
 def test_the_reference_rig_is_the_default_everywhere():
     """One set of numbers (sims.reference): the config defaults and the sims defaults."""
     assert ref.C_A == ref.C_B == ref.C_C == ref.DAMPING == 0.15
-    assert (SpecimenConfig().model_dump(), EmulatedConfig().model_dump()) == REFERENCE_RIG
+    assert (SpecimenConfig().model_dump(exclude={"kind"}), EmulatedConfig().model_dump()) == REFERENCE_RIG
     assert (asdict(Specimen()), asdict(EmulatedPart())) == REFERENCE_RIG
 
 
@@ -221,7 +221,7 @@ def test_shipped_scenarios_load_with_the_documented_parameters(path):
     assert sc.test.name == path.stem
     # Every paper scenario runs on the reference rig, and its numerical substructure is the
     # emulated system's mass B part.
-    assert (sim.specimen.model_dump(), sim.emulated.model_dump()) == REFERENCE_RIG
+    assert (sim.specimen.model_dump(exclude={"kind"}), sim.emulated.model_dump()) == REFERENCE_RIG
     sub = sc.test.substructure
     assert (sub.masses, sub.springs, sub.dampers) == ([ref.M_B], [ref.K_B], [ref.C_B])
     assert sub.interface == "B"
@@ -237,7 +237,7 @@ def test_shipped_scenarios_load_with_the_documented_parameters(path):
 @pytest.mark.parametrize("name", ["rig-sim.yaml", "rig-can-vcan.yaml"])
 def test_deploy_rigs_with_a_simulated_rig_carry_the_reference_rig(name):
     sim = load_rig(DEPLOY / name).sim
-    assert (sim.specimen.model_dump(), sim.emulated.model_dump()) == REFERENCE_RIG
+    assert (sim.specimen.model_dump(exclude={"kind"}), sim.emulated.model_dump()) == REFERENCE_RIG
 
 
 # --- CSV time histories -----------------------------------------------------------------------

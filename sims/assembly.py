@@ -1,0 +1,283 @@
+"""A rig assembled from parts, and its emulated reference assembled from the test.
+
+The rig (:func:`rig_system`): the interface actuator (:mod:`sims.actuators`) on a specimen
+(:mod:`sims.specimens`), driven by the command u; its outputs are the true interface
+displacement ``x1`` and the true force ``f`` on the numerical substructure (-R, R the
+specimen's restoring force at its attachment, inertia included; the load cell is in series).
+
+The emulated reference (:func:`reference_system`): the whole structure the hybrid test stands
+for, with no actuator and no controller. The numerical substructure's DOFs, the specimen joined
+at the interface DOF (its attachment merged with it, its mass added there, its internal DOFs
+appended), driven by the same loads as the numerical substructure: k_r r1 + c_r r1' - M_n ι ẍg
+on the numerical DOFs (the specimen itself sits on the lab floor, so a ground motion reaches it
+only through what the partitioning put into ι: the RTHS benchmark's -M ι ẍg with the whole M
+is ``ground_influence`` M_n⁻¹ M ι on the numerical side). Its outputs: ``emu_x1`` and ``emu_f``
+(the interface DOF's displacement and the specimen's force on it, what fidelity is judged on),
+then ``emu_<dof>`` for every other numerical DOF.
+
+Both integrate at configure-time-generated cost (:mod:`sims.system`): exactly when linear, RK4
+at ``dt / substeps`` when a specimen or a saturation is nonlinear.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from sims import actuators, specimens
+from sims.actuators import Actuator
+from sims.sensors import Sensor, SensorSpec
+from sims.specimens import Specimen
+from sims.system import Builder, Lin, System, compile_stepper, lin_add
+
+SUBSTEPS = 10  # RK4 steps per cycle for a nonlinear system unless the rig says otherwise
+
+
+def _dynamics(
+    b: Builder, m: np.ndarray, c: np.ndarray, k: np.ndarray, xs: list[str], vs: list[str],
+    load: list[Lin],
+) -> list[Lin]:  # fmt: skip
+    """ẋ = v, M v' = load - K x - C v for the DOFs named xs/vs; returns each DOF's
+    acceleration (a combination of the symbols)."""
+    minv = np.linalg.inv(m)
+    n = len(xs)
+    net = [
+        lin_add((1.0, load[i]), *((-k[i, j], {xs[j]: 1.0}) for j in range(n)),
+                *((-c[i, j], {vs[j]: 1.0}) for j in range(n)))
+        for i in range(n)
+    ]  # fmt: skip
+    acc = [lin_add(*((minv[i, j], net[j]) for j in range(n))) for i in range(n)]
+    for i in range(n):
+        b.deriv(xs[i], {vs[i]: 1.0})
+        b.deriv(vs[i], acc[i])
+    return acc
+
+
+def rig_system(actuator: Actuator, specimen: Specimen, dt: float) -> System:
+    """The physical side: input ``u``, outputs ``x1`` (true) and ``f`` (true)."""
+    m, c, k = specimen.matrices()
+    ns = len(m)
+    b = Builder()
+    u = b.input("u")
+    if actuator.kinematic:
+        if np.any(m[0] != 0.0):
+            raise ValueError(
+                "a displacement-driven actuator imposes the attachment's motion, so the "
+                "specimen's mass there must be 0 (a mass on the rod needs the servo_hydraulic "
+                "actuator, which pushes on it)"
+            )
+        x_rod, v_rod = actuator.build(b, u, dt)
+        xs = [b.state(f"sp_x{i}") for i in range(1, ns)]
+        vs = [b.state(f"sp_v{i}") for i in range(1, ns)]
+        if ns > 1:  # internal DOFs: M_rr q'' + C_rr q' + K_rr q = -K_r0 x_rod - C_r0 v_rod
+            load = [lin_add((-k[i, 0], x_rod), (-c[i, 0], v_rod)) for i in range(1, ns)]
+            _dynamics(b, m[1:, 1:], c[1:, 1:], k[1:, 1:], xs, vs, load)
+        element = specimen.element(b, x_rod, v_rod)
+        restoring = lin_add(
+            (k[0, 0], x_rod), (c[0, 0], v_rod), (1.0, element),
+            *((k[0, i], {xs[i - 1]: 1.0}) for i in range(1, ns)),
+            *((c[0, i], {vs[i - 1]: 1.0}) for i in range(1, ns)),
+        )  # fmt: skip
+        b.output("x1", x_rod)
+        b.output("f", lin_add((-1.0, restoring)))
+        return b.build()
+    if np.any(np.linalg.eigvalsh(m) <= 0.0):
+        raise ValueError(
+            "the servo_hydraulic actuator pushes on the specimen: every specimen DOF needs "
+            "mass (m positive definite)"
+        )
+    xs = [b.state(f"sp_x{i}") for i in range(ns)]
+    vs = [b.state(f"sp_v{i}") for i in range(ns)]
+    force = actuator.build(b, u, {xs[0]: 1.0}, {vs[0]: 1.0})
+    element = specimen.element(b, {xs[0]: 1.0}, {vs[0]: 1.0})
+    load = [lin_add((1.0, force), (-1.0, element)) if i == 0 else {} for i in range(ns)]
+    _dynamics(b, m, c, k, xs, vs, load)
+    b.output("x1", {xs[0]: 1.0})
+    b.output("f", lin_add((-1.0, force)))
+    return b.build()
+
+
+def reference_system(
+    specimen: Specimen,
+    m: np.ndarray,
+    c: np.ndarray,
+    k: np.ndarray,
+    base_stiffness: np.ndarray,
+    base_damping: np.ndarray,
+    ground_influence: np.ndarray,
+    interface: int,
+    dofs: tuple[str, ...],
+) -> System:
+    """The emulated whole system (module docstring) for a numerical substructure given as
+    M, C, K, its base vectors and ground influence: inputs ``r1``, ``r1_dot``, ``xg``;
+    outputs ``emu_x1``, ``emu_f`` and ``emu_<dof>`` for the other numerical DOFs."""
+    ms, cs, ks = specimen.matrices()
+    n, ns = len(m), len(ms)
+    where = [interface, *range(n, n + ns - 1)]  # specimen DOF -> assembled DOF
+    size = n + ns - 1
+    mats = []
+    for num, spec in ((m, ms), (c, cs), (k, ks)):
+        full = np.zeros((size, size))
+        full[:n, :n] = num
+        full[np.ix_(where, where)] += spec
+        mats.append(full)
+    mt, ct, kt = mats
+    if np.any(np.linalg.eigvalsh(mt) <= 0.0):
+        raise ValueError("the assembled reference's mass matrix is not positive definite")
+    b = Builder()
+    r1, r1d, xg = b.input("r1"), b.input("r1_dot"), b.input("xg")
+    ground = -(np.asarray(m) @ np.asarray(ground_influence))
+    xs = [b.state(f"ref_x{i}") for i in range(size)]
+    vs = [b.state(f"ref_v{i}") for i in range(size)]
+    element = specimen.element(b, {xs[interface]: 1.0}, {vs[interface]: 1.0})
+    load = [
+        lin_add((1.0, {r1: base_stiffness[i], r1d: base_damping[i], xg: ground[i]}),
+                (-1.0, element if i == interface else {}))
+        if i < n else {}
+        for i in range(size)
+    ]  # fmt: skip
+    acc = _dynamics(b, mt, ct, kt, xs, vs, load)
+    restoring = lin_add(
+        (1.0, element),
+        *((ms[0, j], acc[where[j]]) for j in range(ns)),
+        *((cs[0, j], {vs[where[j]]: 1.0}) for j in range(ns)),
+        *((ks[0, j], {xs[where[j]]: 1.0}) for j in range(ns)),
+    )
+    b.output("emu_x1", {xs[interface]: 1.0})
+    b.output("emu_f", lin_add((-1.0, restoring)))
+    for i, name in enumerate(dofs):
+        if i != interface:
+            b.output(f"emu_{name}", {xs[i]: 1.0})
+    return b.build()
+
+
+class AssembledRig:
+    """The rig of :func:`rig_system` with per-channel sensors, and the reference of
+    :func:`reference_system` once :meth:`set_reference` gives it the test's numerical part.
+
+    ``truth_values`` is one list updated in place every :meth:`step`: ``x1``, ``f``, then
+    (with a reference) ``emu_x1``, ``emu_f``, ``emu_<dof>``... The sensors' readings are
+    ``x1_meas`` and ``f_meas``. One actuator: no r2 (``u_r2`` is ignored, ``x_r2`` is 0).
+    """
+
+    has_excitation = False
+    x_r2 = 0.0
+    x2_meas = float("nan")
+
+    def __init__(
+        self,
+        specimen: Specimen,
+        actuator: Actuator,
+        dt: float,
+        substeps: int = SUBSTEPS,
+        sensors: dict[str, SensorSpec] | None = None,
+    ) -> None:
+        if dt <= 0.0 or substeps < 1:
+            raise ValueError("dt must be positive and substeps at least 1")
+        self.specimen, self.actuator, self.dt, self.substeps = specimen, actuator, dt, substeps
+        self.system = rig_system(actuator, specimen, dt)
+        self.reference: System | None = None
+        self.truth_values: list[float] = [0.0, 0.0]
+        self._specs = dict(sensors or {})
+        unknown = set(self._specs) - {"x1", "f"}
+        if unknown:
+            raise ValueError(f"sensors for unknown channels {sorted(unknown)} (x1, f)")
+        self._build()
+
+    def _build(self) -> None:
+        self._step = compile_stepper(self.system, self.dt, self.substeps, self.truth_values, 0)
+        self._ref_step = None
+        self.reset()
+
+    def set_reference(self, system: System | None) -> None:
+        """Run this reference beside the rig from now on (None: none), from rest; the rig
+        itself stays where it is."""
+        t = self.truth_values
+        self.reference = system
+        t[2:] = [0.0] * (len(system.outputs) if system is not None else 0)
+        self._rs = [0.0] * len(system.states) if system is not None else []
+        self._ref_step = (
+            compile_stepper(system, self.dt, self.substeps, t, 2) if system is not None else None
+        )
+
+    def reset(self) -> None:
+        """The rig at rest at zero, the reference too; the sensors restart (their seeds, their
+        delay lines)."""
+        self._s = [0.0] * len(self.system.states)
+        self._rs = [0.0] * len(self.reference.states) if self.reference is not None else []
+        for i in range(len(self.truth_values)):
+            self.truth_values[i] = 0.0
+        self._sensors = {
+            ch: Sensor(self._specs[ch]) if ch in self._specs else None for ch in ("x1", "f")
+        }
+        self._stuck = False
+        self.step(0.0, 0.0, 0.0, 0.0, 0.0, advance=False)
+
+    def stick_interface(self, stuck: bool = True) -> None:
+        """Freeze the rod where it is (a seized valve), for fault tests: the command is then
+        the rod's own position, which a kinematic actuator holds."""
+        self._stuck = stuck
+
+    def hydraulics_off(self) -> None:
+        self._stuck = True
+
+    def step(
+        self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0,
+        advance: bool = True,
+    ) -> None:  # fmt: skip
+        """Advance one cycle with the command u and the test's inputs held over it."""
+        t = self.truth_values
+        if advance:
+            self._step(self._s, t[0] if self._stuck else u)
+            if self._ref_step is not None:
+                self._ref_step(self._rs, r1, r1_dot, xg)
+        self.x1, self.f = t[0], t[1]
+        sx, sf = self._sensors["x1"], self._sensors["f"]
+        self.x1_meas = sx.measure(t[0]) if sx is not None else t[0]
+        self.f_meas = sf.measure(t[1]) if sf is not None else t[1]
+
+
+ACTUATORS = {
+    "first_order": actuators.FirstOrder,
+    "transfer_function": actuators.TransferFunction,
+    "servo_hydraulic": actuators.ServoHydraulic,
+}
+SPECIMENS = {
+    "linear": specimens.Linear,
+    "bouc_wen": specimens.BoucWen,
+    "mr_damper": specimens.MRDamper,
+}
+
+
+def _part(kinds: Mapping[str, type], settings: Mapping[str, Any], default: str):
+    values = {k: tuple(map(tuple, v)) if isinstance(v, list) and v and isinstance(v[0], list)
+              else tuple(v) if isinstance(v, list) else v
+              for k, v in settings.items() if k != "kind"}  # fmt: skip
+    return kinds[settings.get("kind", default)](**values)
+
+
+def build_assembled(settings: Mapping[str, Any], dt: float) -> AssembledRig:
+    """An assembled rig from a ``sim`` settings mapping (validated: hal.sim.SimRigConfig)."""
+    from sims.sensors import SensorSpec
+
+    return AssembledRig(
+        specimen=_part(SPECIMENS, settings["specimen"], "linear"),
+        actuator=_part(ACTUATORS, settings.get("interface_actuator", {}), "first_order"),
+        dt=dt,
+        substeps=int(settings.get("substeps", SUBSTEPS)),
+        sensors={ch: SensorSpec(**s) for ch, s in (settings.get("sensors") or {}).items()},
+    )
+
+
+def numerical_reference(specimen: Specimen, part: Any) -> System:
+    """:func:`reference_system` for a numerical part given as plain numbers (the fields of
+    ``hal.NumericalPart``: dofs, m, c, k, base_stiffness, base_damping, ground_influence,
+    interface)."""
+    arr = np.asarray
+    return reference_system(
+        specimen, arr(part.m, float), arr(part.c, float), arr(part.k, float),
+        arr(part.base_stiffness, float), arr(part.base_damping, float),
+        arr(part.ground_influence, float), int(part.interface), tuple(part.dofs),
+    )  # fmt: skip

@@ -1,0 +1,217 @@
+"""A continuous system assembled from parts, and its two integrators.
+
+Parts (actuators, specimens, nonlinear elements, the numerical substructure) add their states,
+derivatives and outputs to a :class:`Builder` as affine combinations of named symbols:
+
+- ``state``: integrated (ṡ = A s + B w + E φ);
+- ``input``: held over each cycle (the command u; r1, r1', ẍg);
+- ``held``: an affine expression of the inputs and the state at the cycle's start, held over
+  the cycle like an input (the ideal actuator's rod velocity (u - x) / dt);
+- ``term``: a nonlinear expression φ of states, inputs and earlier terms, evaluated at every
+  stage (a Bouc-Wen ż, a saturation), Python source with the constants folded in.
+
+A system with no term is linear and is integrated exactly: the zero-order-hold map of a whole
+cycle, computed once (:func:`sims.linear.zoh`). A nonlinear one is integrated by the classical
+fourth-order Runge-Kutta method at ``dt / substeps``, the inputs held over the cycle (global
+error O(h⁴) for smooth right-hand sides; first order across a saturation's switch). Either way
+the cycle is one generated straight-line function of floats: no list, array or dict per call.
+"""
+
+from __future__ import annotations
+
+import keyword
+from dataclasses import dataclass
+
+import numpy as np
+
+from sims.linear import affine_source, define, zoh
+
+Lin = dict[str, float]  # an affine combination of symbols: {name: coefficient}
+
+_RESERVED = {"s", "y", "abs", "min", "max", "dt"}
+
+
+def lin_add(*parts: tuple[float, Lin]) -> Lin:
+    """sum of coefficient * combination, zeros dropped."""
+    out: Lin = {}
+    for coef, lin in parts:
+        for name, c in lin.items():
+            out[name] = out.get(name, 0.0) + coef * c
+    return {n: c for n, c in out.items() if c != 0.0}
+
+
+@dataclass(frozen=True)
+class System:
+    """ṡ = A s + B w + E φ and y = C s + D w + F φ over the symbols' names; w holds the inputs
+    then the held symbols, φ the terms in evaluation order."""
+
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    held: tuple[tuple[str, str], ...]  # (name, source at the cycle's start)
+    terms: tuple[tuple[str, str], ...]  # (name, source at each stage)
+    outputs: tuple[str, ...]
+    a: np.ndarray
+    b: np.ndarray
+    e: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    f: np.ndarray
+
+    @property
+    def linear(self) -> bool:
+        return not self.terms
+
+    def frequency_response(self, output: str, input: str, freq_hz) -> np.ndarray:
+        """Continuous-time response of ``output`` to ``input`` at these frequencies (a linear
+        system without held symbols: for tests against transfer functions)."""
+        if not self.linear or self.held:
+            raise ValueError("the frequency response is for linear systems without held inputs")
+        i, j = self.outputs.index(output), self.inputs.index(input)
+        n = len(self.states)
+        out = []
+        for f in np.atleast_1d(freq_hz):
+            s = 2j * np.pi * f
+            x = np.linalg.solve(s * np.eye(n) - self.a, self.b[:, j])
+            out.append(self.c[i] @ x + self.d[i, j])
+        return np.array(out)
+
+
+class Builder:
+    """Collects a system's symbols, derivatives and outputs (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.states: list[str] = []
+        self.inputs: list[str] = []
+        self.held: list[tuple[str, str]] = []
+        self.terms: list[tuple[str, str]] = []
+        self.derivs: dict[str, Lin] = {}
+        self.outputs: dict[str, Lin] = {}
+        self._names: set[str] = set()
+
+    def _new(self, name: str) -> str:
+        if not name.isidentifier() or keyword.iskeyword(name) or name in _RESERVED:
+            raise ValueError(f"bad symbol name {name!r}")
+        if name in self._names:
+            raise ValueError(f"symbol {name!r} declared twice")
+        self._names.add(name)
+        return name
+
+    def state(self, name: str) -> str:
+        self.states.append(self._new(name))
+        return name
+
+    def input(self, name: str) -> str:
+        self.inputs.append(self._new(name))
+        return name
+
+    def held_value(self, name: str, source: str) -> str:
+        self.held.append((self._new(name), source))
+        return name
+
+    def term(self, name: str, source: str) -> str:
+        self.terms.append((self._new(name), source))
+        return name
+
+    def source(self, lin: Lin) -> str:
+        """Python source of an affine combination (for a term's expression)."""
+        names = list(lin)
+        return affine_source([lin[n] for n in names], names)
+
+    def symbol(self, name: str, lin: Lin) -> str:
+        """A symbol equal to ``lin``: the symbol itself when lin is one with coefficient 1,
+        else a new term (used where a nonlinear expression needs it by name)."""
+        if len(lin) == 1 and next(iter(lin.values())) == 1.0:
+            return next(iter(lin))
+        return self.term(name, self.source(lin))
+
+    def deriv(self, state: str, lin: Lin) -> None:
+        if state in self.derivs:
+            raise ValueError(f"derivative of {state!r} given twice")
+        self.derivs[state] = dict(lin)
+
+    def output(self, name: str, lin: Lin) -> None:
+        if name in self.outputs:
+            raise ValueError(f"output {name!r} given twice")
+        self.outputs[name] = dict(lin)
+
+    def build(self) -> System:
+        missing = [s for s in self.states if s not in self.derivs]
+        if missing:
+            raise ValueError(f"states without a derivative: {missing}")
+        cols = {n: ("s", i) for i, n in enumerate(self.states)}
+        w_names = [*self.inputs, *(n for n, _ in self.held)]
+        cols.update({n: ("w", i) for i, n in enumerate(w_names)})
+        cols.update({n: ("p", i) for i, (n, _) in enumerate(self.terms)})
+        n, m, nt = len(self.states), len(w_names), len(self.terms)
+
+        def rows(lins: list[Lin]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            mats = {"s": np.zeros((len(lins), n)), "w": np.zeros((len(lins), m))}
+            mats["p"] = np.zeros((len(lins), nt))
+            for r, lin in enumerate(lins):
+                for name, coef in lin.items():
+                    if name not in cols:
+                        raise ValueError(f"unknown symbol {name!r}")
+                    kind, j = cols[name]
+                    mats[kind][r, j] += coef
+            return mats["s"], mats["w"], mats["p"]
+
+        a, b, e = rows([self.derivs[s] for s in self.states])
+        c, d, f = rows(list(self.outputs.values()))
+        return System(
+            tuple(self.states), tuple(self.inputs), tuple(self.held), tuple(self.terms),
+            tuple(self.outputs), a, b, e, c, d, f,
+        )  # fmt: skip
+
+
+def compile_stepper(system: System, dt: float, substeps: int, y: list[float], offset: int = 0):
+    """``step(s, *inputs)``: advance the state list ``s`` one cycle of ``dt`` with the inputs
+    held, then write the outputs at the cycle's end to ``y[offset:]`` (the held symbols and
+    inputs still at the cycle's values, as a sensor samples them). Exact for a linear system,
+    RK4 at ``dt / substeps`` otherwise."""
+    n = len(system.states)
+    st, inp = list(system.states), list(system.inputs)
+    w_names = [*inp, *(h for h, _ in system.held)]
+    args = ", ".join(["s", *inp])
+    lines = [f"def step({args}):"]
+    if n:
+        lines.append(f"    {', '.join(st)}{',' if n == 1 else ''} = s")
+    lines += [f"    {name} = {src}" for name, src in system.held]
+    terms = [f"    {name} = {src}" for name, src in system.terms]
+    t_names = [t for t, _ in system.terms]
+    if system.linear:
+        phi, gamma = zoh(system.a, system.b, dt)
+        lines += [
+            f"    n_{x} = {affine_source([*phi[i], *gamma[i]], [*st, *w_names])}"
+            for i, x in enumerate(st)
+        ]
+        lines += [f"    {x} = n_{x}" for x in st]
+    else:
+        h = dt / substeps
+        deriv = [
+            affine_source(
+                [*system.a[i], *system.b[i], *system.e[i]], [*st, *w_names, *t_names]
+            )
+            for i in range(n)
+        ]
+        lines.append(f"    for _ in range({substeps}):")
+        lines += [f"        {x}_0 = {x}" for x in st]
+        ks = []
+        for stage, frac in enumerate((0.5, 0.5, 1.0, None)):
+            lines += ["    " + t for t in terms]
+            k = [f"k{stage}_{i}" for i in range(n)]
+            ks.append(k)
+            lines += [f"        {k[i]} = {deriv[i]}" for i in range(n)]
+            if frac is not None:  # the next stage's state
+                lines += [f"        {x} = {x}_0 + {h * frac!r} * {k[i]}" for i, x in enumerate(st)]
+        lines += [
+            f"        {x} = {x}_0 + {h / 6.0!r} * ({ks[0][i]} + 2.0 * {ks[1][i]} + "
+            f"2.0 * {ks[2][i]} + {ks[3][i]})"
+            for i, x in enumerate(st)
+        ]
+        lines += terms  # the outputs' terms at the cycle's end
+    lines += [f"    s[{i}] = {x}" for i, x in enumerate(st)]
+    names = [*st, *w_names, *t_names]
+    for r in range(len(system.outputs)):
+        coefs = [*system.c[r], *system.d[r], *system.f[r]]
+        lines.append(f"    y[{offset + r}] = {affine_source(coefs, names)}")
+    return define("step", lines, "sims.system", {"y": y})
