@@ -1,11 +1,31 @@
 """Cycles per second of ``rtht sim`` (logging on) against a straightforward numpy loop.
 
-Both run the paper's Case 1 MCSMD scenario with the same physics, model, controller and MCAP
-logging, in this one invocation, so the ratio holds on a noisy machine. The baseline integrates
-the rig substep by substep with numpy matrix products, as one would write it first; rtht folds
-the held-input substeps into one map at configure time and runs plain-Python float updates.
+Two cases, each run by rtht (``rtht.runner.run_fast``, the fast path of ``rtht sim``: the
+MCAP log written in-process, every cycle) and by a plain numpy per-step baseline with the same
+physics, model, controller and MCAP logging (the same three topics, every field of the test's
+layout), alternately in this one invocation, so the ratio holds on a noisy machine. Each rate is
+cycles over the wall time of the cycle loop (configure-time work and the log's close excluded,
+for both); the median of ``--repeat`` runs is printed beside every run.
 
-    python bench/sim_throughput.py [--seconds 20] [--repeat 3]
+- ``paper``: the paper's Case 1 MCSMD scenario (fig11), ``--seconds`` of it. The baseline
+  integrates the rig substep by substep with numpy matrix products, as one would write it first;
+  rtht folds the held-input substeps into one map at configure time and runs plain-Python float
+  updates.
+- ``csi``: the RTHS benchmark's rig at 4096 Hz (frame3-linear-csi-direct-elcentro.yaml): the
+  3-DOF numerical frame under El Centro x0.4, the linear first story on the servo-hydraulic
+  actuator with control-structure interaction, the benchmark's sensors (gaussian noise, A/D
+  quantization on x1) and the emulated reference (the whole frame) integrated beside it, with
+  the controller replaced by the benchmark's sample controller (``pi_lead``: phase lead, then PI)
+  and ``limits.velocity`` raised to 1 m/s (the PI makes the command rate as noisy as the
+  measurement), so that it runs the whole 41.2 s record (168 755 cycles). The baseline steps the
+  rig's 5 states and the reference's 6 with numpy ZOH matrices (``@`` each cycle, outputs
+  ``C s + D w``), the frame's 6 with scipy's ZOH of ``continuous_state_space``, the lead and
+  the PI as scalar Python (Tustin), and reads the same seeded ``sims.sensors.Sensor`` objects,
+  so both runs see the same noise and their x_num trajectories are compared directly. Neither
+  baseline checks the interlocks nor reads the clock per cycle (rtht does both). Target: at
+  least 50 000 cycles/s, i.e. the 41.2 s record in under 3.5 s.
+
+    python bench/sim_throughput.py [--case paper|csi|all] [--seconds 20] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -19,18 +39,20 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import cont2discrete
 
-from rtht.config import load_scenario
-from rtht.cycle import rig_layout
+from rtht.config import Scenario, load_scenario
+from rtht.cycle import cycle_count, rig_layout
 from rtht.excitation import sample
-from rtht.log.schema import CDR_HEADER
+from rtht.log.reader import open_log
+from rtht.log.schema import CDR_HEADER, CYCLE_CORE_FIELDS
 from rtht.log.writer import LogWriter
-from rtht.model import continuous_state_space
+from rtht.model import continuous_state_space, dof_names, mck_matrices
 from rtht.runner import run_fast
 from sims.linear import zoh
 
-SCENARIO = (
-    Path(__file__).resolve().parent.parent / "sims/scenarios/fig11-mcsmd-case1-zero-gains.yaml"
-)
+SCENARIOS = Path(__file__).resolve().parent.parent / "sims/scenarios"
+SCENARIO = SCENARIOS / "fig11-mcsmd-case1-zero-gains.yaml"
+CSI_SCENARIO = SCENARIOS / "frame3-linear-csi-direct-elcentro.yaml"
+CSI_TARGET = 50_000.0  # cycles/s: the 41.2 s record at 4096 Hz in under 3.5 s
 
 
 def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
@@ -94,41 +116,209 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     return rate, x_hist
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=20.0, help="simulated test time per run")
-    ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args()
+def csi_scenario() -> Scenario:
+    """The CSI benchmark rig with the benchmark's sample controller and a 1 m/s velocity
+    interlock (as tests/test_physical_scenarios.py runs it): stable over the whole record."""
+    sc = load_scenario(CSI_SCENARIO)
+    test = type(sc.test).model_validate({**sc.test.model_dump(), "controller": {"kind": "pi_lead"}})
+    limits = sc.rig.limits.model_copy(update={"velocity": 1.0})
+    return sc.model_copy(update={"test": test, "rig": sc.rig.model_copy(update={"limits": limits})})
+
+
+def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
+    """The CSI test (the whole record) as a plain numpy per-step loop; returns (cycles/s,
+    x_num trajectory)."""
+    from scipy.signal import cont2discrete
+
+    from sims.actuators import ServoHydraulic
+    from sims.assembly import reference_system, rig_system
+    from sims.sensors import Sensor
+    from sims.specimens import Linear
+
+    test, rig_cfg = scenario.test, scenario.rig
+    dt = 1.0 / rig_cfg.loop.rate_hz
+    n = cycle_count(test.duration, dt)
+    sim = rig_cfg.sim
+    specimen = Linear(sim.specimen.m, sim.specimen.c, sim.specimen.k)
+    actuator = ServoHydraulic(**sim.interface_actuator.model_dump(exclude={"kind"}))
+    # the rig: u -> [x1, f], 5 states; the reference: [r1, r1', xg] -> [emu_x1, emu_f, ...]
+    rig = rig_system(actuator, specimen, dt)
+    phi_r, gam_r = zoh(rig.a, rig.b, dt)
+    c_r, d_r = rig.c, rig.d
+    m, c, k, kr, cr, iota, idx = mck_matrices(test.substructure)
+    dofs = dof_names(test.substructure)
+    ref = reference_system(specimen, m, c, k, kr, cr, iota, idx, dofs)
+    phi_e, gam_e = zoh(ref.a, ref.b, dt)
+    c_e, d_e = ref.c, ref.d
+    assert rig.linear and ref.linear and not rig.held and not ref.held
+    assert rig.outputs == ("x1", "f") and len(rig.states) == 5 and len(ref.states) == 6
+    # the numerical model: z = [x, x'], inputs [r1, r1', xg, f]
+    a_m, b_m, _ = continuous_state_space(test.substructure)
+    nz = a_m.shape[0]
+    ad, bd, *_ = cont2discrete((a_m, b_m, np.eye(nz), np.zeros((nz, 4))), dt, method="zoh")
+    nd = nz // 2
+    # the PI-lead: lead (b1 s + b0) / (s + a0), then kp + ki / s, both Tustin (s = q (z-1)/(z+1))
+    ctl = test.controller
+    (b1, b0), (_, a0) = ctl.lead.num, ctl.lead.den
+    q = 2.0 / dt
+    l_n0, l_n1, l_d1 = (b1 * q + b0) / (q + a0), (b0 - b1 * q) / (q + a0), (a0 - q) / (q + a0)
+    p_n0, p_n1 = ctl.kp + ctl.ki / q, ctl.ki / q - ctl.kp
+    lz = pz = 0.0
+    # the excitation on the whole grid (k = 0..n, as the table holds it)
+    t = np.arange(n + 1) * dt
+    ex = test.excitation
+    (r1, r1d), (xg, _) = sample(ex.r1, t), sample(ex.ground_acceleration, t)
+    r1, r1d, xg = r1.tolist(), r1d.tolist(), xg.tolist()
+    sensors = {ch: s.spec() for ch, s in sim.sensors.items()}
+    sx, sf = Sensor(sensors.get("x1")), Sensor(sensors.get("f"))
+    s, rs, z = np.zeros(len(rig.states)), np.zeros(len(ref.states)), np.zeros(nz)
+    y, yr = np.zeros(2), np.zeros(len(ref.outputs))
+    x_meas, f_meas = sx.measure(0.0), sf.measure(0.0)  # the readings before the first cycle
+    x_hist = np.zeros(n)
+    layout = rig_layout(test, rig_cfg)  # the same three topics as rtht's log
+    assert layout.cycle.fields == (*CYCLE_CORE_FIELDS, "xg_ddot")
+    assert len(CYCLE_CORE_FIELDS) == 11  # seq t lateness compute state flags x_num ... u
+    assert layout.model.fields == ("seq", *dofs)
+    assert layout.sim.fields == ("seq", "x1", "f", *ref.outputs)
+    pack_cycle, pack_model = layout.cycle.struct.pack, layout.model.struct.pack
+    pack_sim = layout.sim.struct.pack
+    writer = LogWriter(out, {"bench": "csi-baseline"}, layout)
+    t0 = time.perf_counter()
+    for k in range(n):
+        writer.write_sim(k, pack_sim(CDR_HEADER, k, *y, *yr))
+        writer.write_model(k, pack_model(CDR_HEADER, k, *z[:nd]))
+        x_num, v_num = z[idx], z[nd + idx]
+        z = ad @ z + bd @ np.array([r1[k], r1d[k], xg[k], f_meas])
+        lead = l_n0 * z[idx] + lz
+        lz = l_n1 * z[idx] - l_d1 * lead
+        e = lead - x_meas
+        u = p_n0 * e + pz
+        pz = p_n1 * e + u  # the PI's pole at z = 1
+        w = np.array([u])
+        s = phi_r @ s + gam_r @ w
+        y = c_r @ s + d_r @ w
+        wr = np.array([r1[k], r1d[k], xg[k]])
+        rs = phi_e @ rs + gam_e @ wr
+        yr = c_e @ rs + d_e @ wr
+        writer.write_cycle(
+            k,
+            pack_cycle(
+                CDR_HEADER, k, k * dt, 0.0, 0.0, 3, 0, x_num, v_num, x_meas, f_meas, u, xg[k]
+            ),
+        )
+        x_meas, f_meas = sx.measure(y[0]), sf.measure(y[1])  # read at the next cycle
+        x_hist[k] = x_num
+    rate = n / (time.perf_counter() - t0)
+    writer.close()
+    return rate, x_hist
+
+
+def _runs(values: list[float]) -> str:
+    return "(runs: " + ", ".join(f"{v:,.0f}" for v in values) + ")"
+
+
+def run_paper(args: argparse.Namespace, tmp: Path) -> None:
     scenario = load_scenario(SCENARIO)
     ours, base = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.repeat):
-            res = run_fast(scenario, Path(tmp) / f"rtht-{i}.mcap", args.seconds)
-            ours.append(res.cycles / res.wall_s)
-            rate, x_base = baseline(scenario, Path(tmp) / f"base-{i}.mcap", args.seconds)
-            base.append(rate)
-        from rtht.log.reader import open_log
-
-        x_ours = open_log(Path(tmp) / "rtht-0.mcap").cycles["x_num"]
-        agree = float(np.max(np.abs(x_ours - x_base[: x_ours.size])))
+    for i in range(args.repeat):
+        res = run_fast(scenario, tmp / f"rtht-{i}.mcap", args.seconds)
+        ours.append(res.cycles / res.wall_s)
+        rate, x_base = baseline(scenario, tmp / f"base-{i}.mcap", args.seconds)
+        base.append(rate)
+    x_ours = open_log(tmp / "rtht-0.mcap").cycles["x_num"]
+    agree = float(np.max(np.abs(x_ours - x_base[: x_ours.size])))
     o, b = statistics.median(ours), statistics.median(base)
     print(
         f"scenario: {SCENARIO.name}, {args.seconds:g} s simulated per run, logging on, "
         f"median of {args.repeat}"
     )
-    print(
-        f"  rtht sim (run_fast)      {o:12,.0f} cycles/s   (runs: "
-        + ", ".join(f"{v:,.0f}" for v in ours)
-        + ")"
-    )
-    print(
-        f"  numpy per-step baseline  {b:12,.0f} cycles/s   (runs: "
-        + ", ".join(f"{v:,.0f}" for v in base)
-        + ")"
-    )
+    print(f"  rtht sim (run_fast)      {o:12,.0f} cycles/s   {_runs(ours)}")
+    print(f"  numpy per-step baseline  {b:12,.0f} cycles/s   {_runs(base)}")
     print(f"  ratio rtht / baseline    {o / b:12.2f} x")
     print(f"  100 s test at 1 kHz      {100_000 / o:12.2f} s wall")
     print(f"  x_num agreement          {agree:12.3g} m (max |rtht - baseline|)")
+
+
+def run_csi(args: argparse.Namespace, tmp: Path) -> None:
+    scenario = csi_scenario()
+    rate_hz = scenario.rig.loop.rate_hz
+    ours, base, total = [], [], []
+    for i in range(args.repeat):
+        t0 = time.perf_counter()
+        res = run_fast(scenario, tmp / f"csi-rtht-{i}.mcap")  # duration None: the whole record
+        total.append(time.perf_counter() - t0)
+        if not res.completed:
+            raise SystemExit(f"rtht stopped at cycle {res.cycles}: {res.fault} {res.fault_text}")
+        ours.append(res.cycles / res.wall_s)
+        rate, x_base = csi_baseline(scenario, tmp / f"csi-base-{i}.mcap")
+        base.append(rate)
+    n = res.cycles
+    ours_log, base_log = open_log(tmp / "csi-rtht-0.mcap"), open_log(tmp / f"csi-base-{i}.mcap")
+    x_ours = ours_log.cycles["x_num"]
+    assert x_ours.size == x_base.size == n
+    agree = float(np.max(np.abs(x_ours - x_base)))
+    peak = float(np.max(np.abs(x_ours)))
+    # readings a quantum apart: a rounding-level difference that put x1 on the other A/D level
+    flips = np.flatnonzero(ours_log.cycles["x_meas"] != base_log.cycles["x_meas"])
+    # the same pair of runs with the sensors removed (untimed): the discretized physics alone
+    sim = scenario.rig.sim.model_copy(update={"sensors": {}})
+    quiet = scenario.model_copy(update={"rig": scenario.rig.model_copy(update={"sim": sim})})
+    run_fast(quiet, tmp / "csi-rtht-quiet.mcap")
+    _, x_quiet = csi_baseline(quiet, tmp / "csi-base-quiet.mcap")
+    x_ours_quiet = open_log(tmp / "csi-rtht-quiet.mcap").cycles["x_num"]
+    agree_quiet = float(np.max(np.abs(x_ours_quiet - x_quiet)))
+    o, b = statistics.median(ours), statistics.median(base)
+    record_s = n / rate_hz
+    wall = n / o
+    met = "met" if o >= CSI_TARGET else "NOT met"
+    print(
+        f"scenario: {CSI_SCENARIO.name} with controller pi_lead, limits.velocity 1 m/s; "
+        f"the whole record ({record_s:g} s, {n:,} cycles at {rate_hz:g} Hz) per run, "
+        f"logging on, median of {args.repeat}"
+    )
+    print(f"  rtht sim (run_fast)      {o:12,.0f} cycles/s   {_runs(ours)}")
+    print(f"  numpy per-step baseline  {b:12,.0f} cycles/s   {_runs(base)}")
+    print(f"  ratio rtht / baseline    {o / b:12.2f} x")
+    print(
+        f"  {record_s:g} s record at {rate_hz:g} Hz {wall:9.2f} s wall (cycle loop; run_fast "
+        f"end to end, configure and log close included: {statistics.median(total):.2f} s)"
+    )
+    print(
+        f"  target {CSI_TARGET:,.0f} cycles/s     {met:>12s}   (the record in under "
+        f"{n / CSI_TARGET:.2f} s)"
+    )
+    print(
+        f"  x_num agreement          {agree:12.3g} m (max |rtht - baseline| over all {n:,} "
+        f"cycles, both reading the same seeded sensors; peak |x_num| {peak:.3g} m)"
+    )
+    if flips.size:
+        dx = float(np.max(np.abs(ours_log.cycles["x_meas"] - base_log.cycles["x_meas"])))
+        print(
+            f"    x_meas differs in {flips.size:,} cycles (by at most {dx:.3g} m, the x1 A/D "
+            f"quantum {scenario.rig.sim.sensors['x1'].quantum:.3g} m), from cycle "
+            f"{flips[0]:,}: a rounding-level difference moved a reading across a level, "
+            "and the closed loop carries it on"
+        )
+    print(
+        f"  x_num agreement, no sensors {agree_quiet:9.3g} m (the same comparison with "
+        f"sim.sensors removed from both, untimed: the discretized physics alone)"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", choices=("paper", "csi", "all"), default="all")
+    ap.add_argument(
+        "--seconds", type=float, default=20.0,
+        help="simulated test time per run of the paper case (csi runs its whole record)",
+    )  # fmt: skip
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.case in ("paper", "all"):
+            run_paper(args, Path(tmp))
+        if args.case in ("csi", "all"):
+            run_csi(args, Path(tmp))
 
 
 if __name__ == "__main__":

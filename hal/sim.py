@@ -98,14 +98,15 @@ class ServoHydraulicConfig(Settings):
     force_limit: PositiveFloat | None = None  # N, |F| saturates there
 
 
-def _kind_or(default: str):
+def _kind_of(value: Any, default: str) -> str:
+    """A section's ``kind`` (a mapping's, or a model's), ``default`` when it gives none."""
+    got = value.get("kind", default) if isinstance(value, dict) else getattr(value, "kind", default)
+    return got if isinstance(got, str) else "?"
+
+
+def _kind_or(default: str) -> Discriminator:
     """A discriminator that reads ``kind``, ``default`` when the section gives none."""
-
-    def kind(value: Any) -> str:
-        got = value.get("kind", default) if isinstance(value, dict) else getattr(value, "kind", default)
-        return got if isinstance(got, str) else "?"
-
-    return Discriminator(kind)
+    return Discriminator(lambda value: _kind_of(value, default))
 
 
 ActuatorSpec = Annotated[
@@ -337,9 +338,7 @@ class SimRigConfig(Settings):
         """An assembled rig has no paper-only section: refused when given, else none."""
         if not isinstance(data, dict):
             return data
-        spec = data.get("specimen")
-        kind = spec.get("kind", "two_mass") if isinstance(spec, dict) else getattr(spec, "kind", "two_mass")
-        if kind == "two_mass":
+        if _kind_of(data.get("specimen"), "two_mass") == "two_mass":
             return data
         given = [k for k in _PAPER_ONLY if data.get(k) is not None]
         if given:
@@ -359,7 +358,9 @@ class SimRigConfig(Settings):
                     "for other actuators use an assembled rig (a linear specimen, say)"
                 )
             if self.sensors:
-                raise ValueError("the two_mass rig has its uniform noise; sensors are for assembled rigs")
+                raise ValueError(
+                    "the two_mass rig has its uniform noise; sensors are for assembled rigs"
+                )
         return self
 
     @property

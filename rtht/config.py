@@ -372,8 +372,53 @@ class TimeHistory(Model):
     scale: Finite = 1.0
 
 
+MAX_PAD = 3600.0  # s of zeros either side of a record: an hour, far past any settling
+
+
+class RecordedMotion(Model):
+    """A recorded ground acceleration (docs/ground-motions.md): a PEER NGA AT2 file (in g) or a
+    uniformly sampled CSV (``unit`` required), converted to m/s² (g = 9.80665), times
+    ``scale``, with ``pad_before``/``pad_after`` seconds of zeros; delivered as the
+    acceleration (for ground_acceleration) or its baseline-corrected double integral, m
+    (``quantity: displacement``, for r1 or r2)."""
+
+    kind: Literal["record"]
+    path: FilePath
+    format: Literal["at2", "csv"] = "csv"  # by suffix when not given: .AT2/.at2 -> at2
+    unit: Literal["g", "m/s^2"] | None = None
+    time_column: str | int | None = None  # csv: default 0 (value_column 1), or use dt
+    value_column: str | int | None = None
+    dt: PositiveFloat | None = None  # csv: one value per row at this step, no time column
+    scale: Finite = 1.0
+    pad_before: Annotated[float, Field(ge=0.0, le=MAX_PAD, allow_inf_nan=False)] = 0.0
+    pad_after: Annotated[float, Field(ge=0.0, le=MAX_PAD, allow_inf_nan=False)] = 0.0
+    quantity: Literal["acceleration", "displacement"] = "acceleration"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _format_by_suffix(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("format") is None and "path" in data:
+            at2 = isinstance(data["path"], str) and data["path"].lower().endswith(".at2")
+            data = {**data, "format": "at2" if at2 else "csv"}
+        return data
+
+    @model_validator(mode="after")
+    def _fields(self) -> RecordedMotion:
+        if self.format == "at2":
+            if self.unit not in (None, "g"):
+                raise ValueError("an AT2 record is in g (PEER NGA): leave unit out or set g")
+            if (self.time_column, self.value_column, self.dt) != (None, None, None):
+                raise ValueError("an AT2 record has no columns or dt: NPTS and DT are its own")
+        elif self.unit is None:
+            raise ValueError("a csv record needs its unit: g or m/s^2")
+        elif self.dt is not None and self.time_column is not None:
+            raise ValueError("a csv record has a time_column or a dt, not both")
+        return self
+
+
 Signal = Annotated[
-    NoExcitation | Sine | RampedSine | Sweep | TimeHistory, Field(discriminator="kind")
+    NoExcitation | Sine | RampedSine | Sweep | TimeHistory | RecordedMotion,
+    Field(discriminator="kind"),
 ]
 
 
@@ -384,6 +429,17 @@ class ExcitationConfig(Model):
     r1: Signal = NoExcitation()
     r2: Signal = NoExcitation()
     ground_acceleration: Signal = NoExcitation()
+
+    @model_validator(mode="after")
+    def _record_quantity(self) -> ExcitationConfig:
+        """A record's quantity is its input's unit: m for r1 and r2, m/s² for the ground (an
+        acceleration in m/s² taken as metres would be a gross command)."""
+        for name in EXCITATION_INPUTS:
+            sig = getattr(self, name)
+            want = "acceleration" if name == "ground_acceleration" else "displacement"
+            if isinstance(sig, RecordedMotion) and sig.quantity != want:
+                raise ValueError(f"the record for {name} must be quantity: {want}")
+        return self
 
 
 EXCITATION_INPUTS = ("r1", "r2", "ground_acceleration")
@@ -664,13 +720,13 @@ def load_test(path: str | Path) -> TestConfig:
 
 def check_inputs(test: TestConfig, origin: str | Path) -> None:
     """Read the files a test refers to (recorded motions) now, so a bad one stops the start."""
-    from rtht.excitation import read_time_history
+    from rtht.excitation import load_record, read_time_history
 
     for name in EXCITATION_INPUTS:
         sig = getattr(test.excitation, name)
-        if isinstance(sig, TimeHistory):
+        if isinstance(sig, TimeHistory | RecordedMotion):
             try:
-                read_time_history(sig)
+                read_time_history(sig) if isinstance(sig, TimeHistory) else load_record(sig)
             except ConfigError as exc:
                 raise ConfigError(f"{origin}: test.excitation.{name}: {exc}") from None
 
@@ -680,12 +736,12 @@ def resolve_paths(scenario: Scenario, base: Path) -> Scenario:
 
 
 def _resolve_test(test: TestConfig, base: Path) -> TestConfig:
-    """Make CSV excitation paths absolute, relative to the file that names them."""
+    """Make CSV and record excitation paths absolute, relative to the file that names them."""
     exc = test.excitation
     updates = {}
     for name in EXCITATION_INPUTS:
         sig = getattr(exc, name)
-        if isinstance(sig, TimeHistory) and not Path(sig.path).is_absolute():
+        if isinstance(sig, TimeHistory | RecordedMotion) and not Path(sig.path).is_absolute():
             updates[name] = sig.model_copy(update={"path": str((base / sig.path).resolve())})
     if not updates:
         return test

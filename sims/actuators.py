@@ -73,8 +73,9 @@ class TransferFunction:
     kinematic = True
 
     def __post_init__(self) -> None:
-        num, den = np.trim_zeros(np.asarray(self.num, float), "f"), np.trim_zeros(
-            np.asarray(self.den, float), "f"
+        num, den = (
+            np.trim_zeros(np.asarray(self.num, float), "f"),
+            np.trim_zeros(np.asarray(self.den, float), "f"),
         )
         if len(den) < 2 or len(num) >= len(den) or not len(num):
             raise ValueError("the actuator's transfer function must be strictly proper")

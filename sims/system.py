@@ -188,9 +188,7 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
     else:
         h = dt / substeps
         deriv = [
-            affine_source(
-                [*system.a[i], *system.b[i], *system.e[i]], [*st, *w_names, *t_names]
-            )
+            affine_source([*system.a[i], *system.b[i], *system.e[i]], [*st, *w_names, *t_names])
             for i in range(n)
         ]
         lines.append(f"    for _ in range({substeps}):")

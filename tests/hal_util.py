@@ -4,8 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
+
+import yaml
 
 from hal import HardwareInterface
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @contextmanager
@@ -17,3 +22,12 @@ def activated(backend: HardwareInterface) -> Iterator[HardwareInterface]:
         yield backend
     finally:
         backend.close()
+
+
+def virtual_can_rig(sim: dict, **can: object) -> dict:
+    """The shipped virtual CAN rig (can-emulated) playing this ``sim`` section, with the CAN
+    section's keys updated."""
+    data = yaml.safe_load((REPO / "deploy" / "rig-can-virtual.yaml").read_text())
+    data["can"]["dbc"] = str(REPO / "deploy" / "can" / "rtht-rig.dbc")
+    data["can"].update(can)
+    return {**data, "sim": sim}

@@ -73,8 +73,10 @@ def test_csi_actuator_matches_the_benchmarks_fifth_order_plant():
     g, a1b0, a2, a3, b1, b2 = 1.0261, 2.1283e13, 4.2297e6, 3.3, 425.0, 9.9976e4
     for f in (1.0, 10.0, 40.0):
         s = 2j * math.pi * f
-        plant = g * a1b0 / (
-            ((s + a3) * (M_E * s * s + C_E * s + K_E) + a2 * s) * (s * s + b1 * s + b2) + a1b0
+        plant = (
+            g
+            * a1b0
+            / (((s + a3) * (M_E * s * s + C_E * s + K_E) + a2 * s) * (s * s + b1 * s + b2) + a1b0)
         )
         got = system.frequency_response("x1", "u", f)[0]
         assert abs(got / plant - 1.0) < 1e-6, f
@@ -127,7 +129,9 @@ def test_first_order_actuator_is_the_exact_lag():
 
 
 def test_first_order_actuator_saturates_velocity_and_stroke():
-    rig = rig_system(FirstOrder(bandwidth=200.0, velocity=0.05, stroke=0.02), Linear(0, 0, 1.0), 1e-3)
+    rig = rig_system(
+        FirstOrder(bandwidth=200.0, velocity=0.05, stroke=0.02), Linear(0, 0, 1.0), 1e-3
+    )
     out = run(rig, [(1.0,)] * 1000, substeps=10, dt=1e-3)
     x = out[:, 0]
     v = np.diff(x) / 1e-3
@@ -184,7 +188,12 @@ def test_the_paper_specimen_is_one_linear_specimen():
         paper.step(u[k], 0.0, r1[k], r1d[k])
         rig.step(u[k], 0.0, r1[k], r1d[k])
         got = rig.truth_values
-        for a, b in ((got[0], paper.x1), (got[1], paper.f), (got[2], paper.emu_x1), (got[3], paper.emu_f)):
+        for a, b in (
+            (got[0], paper.x1),
+            (got[1], paper.f),
+            (got[2], paper.emu_x1),
+            (got[3], paper.emu_f),
+        ):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
 
 
@@ -210,7 +219,9 @@ def test_assembled_reference_is_the_whole_frame_by_modal_closed_form():
     gamma = phi.T @ (-m @ np.ones(3) * a0)  # modal loads
     wd = w * np.sqrt(1 - zeta**2)
     q = (gamma / w**2)[None, :] * (
-        1 - np.exp(-zeta * w * t[:, None]) * (np.cos(wd * t[:, None]) + zeta / np.sqrt(1 - zeta**2) * np.sin(wd * t[:, None]))
+        1
+        - np.exp(-zeta * w * t[:, None])
+        * (np.cos(wd * t[:, None]) + zeta / np.sqrt(1 - zeta**2) * np.sin(wd * t[:, None]))
     )
     x = q @ phi.T
     assert np.allclose(out[:, 0], x[:, 0], rtol=0, atol=1e-9 * np.max(np.abs(x)))

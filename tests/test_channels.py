@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hal_util import virtual_can_rig
 from mcap.reader import make_reader
 from scipy.signal import cont2discrete
 
@@ -52,7 +53,7 @@ def topics_of(path: Path) -> set[str]:
         return {c.topic for c in make_reader(f).get_summary().channels.values()}
 
 
-@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem[:5])
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("fig*.yaml")), ids=lambda p: p.stem[:5])
 def test_the_paper_scenarios_keep_their_field_names(path):
     """Version 2 reorders /rtht/cycle (core first) but every paper scenario's field is a
     version-1 name, plus the excitation rod's measured position x_r2_meas, a channel the
@@ -240,19 +241,10 @@ def test_the_anchor_of_a_one_actuator_rig_never_moves_whatever_is_commanded():
     assert rig.x_r2 == 0.0 and abs(rig.x2) < 1e-15
 
 
-def _virtual_can(sim: dict, **can: object) -> dict:
-    import yaml
-
-    data = yaml.safe_load((REPO / "deploy" / "rig-can-virtual.yaml").read_text())
-    data["can"]["dbc"] = str(REPO / "deploy" / "can" / "rtht-rig.dbc")
-    data["can"].update(can)
-    return {**data, "sim": sim}
-
-
 def test_a_can_map_that_disagrees_with_the_emulated_rig_is_refused(tmp_path, rtht_cli):
     """The emulated rig has one actuator: a map with the excitation actuator would command
     its anchor (the CAN emulator plays EX_Command)."""
-    data = _virtual_can({"excitation_actuator": None, "emulated": None})
+    data = virtual_can_rig({"excitation_actuator": None, "emulated": None})
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps(data))
     proc = rtht_cli("sim", FRAME3, "--rig", path, "--out", tmp_path / "x.mcap")
@@ -269,10 +261,10 @@ def test_a_one_actuator_can_map_needs_sync(tmp_path, rtht_cli):
                "f": {"signal": "LC_Force.Force", "sign": -1}}  # fmt: skip
     commands = {"u": {"signal": "IF_Command.Position"}}
     sim = {"excitation_actuator": None, "emulated": None}
-    data = _virtual_can(sim, sensors=sensors, commands=commands, sync=False)
+    data = virtual_can_rig(sim, sensors=sensors, commands=commands, sync=False)
     with pytest.raises(ConfigError, match="needs sync: true"):
         validate(RigConfig, data, "rig.yaml")
-    data = _virtual_can(sim, sensors=sensors, commands=commands, sync=True)
+    data = virtual_can_rig(sim, sensors=sensors, commands=commands, sync=True)
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps(data))
     out = tmp_path / "frame3-can.mcap"
@@ -291,7 +283,7 @@ def test_a_ground_motion_is_refused_on_a_rig_whose_reference_ignores_it():
     rig = sc.rig.model_copy(
         update={"sim": sc.rig.sim.model_copy(update={"emulated": config.EmulatedConfig()})}
     )
-    with pytest.raises(ConfigError, match="test.excitation: the paper rig's emulated system is driven by r1 alone"):
+    with pytest.raises(ConfigError, match="test.excitation: the paper rig's emulated system is"):
         rig_layout(sc.test, rig)
 
 

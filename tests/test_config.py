@@ -193,7 +193,7 @@ def test_unreadable_file_is_one_line(tmp_path, rtht_cli, capsys, kind):
 
 def test_every_shipped_scenario_passes_check(rtht_cli):
     files = sorted(SCENARIOS.glob("*.yaml"))
-    assert len(files) == 7
+    assert len(files) == 10  # the paper's seven, and the physical side's three
     proc = rtht_cli("check", *files)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
@@ -210,11 +210,12 @@ REFERENCE_RIG = (
 def test_the_reference_rig_is_the_default_everywhere():
     """One set of numbers (sims.reference): the config defaults and the sims defaults."""
     assert ref.C_A == ref.C_B == ref.C_C == ref.DAMPING == 0.15
-    assert (SpecimenConfig().model_dump(exclude={"kind"}), EmulatedConfig().model_dump()) == REFERENCE_RIG
+    paper = SpecimenConfig().model_dump(exclude={"kind"})
+    assert (paper, EmulatedConfig().model_dump()) == REFERENCE_RIG
     assert (asdict(Specimen()), asdict(EmulatedPart())) == REFERENCE_RIG
 
 
-@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.yaml")), ids=lambda p: p.stem[:5])
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("fig*.yaml")), ids=lambda p: p.stem[:5])
 def test_shipped_scenarios_load_with_the_documented_parameters(path):
     sc = load_scenario(path)
     sim = sc.rig.sim

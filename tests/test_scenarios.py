@@ -74,7 +74,7 @@ def fig06_cli(tmp_path_factory, rtht_cli) -> Ran:
 
 
 def test_every_figure_has_a_scenario():
-    stems = sorted(p.name.split("-")[0] for p in SCENARIOS.glob("*.yaml"))
+    stems = sorted(p.name.split("-")[0] for p in SCENARIOS.glob("fig*.yaml"))
     assert stems == ["fig03", "fig06", "fig11", "fig12", "fig13", "fig16", "fig17"]
 
 

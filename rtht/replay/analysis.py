@@ -168,6 +168,17 @@ def analyse(rp: Replay) -> dict[str, Any]:
         )
     else:
         fid.update(nrms_pct=None, peak_pct=None, peak_m=None)
+    # the other DOFs against an assembled reference's emu_<dof> (the benchmark's J6-J9)
+    dofs = {
+        dof: {
+            "nrms_pct": _num(nrms_pct(w(f"model.{dof}"), w(f"emu_{dof}"))),
+            "peak_pct": _num(peak_pct(w(f"model.{dof}"), w(f"emu_{dof}"))),
+        }
+        for dof in rp.dofs
+        if f"emu_{dof}" in rp.channels
+    }
+    if dofs:  # only a log with them has the key (an older log's report keeps its shape)
+        fid["dofs"] = dofs
     out["fidelity"] = fid
     k, kr = rp.get("k"), rp.get("kr")
     out["gains"] = {

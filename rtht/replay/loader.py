@@ -126,18 +126,11 @@ def emulate(
     it. Sample k is the state at cycle k's read, before cycle k's commands act, as in
     ``/rtht/sim``. Sensor noise is off: this is the reference, not a measurement.
     """
-    from sims import Actuator, EmulatedPart, SimulatedRig, Specimen
+    from sims import build_rig
 
     if sim.emulated is None:
         raise ReplayError("the rig's sim section has no emulated part")
-    rig = SimulatedRig(
-        specimen=Specimen(**sim.specimen.model_dump()),
-        interface=Actuator(**sim.interface_actuator.model_dump()),
-        excitation=Actuator(**sim.excitation_actuator.model_dump()),
-        emulated=EmulatedPart(**sim.emulated.model_dump()),
-        dt=dt,
-        substeps=sim.substeps,
-    )
+    rig = build_rig({**sim.model_dump(), "noise": None}, dt)  # the same rig, noiseless
     # The interface command does not reach the emulated system: the bulk run leaves it out.
     out = rig.run_emulated(
         np.asarray(u_r2, float), np.asarray(r1, float), np.asarray(r1_dot, float)

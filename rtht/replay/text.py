@@ -79,6 +79,10 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         ),
         ("fidelity NRMS", _f(fi["nrms_pct"], " %")),
         ("fidelity peak", f"{_f(fi['peak_pct'], ' %')} ({_f(fi['peak_m'], ' mm', 1e3)})"),
+        *(
+            (f"fidelity {dof} NRMS/peak", f"{_f(d['nrms_pct'], ' %')} / {_f(d['peak_pct'], ' %')}")
+            for dof, d in fi.get("dofs", {}).items()
+        ),
         ("emulated system", fi["note"] or "n/a"),
         (
             "K start -> final",

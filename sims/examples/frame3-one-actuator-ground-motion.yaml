@@ -10,7 +10,8 @@
 # floor, so the ground motion reaches it only through the frame (the actuator), as in a lab.
 # The log: /rtht/cycle with x_num, x_meas, f_meas, u, xg_ddot, x2_meas and MCSMD's fields;
 # /rtht/model with floor1, floor2, floor3; /rtht/sim with the rig's x1, x2, f (no emulated
-# whole system here: assembling one for any model is the physical-side issue's work).
+# whole system: the paper's two-mass rig has only its own, driven by r1; an assembled rig
+# (docs/physical.md, the specimen as `kind: linear`) builds one for any model).
 test:
   name: frame3-one-actuator-ground-motion
   description: 3-storey frame, floor-1 specimen on one actuator, ground acceleration

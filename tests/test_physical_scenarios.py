@@ -1,0 +1,156 @@
+"""The physical side's scenarios end to end: each runs from its file, logs the assembled
+reference, and ``rtht replay`` judges fidelity against it. Today's figures are pinned (a
+redesign must keep them or say why); the physics behind each is asserted on its own terms."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hal_util import virtual_can_rig
+
+from rtht.config import load_scenario
+from rtht.log.reader import open_log
+from rtht.replay.analysis import analyse
+from rtht.replay.loader import load
+from rtht.runner import run_fast
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "sims" / "scenarios"
+CSI_DIRECT = SCENARIOS / "frame3-linear-csi-direct-elcentro.yaml"
+BOUC_WEN = SCENARIOS / "sdof-boucwen-elcentro.yaml"
+MR_DAMPER = SCENARIOS / "frame3-mrdamper-elcentro.yaml"
+
+
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory):
+    """Each scenario run once (rtht sim's fast path) and replayed: (result, log, metrics)."""
+    out = tmp_path_factory.mktemp("physical")
+    cache = {}
+
+    def get(path: Path):
+        if path not in cache:
+            res = run_fast(load_scenario(path), out / f"{path.stem}.mcap")
+            cache[path] = (res, open_log(res.log), analyse(load(res.log)))
+        return cache[path]
+
+    return get
+
+
+def test_the_csi_rig_under_the_direct_command_shows_its_delay_and_goes_unstable(ran):
+    """The CSI actuator delays the rod ~23 ms near the frame's first mode, beyond the 14.6 ms
+    critical delay of case 1: the uncompensated test's oscillation grows until the stroke
+    interlock stops it, after the record starts (5 s of zeros) and well before it ends."""
+    res, log, m = ran(CSI_DIRECT)
+    assert not res.completed and res.fault == "fault.stroke_command"
+    t_trip = res.cycles / 4096.0
+    assert 5.5 < t_trip < 15.0
+    assert 0.018 < m["tracking"]["delay_s"] < 0.027  # the plant's phase delay, measured
+    fid = m["fidelity"]
+    assert fid["source"] == "log" and set(fid["dofs"]) == {"floor2", "floor3"}
+    assert fid["nrms_pct"] > 100.0  # it left the reference: unstable
+    x, ref = log.cycles["x_num"][: res.cycles], log.sim["emu_x1"][: res.cycles]
+    assert np.abs(x[-4096:]).max() > 2.0 * np.abs(ref[-4096:]).max()  # growing, beyond it
+    # pinned (2026-12-18): tracking NRMS 49.7 %, delay 22.4 ms, trip at 9.73 s
+    assert m["tracking"]["nrms_pct"] == pytest.approx(49.7, abs=1.0)
+    assert t_trip == pytest.approx(9.73, abs=0.1)
+
+
+def test_the_same_rig_with_the_benchmarks_sample_controller_is_stable(ran, tmp_path):
+    """The benchmark's phase lead + PI compensates the same plant: the test runs to the end,
+    near the paper's Table 3 case 1 (J2 = 10.4 %, J3 = 11.5 %; the benchmark's criteria and
+    their reproduction are the benchmark issue's)."""
+    sc = load_scenario(CSI_DIRECT)
+    test = type(sc.test).model_validate({**sc.test.model_dump(), "controller": {"kind": "pi_lead"}})
+    # the interlock checks the command rate, which the PI makes as noisy as the measurement
+    limits = sc.rig.limits.model_copy(update={"velocity": 1.0})
+    sc = sc.model_copy(update={"test": test, "rig": sc.rig.model_copy(update={"limits": limits})})
+    res = run_fast(sc, tmp_path / "pi.mcap")
+    assert res.completed
+    m = analyse(load(res.log))
+    assert 5.0 < m["tracking"]["nrms_pct"] < 15.0
+    assert 5.0 < m["tracking"]["peak_pct"] < 15.0
+    assert m["fidelity"]["peak_pct"] < 25.0
+
+
+def test_the_bouc_wen_specimen_yields_and_mcsmd_runs_the_record(ran):
+    res, log, m = ran(BOUC_WEN)
+    assert res.completed
+    sim = log.sim
+    # the specimen's loop: the energy it dissipated (the work of its restoring force -f)
+    work = -np.sum(0.5 * (sim["f"][1:] + sim["f"][:-1]) * np.diff(sim["x1"]))
+    assert work > 0.0
+    # it yielded: the z bound (20 mm) was reached, the secant stiffness fell below elastic
+    x, f = sim["x1"], -sim["f"]
+    i = int(np.argmax(np.abs(x)))
+    assert abs(x[i]) > 0.02 and abs(f[i] / x[i]) < 0.8 * 20.0 * 2
+    # pinned (2026-12-18): tracking NRMS 13.1 %, fidelity NRMS 60.3 %, peak 23.3 %
+    assert m["tracking"]["nrms_pct"] == pytest.approx(13.08, abs=0.5)
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(60.29, abs=2.0)
+    assert m["fidelity"]["peak_pct"] == pytest.approx(23.29, abs=1.0)
+
+
+def test_an_ideal_transfer_system_reproduces_the_assembled_reference(tmp_path):
+    """The reference's consistency: with an ideal actuator and the direct command, the hybrid
+    test is the whole structure, but for the one-sample force delay of any hybrid test."""
+    sc = load_scenario(BOUC_WEN)
+    sim = sc.rig.sim.model_dump()
+    sim.update(interface_actuator={"kind": "first_order", "ideal": True}, sensors={})
+    rig = sc.rig.model_copy(update={"sim": type(sc.rig.sim).model_validate(sim)})
+    test = type(sc.test).model_validate({**sc.test.model_dump(), "controller": {"kind": "direct"}})
+    res = run_fast(sc.model_copy(update={"test": test, "rig": rig}), tmp_path / "ideal.mcap")
+    m = analyse(load(res.log))
+    assert m["fidelity"]["nrms_pct"] < 1.5
+    assert m["fidelity"]["peak_pct"] < 1.0
+
+
+def test_the_mr_damper_frame_runs_on_the_csi_actuator(ran):
+    res, log, m = ran(MR_DAMPER)
+    assert res.completed
+    sim = log.sim
+    assert np.abs(sim["f"]).max() < 2000.0  # a small damper: about 1 kN
+    assert np.abs(sim["emu_f"]).max() > 300.0
+    # pinned (2026-12-18): fidelity NRMS 20.2 %, peak 8.5 %; tracking peak 10.5 %
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(20.18, abs=1.5)
+    assert m["fidelity"]["peak_pct"] == pytest.approx(8.51, abs=1.0)
+    assert m["tracking"]["peak_pct"] == pytest.approx(10.51, abs=1.0)
+    assert set(m["fidelity"]["dofs"]) == {"floor2", "floor3"}
+
+
+def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_cli):
+    res, _, _ = ran(MR_DAMPER)
+    proc = rtht_cli("replay", res.log, "--json")
+    assert proc.returncode == 0, proc.stderr
+    fid = json.loads(proc.stdout)["fidelity"]
+    assert fid["source"] == "log"
+    for dof in ("floor2", "floor3"):
+        assert math.isfinite(fid["dofs"][dof]["nrms_pct"]) and fid["dofs"][dof]["nrms_pct"] > 0
+    text = rtht_cli("replay", res.log).stdout
+    assert "fidelity floor3 NRMS/peak" in text
+
+
+def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
+    """The Bouc-Wen rig over CAN (one actuator: a sync map), the reference beside it in the
+    emulator; the run follows the sim backend's to within the DBC's resolution."""
+    sc = load_scenario(BOUC_WEN)
+    sensors = {"x1": {"signal": "IF_Feedback.Position"},
+               "f": {"signal": "LC_Force.Force", "sign": -1}}  # fmt: skip
+    data = virtual_can_rig(
+        sc.rig.sim.model_dump(mode="json"), sensors=sensors,
+        commands={"u": {"signal": "IF_Command.Position"}}, sync=True,
+    )  # fmt: skip
+    path = tmp_path / "rig.yaml"
+    path.write_text(json.dumps(data))
+    out, ref = tmp_path / "can.mcap", tmp_path / "sim.mcap"
+    proc = rtht_cli("sim", BOUC_WEN, "--rig", path, "--out", out, "--duration", "12")
+    assert proc.returncode == 0, proc.stderr
+    assert rtht_cli("sim", BOUC_WEN, "--out", ref, "--duration", "12").returncode == 0
+    can, sim = open_log(out), open_log(ref)
+    assert can.sim.dtype.names == sim.sim.dtype.names
+    assert "emu_x1" in can.sim.dtype.names
+    scale = np.abs(sim.cycles["x_num"]).max()
+    assert scale > 0.01
+    assert np.abs(can.cycles["x_num"] - sim.cycles["x_num"]).max() < 0.05 * scale
