@@ -350,7 +350,11 @@ class SimRigConfig(Settings):
 
     @model_validator(mode="after")
     def _paper_rig(self) -> SimRigConfig:
-        if not self.assembled:
+        if self.assembled:
+            from sims.assembly import parts
+
+            parts(self.model_dump())  # ValueError: this actuator cannot drive this specimen
+        else:
             act = self.interface_actuator
             if act.kind != "first_order" or act.stroke is not None or act.velocity is not None:
                 raise ValueError(

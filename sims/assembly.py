@@ -55,19 +55,31 @@ def _dynamics(
     return acc
 
 
+def check_parts(actuator: Actuator, specimen: Specimen) -> None:
+    """ValueError if this actuator cannot drive this specimen (see the module docstring of
+    :mod:`sims.specimens`): a rod imposing a motion on a mass, a force on a massless DOF."""
+    m = specimen.matrices()[0]
+    if actuator.kinematic and np.any(m[0] != 0.0):
+        raise ValueError(
+            "a displacement-driven actuator imposes the attachment's motion, so the "
+            "specimen's mass there must be 0 (a mass on the rod needs the servo_hydraulic "
+            "actuator, which pushes on it)"
+        )
+    if not actuator.kinematic and np.any(np.linalg.eigvalsh(m) <= 0.0):
+        raise ValueError(
+            "the servo_hydraulic actuator pushes on the specimen: every specimen DOF needs "
+            "mass (m positive definite)"
+        )
+
+
 def rig_system(actuator: Actuator, specimen: Specimen, dt: float) -> System:
     """The physical side: input ``u``, outputs ``x1`` (true) and ``f`` (true)."""
+    check_parts(actuator, specimen)
     m, c, k = specimen.matrices()
     ns = len(m)
     b = Builder()
     u = b.input("u")
     if actuator.kinematic:
-        if np.any(m[0] != 0.0):
-            raise ValueError(
-                "a displacement-driven actuator imposes the attachment's motion, so the "
-                "specimen's mass there must be 0 (a mass on the rod needs the servo_hydraulic "
-                "actuator, which pushes on it)"
-            )
         x_rod, v_rod = actuator.build(b, u, dt)
         xs = [b.state(f"sp_x{i}") for i in range(1, ns)]
         vs = [b.state(f"sp_v{i}") for i in range(1, ns)]
@@ -83,11 +95,6 @@ def rig_system(actuator: Actuator, specimen: Specimen, dt: float) -> System:
         b.output("x1", x_rod)
         b.output("f", lin_add((-1.0, restoring)))
         return b.build()
-    if np.any(np.linalg.eigvalsh(m) <= 0.0):
-        raise ValueError(
-            "the servo_hydraulic actuator pushes on the specimen: every specimen DOF needs "
-            "mass (m positive definite)"
-        )
     xs = [b.state(f"sp_x{i}") for i in range(ns)]
     vs = [b.state(f"sp_v{i}") for i in range(ns)]
     force = actuator.build(b, u, {xs[0]: 1.0}, {vs[0]: 1.0})
@@ -258,13 +265,22 @@ def _part(kinds: Mapping[str, type], settings: Mapping[str, Any], default: str):
     return kinds[settings.get("kind", default)](**values)
 
 
+def parts(settings: Mapping[str, Any]) -> tuple[Specimen, Actuator]:
+    """The specimen and interface actuator of a ``sim`` settings mapping, checked together."""
+    specimen = _part(SPECIMENS, settings["specimen"], "linear")
+    actuator = _part(ACTUATORS, settings.get("interface_actuator", {}), "first_order")
+    check_parts(actuator, specimen)
+    return specimen, actuator
+
+
 def build_assembled(settings: Mapping[str, Any], dt: float) -> AssembledRig:
     """An assembled rig from a ``sim`` settings mapping (validated: hal.sim.SimRigConfig)."""
     from sims.sensors import SensorSpec
 
+    specimen, actuator = parts(settings)
     return AssembledRig(
-        specimen=_part(SPECIMENS, settings["specimen"], "linear"),
-        actuator=_part(ACTUATORS, settings.get("interface_actuator", {}), "first_order"),
+        specimen=specimen,
+        actuator=actuator,
         dt=dt,
         substeps=int(settings.get("substeps", SUBSTEPS)),
         sensors={ch: SensorSpec(**s) for ch, s in (settings.get("sensors") or {}).items()},

@@ -154,3 +154,61 @@ def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
     scale = np.abs(sim.cycles["x_num"]).max()
     assert scale > 0.01
     assert np.abs(can.cycles["x_num"] - sim.cycles["x_num"]).max() < 0.05 * scale
+
+
+@pytest.mark.parametrize(
+    ("sim", "message"),
+    [
+        ({"specimen": {"kind": "linear", "k": 1.0}, "emulated": {"m_b": 1.0}},
+         "only for the paper's two_mass specimen"),
+        ({"specimen": {"kind": "linear", "k": 1.0}, "noise": {"force": 0.1}},
+         "only for the paper's two_mass specimen"),
+        ({"interface_actuator": {"kind": "servo_hydraulic"}},
+         "the paper's two_mass rig has first-order actuators"),
+        ({"specimen": {"kind": "bouc_wen", "k": 1.0, "alpha": 0.5, "beta": -1.0, "gamma": 0.5}},
+         "beta + gamma must be positive"),
+        ({"specimen": {"kind": "linear", "m": [[1.0, 0.0]], "k": 1.0}}, "must be square"),
+        ({"specimen": {"kind": "linear", "k": 1.0},
+          "interface_actuator": {"kind": "transfer_function", "num": [1.0, 0], "den": [1.0, 1]}},
+         "strictly proper"),
+        ({"specimen": {"kind": "linear", "k": 1.0}, "sensors": {"x1": {"bits": 12}}},
+         "range"),
+        ({"specimen": {"kind": "linear", "k": 1.0}, "sensors": {"x9": {}}}, "sim.sensors"),
+        ({"specimen": {"kind": "viscoplastic"}}, "sim.specimen"),
+    ],
+)  # fmt: skip
+def test_a_rig_that_cannot_be_built_is_one_line_from_rtht_check(tmp_path, rtht_cli, sim, message):
+    path = tmp_path / "rig.yaml"
+    path.write_text(json.dumps({"backend": "sim", "sim": sim}))
+    proc = rtht_cli("check", path)
+    assert proc.returncode == 2, proc.stdout
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp_path, rtht_cli):
+    """The parts are checked together when the file is read, as one line, no log left."""
+    sc = json.loads(json.dumps(__import__("yaml").safe_load(BOUC_WEN.read_text())))
+    sc["rig"]["sim"]["specimen"]["m"] = 1.0
+    sc["test"]["excitation"]["ground_acceleration"]["path"] = str(
+        REPO / "sims/motions/elcentro_ns_chopra.csv"
+    )
+    path = tmp_path / "bad.yaml"
+    path.write_text(json.dumps(sc))
+    proc = rtht_cli("sim", path, "--out", tmp_path / "x.mcap")
+    assert proc.returncode == 2, proc.stdout
+    assert "mass there must be 0" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
+
+
+def test_an_assembled_rig_runs_in_the_real_time_loop(tmp_path, rtht_cli):
+    """--realtime: the loop process builds the cycle, hands the backend the test's numerical
+    part and logs the reference as rtht sim does (a shared VM may stall: the log up to a
+    deadline fault counts)."""
+    out = tmp_path / "rt.mcap"
+    proc = rtht_cli("sim", BOUC_WEN, "--realtime", "--duration", "3", "--out", out)
+    assert proc.returncode in (0, 1), proc.stderr
+    log = open_log(out)
+    assert log.layouts["/rtht/sim"].fields == ("seq", "x1", "f", "emu_x1", "emu_f")
+    assert log.sim.size == log.cycles.size > 100
+    assert np.abs(log.sim["emu_x1"]).max() > 0.0  # the record's first motion (2 s of zeros)
