@@ -44,7 +44,9 @@ from hal.base import (
     SensorFrame,
 )
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
+from sims.actuators import ServoHydraulic
 from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_rig
+from sims.specimens import MRDamper
 
 # --- settings: the rig file's ``sim`` section --------------------------------------------------
 # Physical defaults come from sims (the reference rig, the paper's actuators): one source.
@@ -75,13 +77,6 @@ class TransferFunctionActuatorConfig(Settings):
     num: list[Finite] = Field(min_length=1)
     den: list[Finite] = Field(min_length=2)
 
-    @model_validator(mode="after")
-    def _proper(self) -> TransferFunctionActuatorConfig:
-        from sims.actuators import TransferFunction
-
-        TransferFunction(tuple(self.num), tuple(self.den))  # ValueError: not strictly proper
-        return self
-
 
 class ServoHydraulicConfig(Settings):
     """The servo-hydraulic actuator with control-structure interaction (the RTHS benchmark's;
@@ -89,12 +84,12 @@ class ServoHydraulicConfig(Settings):
     u_sv, F' = Q - a2 ẋ - a3 F, pushing the specimen (which needs mass at its attachment)."""
 
     kind: Literal["servo_hydraulic"]
-    g: PositiveFloat = 1.0261
-    a1b0: PositiveFloat = 2.1283e13
-    a2: NonNegFloat = 4.2297e6
-    a3: NonNegFloat = 3.3
-    beta1: NonNegFloat = 425.0
-    beta2: PositiveFloat = 9.9976e4
+    g: PositiveFloat = ServoHydraulic.g
+    a1b0: PositiveFloat = ServoHydraulic.a1b0
+    a2: NonNegFloat = ServoHydraulic.a2
+    a3: NonNegFloat = ServoHydraulic.a3
+    beta1: NonNegFloat = ServoHydraulic.beta1
+    beta2: PositiveFloat = ServoHydraulic.beta2
     force_limit: PositiveFloat | None = None  # N, |F| saturates there
 
 
@@ -152,13 +147,6 @@ class LinearSpecimenConfig(Settings):
     c: NonNegFloat | Matrix = 0.0
     k: NonNegFloat | Matrix = 0.0
 
-    @model_validator(mode="after")
-    def _shapes(self) -> LinearSpecimenConfig:
-        from sims.specimens import Linear
-
-        Linear(self.m, self.c, self.k).matrices()  # ValueError: shapes, symmetry, mass
-        return self
-
 
 class BoucWenConfig(Settings):
     """A Bouc-Wen hysteretic spring with viscous damping c: restoring force
@@ -174,16 +162,8 @@ class BoucWenConfig(Settings):
     c: NonNegFloat = 0.0
     m: NonNegFloat = 0.0
 
-    @model_validator(mode="after")
-    def _bounded(self) -> BoucWenConfig:
-        if self.beta + self.gamma <= 0.0:
-            raise ValueError("beta + gamma must be positive (else z grows without bound)")
-        return self
-
 
 def _mr_default(name: str) -> Any:
-    from sims.specimens import MRDamper
-
     return MRDamper.__dataclass_fields__[name].default
 
 
@@ -206,12 +186,6 @@ class MRDamperConfig(Settings):
     A: NonNegFloat = _mr_default("A")  # noqa: N815 - the model's own name
     n: Annotated[float, Field(ge=1.0, le=20.0)] = _mr_default("n")
     m: NonNegFloat = 0.0
-
-    @model_validator(mode="after")
-    def _bounded(self) -> MRDamperConfig:
-        if self.beta + self.gamma <= 0.0:
-            raise ValueError("beta + gamma must be positive (else z grows without bound)")
-        return self
 
 
 SpecimenSpec = Annotated[
@@ -353,7 +327,9 @@ class SimRigConfig(Settings):
         if self.assembled:
             from sims.assembly import parts
 
-            parts(self.model_dump())  # ValueError: this actuator cannot drive this specimen
+            # ValueError from sims: a part's own parameters (shapes, beta + gamma, a proper
+            # transfer function), or an actuator that cannot drive this specimen
+            parts(self.model_dump())
         else:
             act = self.interface_actuator
             if act.kind != "first_order" or act.stroke is not None or act.velocity is not None:

@@ -294,13 +294,7 @@ def read_at2(path: Path) -> tuple[float, np.ndarray]:
     values = array("d")
     for lineno, line in enumerate(lines[4:], 5):
         for tok in line.split():
-            try:
-                x = float(tok)
-            except ValueError:
-                raise ConfigError(f"{path}: line {lineno}: {_clip(tok)} is not a number") from None
-            if not math.isfinite(x):
-                raise ConfigError(f"{path}: line {lineno}: non-finite value {_clip(tok)}")
-            values.append(x)
+            values.append(_number(path, lineno, tok))
             if len(values) > npts:
                 raise ConfigError(
                     f"{path}: line {lineno}: more values than NPTS ({npts}) in the header"
@@ -308,6 +302,17 @@ def read_at2(path: Path) -> tuple[float, np.ndarray]:
     if len(values) < npts:
         raise ConfigError(f"{path}: {len(values)} values, fewer than NPTS ({npts}) in the header")
     return dt, np.frombuffer(values, np.float64).copy()
+
+
+def _number(path: Path, lineno: int, text: str) -> float:
+    """One finite value of a record file, or a one-line ConfigError naming its line."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise ConfigError(f"{path}: line {lineno}: {_clip(text)} is not a number") from None
+    if not math.isfinite(x):
+        raise ConfigError(f"{path}: line {lineno}: non-finite value {_clip(text)}")
+    return x
 
 
 def _read_csv_record(sig: RecordedMotion) -> tuple[float, np.ndarray]:
@@ -331,13 +336,7 @@ def _read_csv_record(sig: RecordedMotion) -> tuple[float, np.ndarray]:
                 raise ConfigError(
                     f"{path}: line {lineno}: no column {col} (the row has {len(row)})"
                 ) from None
-            try:
-                x = float(text)
-            except ValueError:
-                raise ConfigError(f"{path}: line {lineno}: {_clip(text)} is not a number") from None
-            if not math.isfinite(x):
-                raise ConfigError(f"{path}: line {lineno}: non-finite value {_clip(text)}")
-            data[i, c] = x
+            data[i, c] = _number(path, lineno, text)
     n = len(data)
     if not 2 <= n <= MAX_RECORD_SAMPLES:
         raise ConfigError(f"{path}: a record needs 2..{MAX_RECORD_SAMPLES} samples, got {n}")

@@ -166,7 +166,7 @@ def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
         ({"interface_actuator": {"kind": "servo_hydraulic"}},
          "the paper's two_mass rig has first-order actuators"),
         ({"specimen": {"kind": "bouc_wen", "k": 1.0, "alpha": 0.5, "beta": -1.0, "gamma": 0.5}},
-         "beta + gamma must be positive"),
+         "beta + gamma > 0"),
         ({"specimen": {"kind": "linear", "m": [[1.0, 0.0]], "k": 1.0}}, "must be square"),
         ({"specimen": {"kind": "linear", "k": 1.0},
           "interface_actuator": {"kind": "transfer_function", "num": [1.0, 0], "den": [1.0, 1]}},
