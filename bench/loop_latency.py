@@ -19,6 +19,11 @@ rtht never skips a cycle, so one stall of n periods gives n late cycles in a row
 stall n times; compare rtht's episodes with cyclictest's late wake-ups.
 
     python bench/loop_latency.py [--duration 10] [--rates 1000,2000,5000,10000]
+        [--spins 0,auto,0.0008] [--scenario paper|benchmark]
+
+``--spins`` runs rtht once per ``rig.loop.spin`` value beside the same cyclictest run, so the
+wait policies compare in one invocation; ``--scenario benchmark`` runs the RTHS benchmark's rig
+(3-DOF model, CSI actuator, PI + phase lead) instead of the paper's Case 1.
 """
 
 from __future__ import annotations
@@ -50,7 +55,12 @@ from rtht.rt.sched import choose_cpus  # noqa: E402
 from rtht.runner import config_metadata  # noqa: E402
 from rtht.safety import Flag  # noqa: E402
 
-SCENARIO = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"
+SCENARIOS = {
+    "paper": REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml",
+    # the RTHS benchmark's rig (3-DOF model, CSI actuator, the benchmark's sensors) with its
+    # sample controller, PI + phase lead
+    "benchmark": REPO / "sims" / "scenarios" / "frame3-linear-csi-direct-elcentro.yaml",
+}
 PRIORITY = 80
 PCTS = (50, 90, 99, 99.9)
 
@@ -95,9 +105,16 @@ def run_cyclictest(exe: str, rate: float, duration: float, cpu: int | None) -> n
     return samples
 
 
-def scenario(rate: float, duration: float, spin: float = 0.0) -> Scenario:
-    data = load_yaml(SCENARIO)
+def scenario(rate: float, duration: float, spin: float | str = 0.0, name: str = "paper"):
+    path = SCENARIOS[name]
+    data = load_yaml(path)
     data["test"]["duration"] = duration
+    rec = data["test"].get("excitation", {}).get("ground_acceleration", {})
+    if "path" in rec:
+        rec["path"] = str((path.parent / rec["path"]).resolve())
+    if name == "benchmark":
+        data["test"]["controller"] = {"kind": "pi_lead"}
+        data["rig"]["limits"] = {**data["rig"]["limits"], "stroke": 1.0, "velocity": 100.0}
     data["rig"]["loop"] = {
         "rate_hz": rate,
         "priority": PRIORITY,
@@ -108,9 +125,9 @@ def scenario(rate: float, duration: float, spin: float = 0.0) -> Scenario:
     return validate(Scenario, data, "bench scenario")
 
 
-def run_rtht(rate: float, duration: float, tmp: Path, spin: float) -> dict:
-    sc = scenario(rate, duration, spin)
-    out = tmp / f"loop-{int(rate)}.mcap"
+def run_rtht(rate: float, duration: float, tmp: Path, spin: float | str, name: str) -> dict:
+    sc = scenario(rate, duration, spin, name)
+    out = tmp / f"loop-{int(rate)}-{spin}.mcap"
     with LoopHost(sc.rig) as host:
         host.start()
         handle = host.start_test(sc.test, out, config_metadata(sc.test, sc.rig, "bench"))
@@ -118,7 +135,9 @@ def run_rtht(rate: float, duration: float, tmp: Path, spin: float) -> dict:
     c = open_log(out).cycles
     late = (c["flags"] & int(Flag.LATE)) != 0
     episodes = int(np.count_nonzero(late[1:] & ~late[:-1]) + (late[0] if late.size else 0))
+    started = [e for e in open_log(out).events if e.get("name") == "state"]
     return {
+        "spin_us": (started[0].get("details") or {}).get("spin_us") if started else None,
         "episodes": episodes,
         "lateness": c["lateness"],
         "compute": c["compute"],
@@ -156,18 +175,26 @@ def dist(a: np.ndarray) -> list[float]:
     return [float(np.percentile(a, p)) for p in PCTS] + [float(a.max())]
 
 
+def spin_value(text: str) -> float | str:
+    return text if text == "auto" else float(text)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     ap.add_argument("--rates", default="1000,2000,5000,10000", help="Hz, comma separated")
-    ap.add_argument("--spin", type=float, default=0.0, help="rig.loop.spin for rtht (s)")
+    ap.add_argument(
+        "--spins", default="0", help="rig.loop.spin values for rtht, comma separated (s or auto)"
+    )
+    ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="paper")
     args = ap.parse_args()
     rates = [float(r) for r in args.rates.split(",")]
+    spins = [spin_value(s) for s in args.spins.split(",")]
     cpu, _ = choose_cpus(None)
     exe = ensure_cyclictest()
     print(
         f"duration {args.duration:g} s per run, CPU {cpu}, SCHED_FIFO {PRIORITY} requested, "
-        f"rtht spin {args.spin * 1e6:g} us"
+        f"scenario {args.scenario}, rtht spins {', '.join(map(str, spins))}"
     )
     if exe is None:
         print("no cyclictest: printing rtht numbers without the baseline")
@@ -177,45 +204,43 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             base = run_cyclictest(exe, rate, args.duration, cpu) if exe else None
-            r = run_rtht(rate, args.duration, Path(tmp), args.spin)
-            results.append((rate, base, r))
-            print(f"\n=== {rate / 1000:g} kHz  ({r['cycles']}/{r['planned']} cycles, rt bits "
-                  f"{r['rt']}, ring overflows {r['overflows']}) ===")  # fmt: skip
+            bmiss = int(np.count_nonzero(base > 1.0 / rate)) if base is not None else None
+            print(f"\n=== {rate / 1000:g} kHz ===")
             print(f"  {'lateness ' + head:<46}")
-            rl = dist(r["lateness"])
-            print(f"  {'rtht loop':<14}" + " ".join(us(v) for v in rl))
             if base is not None and base.size:
                 bl = dist(base)
-                print(f"  {'cyclictest':<14}" + " ".join(us(v) for v in bl))
-                ratio = [a / b if b > 0 else float("inf") for a, b in zip(rl, bl, strict=True)]
-                print(f"  {'ratio':<14}" + " ".join(f"{v:8.2f}" for v in ratio))
-                bmiss = int(np.count_nonzero(base > 1.0 / rate))
-            else:
-                bmiss = None
-            cp = r["compute"]
-            print(f"  compute p50 / p99 / max (us) {us(np.median(cp))} {us(np.percentile(cp, 99))}"
-                  f" {us(cp.max())}")  # fmt: skip
-            print(f"  missed deadlines: rtht {r['misses']} in {r['episodes']} episodes"
-                  + (f", cyclictest {bmiss} (lateness > one period)" if bmiss is not None else ""))
-            whole = r["overflows"] == 0 and r["cycles"] == r["planned"]
-            if whole and r["misses"] == 0:
-                sustained = rate
-            if whole and bmiss is not None and r["episodes"] <= bmiss:
-                as_good = rate
+                print(f"  {'cyclictest':<22}" + " ".join(us(v) for v in bl))
+            for spin in spins:
+                r = run_rtht(rate, args.duration, Path(tmp), spin, args.scenario)
+                results.append((rate, spin, base, r))
+                label = f"rtht spin {spin}" + (f" ({r['spin_us']:g} us)" if spin == "auto" else "")
+                rl = dist(r["lateness"])
+                print(f"  {label:<22}" + " ".join(us(v) for v in rl))
+                if base is not None and base.size:
+                    ratio = [a / b if b > 0 else float("inf") for a, b in zip(rl, bl, strict=True)]
+                    print(f"  {'  ratio':<22}" + " ".join(f"{v:8.2f}" for v in ratio))
+                cp = r["compute"]
+                print(f"  {'  compute p50/p99/max':<22}{us(np.median(cp))} "
+                      f"{us(np.percentile(cp, 99))} {us(cp.max())}")  # fmt: skip
+                print(f"  {'  missed deadlines':<22}rtht {r['misses']} in {r['episodes']} "
+                      f"episodes ({r['cycles']}/{r['planned']} cycles, rt bits {r['rt']}, "
+                      f"ring overflows {r['overflows']})"
+                      + (f"; cyclictest {bmiss} late wake-ups" if bmiss is not None else ""))
+                whole = r["overflows"] == 0 and r["cycles"] == r["planned"]
+                if whole and r["misses"] == 0:
+                    sustained = max(sustained or 0.0, rate)
+                if whole and bmiss is not None and r["episodes"] <= bmiss:
+                    as_good = max(as_good or 0.0, rate)
         sim_cost = sim_backend_cost(1000.0)
     print(f"\nsim backend read+write alone, hot cache (rig physics): {us(sim_cost)} us")
-    for rate, base, r in results:
-        if rate == 1000.0:
-            med = float(np.median(r["compute"]))
-            print(f"1 kHz compute median {us(med)} us, of which the sim rig ~{us(sim_cost)} us: "
-                  f"controller side ~{us(med - sim_cost)} us")  # fmt: skip
-            if base is not None and base.size:
-                ratio = np.percentile(r["lateness"], 99) / np.percentile(base, 99)
-                print(f"1 kHz lateness p99 ratio rtht/cyclictest: {ratio:.2f} (goal <= 1.5)")
+    for rate, spin, base, r in results:
+        if rate == 1000.0 and base is not None and base.size:
+            ratio = np.percentile(r["lateness"], 99) / np.percentile(base, 99)
+            print(f"1 kHz, spin {spin}: compute median {us(float(np.median(r['compute'])))} us, "
+                  f"lateness p99 ratio rtht/cyclictest {ratio:.2f}")  # fmt: skip
     print(
         "highest rate with zero missed deadlines: "
         + (f"{sustained / 1000:g} kHz" if sustained else "none of the rates tried")
-        + " (goal: 5 kHz)"
     )
     if exe:
         print(

@@ -459,19 +459,34 @@ class TestConfig(Model):
 # --- rig --------------------------------------------------------------------------------------
 
 
+#: The share of each period a spin may take: the rest is left to the kernel (its per-CPU work,
+#: and RT throttling's budget, 95 % by default, which a spinning SCHED_FIFO task would exhaust).
+MAX_SPIN_SHARE = 0.9
+
+
 class LoopConfig(Model):
+    """The hard loop's rate, priority, CPU and wait (docs/realtime.md, "Waiting").
+
+    ``spin``: how the loop waits for a deadline. The loop sleeps (clock_nanosleep) to
+    ``deadline - spin`` and busy-waits the rest. ``auto`` (the default) spins through the RT
+    throttling budget when the loop's CPU is isolated (isolcpus or nohz_full), and otherwise
+    sleeps: a spin costs a whole CPU, which only an isolated one can give. Measured on a VM
+    without an idle driver: a long sleep makes the next cycle about twice as slow."""
+
     rate_hz: Annotated[float, Field(gt=0.0, le=MAX_RATE_HZ)] = 1000.0
     priority: int = Field(default=80, ge=1, le=99)
     cpu: int | None = None
-    spin: NonNegFloat = 0.0
+    spin: NonNegFloat | Literal["auto"] = "auto"
     lateness_bound: PositiveFloat = 0.005
     max_consecutive_misses: int = Field(default=10, ge=1)
 
     @model_validator(mode="after")
     def _spin(self) -> LoopConfig:
-        # A spin near the period keeps a SCHED_FIFO CPU busy and trips RT throttling.
-        if self.spin > 0.5 / self.rate_hz:
-            raise ValueError(f"spin must be at most half the period ({0.5 / self.rate_hz:g} s)")
+        limit = MAX_SPIN_SHARE / self.rate_hz
+        if self.spin != "auto" and self.spin > limit:
+            raise ValueError(
+                f"spin must leave the kernel a tenth of the period: at most {limit:g} s"
+            )
         return self
 
 
@@ -509,6 +524,20 @@ class DaemonConfig(Model):
     start_timeout: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
 
 
+class LiveConfig(Model):
+    """``live``: the Foxglove live stream (docs/live.md). The section's presence turns it on
+    (``live: {}`` for the defaults); the logger process then serves the log's topics and
+    schemas over the Foxglove WebSocket protocol while a test runs. It binds to the loopback
+    address unless the rig file names another: an open port on a lab PC is the rig file's
+    decision, made explicitly."""
+
+    host: str = Field(default="127.0.0.1", min_length=1, pattern=r"^[^\s\x00]+$")
+    port: int = Field(default=8765, ge=0, le=65535)  # 0: any free port (the log names it)
+    # Hz of the per-cycle topics (every k-th record, k = loop rate / rate_hz rounded, at
+    # least 1); null: every record. /rtht/events are always sent whole.
+    rate_hz: PositiveFloat | None = 100.0
+
+
 class RigConfig(Model):
     """The rig file. Besides the keys below, the file holds backend sections, each named after
     the backend that owns it (``sim``, ``can``, an entry point's name) and validated by that
@@ -526,6 +555,7 @@ class RigConfig(Model):
     limits: LimitsConfig = LimitsConfig()
     log_dir: str = "logs"
     daemon: DaemonConfig = DaemonConfig()
+    live: LiveConfig | None = None  # the Foxglove live stream; off without the section
 
     @model_validator(mode="wrap")
     @classmethod

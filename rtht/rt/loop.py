@@ -63,7 +63,7 @@ from .mailbox import (
 from .profile import ENV as PROFILE_ENV
 from .profile import PhaseProfiler
 from .ring import EventWriter, RingRecorder, cycle_ring, event_ring
-from .sched import DeadlineSleeper, RtReport, apply_rt
+from .sched import DeadlineSleeper, RtReport, apply_rt, resolve_spin, rt_budget
 from .shm import SharedBlock
 
 START_LEAD_NS = 2_000_000  # first deadline this far after setup, so cycle 0 is not late
@@ -124,7 +124,12 @@ class RealtimeLoop:
         self.status, self.mailbox = status, Mailbox(block)
         self.events = EventWriter(event_ring(block))
         self.recorder = RingRecorder(cycle_ring(block))
-        self.sleeper = DeadlineSleeper(int(rig.loop.spin * 1e9))
+        spin, note = resolve_spin(
+            rig.loop.spin, rig.loop.rate_hz, rt.cpu, rt.fifo, budget=rt_budget()
+        )
+        if note:
+            rt.warnings.append(note)
+        self.sleeper = DeadlineSleeper(spin)
         self.supervisor_pid = supervisor_pid
         self.cause = ""  # who or what sent the last STOP/ABORT
         self.state = State.IDLE
@@ -313,6 +318,7 @@ class RealtimeLoop:
             "priority": self.rt.priority,
             "mlock": self.rt.locked,
             "cpu": self.rt.cpu,
+            "spin_us": self.sleeper.spin_ns / 1e3,
         }
         if sequence is not None:
             details.update(hold_u=plan.hold[0], hold_u_r2=plan.hold[1], ramp_in_cycles=plan.n_in)

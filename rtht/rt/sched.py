@@ -129,6 +129,74 @@ def apply_rt(priority: int, cpu: int | None, *, refuse: bool | None = None) -> R
     return rep
 
 
+def cpu_list(text: str) -> set[int]:
+    """The CPUs of a kernel cpu list (``2-3,6``); empty for an empty or malformed one."""
+    cpus: set[int] = set()
+    try:
+        for part in text.strip().split(","):
+            if not part:
+                continue
+            lo, _, hi = part.partition("-")
+            cpus.update(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        return set()
+    return cpus
+
+
+def isolated_cpus(sys_root: str = "/sys/devices/system/cpu") -> set[int]:
+    """CPUs the kernel keeps free of other work: ``isolcpus`` and ``nohz_full``."""
+    out: set[int] = set()
+    for name in ("isolated", "nohz_full"):
+        try:
+            with open(os.path.join(sys_root, name)) as f:
+                out |= cpu_list(f.read())
+        except OSError:
+            pass
+    return out
+
+
+def rt_budget(proc_root: str = "/proc/sys/kernel") -> float | None:
+    """RT throttling's share of each period (sched_rt_runtime_us / sched_rt_period_us), None
+    when it is off (-1) or unreadable."""
+    try:
+        with open(os.path.join(proc_root, "sched_rt_runtime_us")) as f:
+            runtime = int(f.read())
+        with open(os.path.join(proc_root, "sched_rt_period_us")) as f:
+            period = int(f.read())
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 or period <= 0 else runtime / period
+
+
+def resolve_spin(
+    spin: float | str, rate_hz: float, cpu: int | None, fifo: bool,
+    isolated: set[int] | None = None, budget: float | None = None,
+) -> tuple[int, str]:  # fmt: skip
+    """The spin in ns the loop uses, and a warning line ("" if none).
+
+    ``auto``: the most the period allows (``MAX_SPIN_SHARE``, less a margin for the cycle
+    itself, within RT throttling's budget) when the loop's CPU is isolated, else 0. A given
+    spin that would take a SCHED_FIFO task past the throttling budget is cut to it, with a
+    warning: throttled, the loop would stall for tens of milliseconds every second."""
+    from rtht.config import MAX_SPIN_SHARE
+
+    period = 1e9 / rate_hz
+    share = MAX_SPIN_SHARE - 0.1  # the cycle's own compute and the kernel's work
+    if fifo and budget is not None:
+        share = min(share, budget - 0.15)
+    ceiling = max(0, round(period * share))
+    if spin == "auto":
+        iso = isolated_cpus() if isolated is None else isolated
+        return (ceiling, "") if cpu is not None and cpu in iso else (0, "")
+    want = int(float(spin) * 1e9)
+    if want > ceiling and fifo and budget is not None:
+        return ceiling, (
+            f"loop.spin {want / 1e3:g} us cut to {ceiling / 1e3:g} us: RT throttling gives "
+            f"SCHED_FIFO {budget:.0%} of each second (sched_rt_runtime_us)"
+        )
+    return want, ""
+
+
 class DeadlineSleeper:
     """Sleep to an absolute CLOCK_MONOTONIC deadline, optionally spinning the last ``spin_ns``.
 
