@@ -1,38 +1,84 @@
-"""Every compensator on the paper's cases, beside direct, in one invocation.
+"""Every compensator on the paper's cases and the RTHS benchmark's CSI rig, beside direct.
 
-For each case (Case 1 with initial gains and noise, fig12; Case 2 with initial gains and
-noise, fig17) and each compensator below, ``rtht sim`` runs the case with only the controller
-changed, and the log is read back: tracking NRMS (x_num - x_meas) and fidelity NRMS (x_num -
-emulated x1) over the last half of the run, the delay by cross-correlation over the same
-window, and compute per cycle (the log's ``compute``: wake-up to command written, the sim
-rig's physics included, so the difference to direct is the compensator's own cost).
+For each case and each compensator below, ``rtht sim`` runs the case with only the controller
+changed, and the log is read back: tracking NRMS (x_num - x_meas), fidelity NRMS (x_num -
+emulated x1, ``emu_x1`` of /rtht/sim), the delay of x_meas behind x_num by cross-correlation,
+and compute per cycle (the log's ``compute``: wake-up to command written, the sim rig's
+physics included, so the difference of medians to direct is the compensator's own cost in
+the loop). A run that trips is reported up to the trip, with the fault and the time of its
+last cycle. "Alone" is the compensator's command in a hot loop, without rig, log or pacing.
 
-The compensators are configured for the paper's transfer system, the first-order lag 20/(s+20)
-(tau = 50 ms), except ``pi_lead``, which carries the RTHS benchmark's published coefficients
-(designed for the benchmark's servo-hydraulic plant, not this one).
+Paper Case 1 (fig12: initial gains, 5 % noise) and Case 2 (fig17), ``--seconds`` each;
+metrics over the second half of the run. The compensators target the paper's transfer
+system, the first-order lag 20/(s+20) (tau = 50 ms), except ``pi_lead``, which carries the
+RTHS benchmark's published coefficients (designed for the benchmark's plant, not this one).
 
-    python bench/compensators.py [--seconds 60]
+The CSI rig (``frame3-linear-csi-direct-elcentro.yaml``: the benchmark's case 1 at 4096 Hz,
+the linear first story on the servo-hydraulic actuator, the benchmark's sensors, El Centro
+x0.4 with 5 s pads), the whole 41.2 s record whatever ``--seconds`` says; metrics over the
+whole record (as the benchmark's J criteria), up to the trip for a run that trips (a run
+that trips in the 5 s lead-in pad, where the reference is still 0, has no fidelity: nan). Its
+velocity interlock is raised from the benchmark's 0.3 m/s to 1.0 m/s for every compensator:
+the interlock checks the command's rate, and a controller with a proportional term on the
+noisy measurement (pi_lead's kp = 2, the feedforward's PI) makes that rate as noisy as the
+measurement (about 0.5 m/s at 4 sigma), far above the rod's own speed (docs/physical.md).
+Each compensator is configured for this plant by a rule, computed here from the plant's
+(num, den) (``sims.actuators.ServoHydraulic().transfer_function(m_e, c_e, k_e)`` with the
+rig's actuator and specimen) and the scenario's frame, never tuned against the results:
+
+- f1: the whole frame's first natural frequency (numerical part + specimen, undamped);
+  tau1 = -arg P(j w1) / w1, the plant's phase delay there;
+- ``pi_lead``: the benchmark's published lead and PI (the config default);
+- ``feedforward``: b0 / (c2 s^2 + c1 s + c0) with b0 = 1, c0 = 1 / P(0) (the DC gain
+  matched) and c1, c2 from 1/P(j w1) = c0 - c2 w1^2 + j c1 w1 (magnitude and phase matched
+  at f1): the second-order inverse exact at DC and at the first mode;
+- ``feedforward + PI``: the same, with pi_lead's kp = 2, ki = 95: the feedback loop
+  1 + (kp + ki/s) P is then the benchmark's (stable on this plant by its design), and the
+  feedforward replaces the lead as the reference path;
+- ``direct + extrapolation``: the polynomial extrapolator (order 2, 3) ``tau1`` ahead;
+- ``ats`` (order 1, 2): window = 2 first-mode periods (2 / f1 in samples), the same low-pass
+  at 3 f1 on both sides of the regression (filter_hz), initial coefficients direct (the
+  default), no bounds;
+- ``mcsmd``: reference model b_m/(s + a_m) with a_m = b_m = w1 / tan(-arg P(j w1)), the
+  first-order lag with the plant's DC gain 1 and its phase at f1, so that k0 = 0, kr0 = 1
+  (started there) are its ideal gains: the command starts as r' = x + x'/a_m, a first-order
+  lead, not the bare direct command. The gain laws integrate y_e x = c_e e x, which scales
+  with the displacement squared, so the paper's weightings (alpha 5, beta = alpha/10,
+  c_e 400, for its Case 1 reference of X_PAPER peak) are kept with alpha, beta scaled by
+  (X_PAPER / x_ref)^2, x_ref the peak of this test's reference (the whole frame's floor-1
+  displacement under the record, computed here: the emulated reference does not depend on
+  the controller);
+- ``mcsmd + lead``: the same, then the benchmark's lead G_T as a ``tf`` stage (composition).
+
+    python bench/compensators.py [--seconds 60] [--cases case1,case2,csi]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from rtht.config import TestConfig, load_scenario
+from rtht.config import BENCHMARK_LEAD, TestConfig, load_scenario
 from rtht.log.reader import open_log
 from rtht.metrics import delay_xcorr, nrms_pct
 from rtht.runner import run_fast
 
 REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "sims/scenarios"
 CASES = {
-    "Case 1 (fig12)": REPO / "sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml",
-    "Case 2 (fig17)": REPO / "sims/scenarios/fig17-mcsmd-case2-initial-gains-noise.yaml",
+    "case1": ("Case 1 (fig12)", SCENARIOS / "fig12-mcsmd-case1-initial-gains-noise.yaml"),
+    "case2": ("Case 2 (fig17)", SCENARIOS / "fig17-mcsmd-case2-initial-gains-noise.yaml"),
+    "csi": ("CSI rig (benchmark case 1)", SCENARIOS / "frame3-linear-csi-direct-elcentro.yaml"),
 }
 ACTUATOR = {"num": [20.0], "den": [1.0, 20.0]}  # the paper's 20/(s + 20)
+CSI_VELOCITY = 1.0  # m/s: the CSI rig's velocity interlock for every compensator (see above)
+X_PAPER = 9.2e-3  # m: peak of the paper Case 1 reference (fig12's emu_x1, its 20 mm excitation)
+PAPER_MCSMD = {"alpha": 5.0, "c_e": 400.0}  # the paper's weightings (beta = alpha / 10)
 
 
 def compensators(mcsmd: dict) -> dict[str, dict]:
@@ -57,32 +103,186 @@ def compensators(mcsmd: dict) -> dict[str, dict]:
     }
 
 
-def run(scenario, ctrl: dict, seconds: float, out: Path) -> dict:
+# --- the CSI rig: the plant, the frame, and the rules ------------------------------------------
+
+
+def csi_plant(sc) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of u -> x: the rig's servo-hydraulic actuator on its linear specimen."""
+    from sims.actuators import ServoHydraulic
+
+    act = sc.rig.sim.interface_actuator.model_dump(exclude={"kind"})
+    spec = sc.rig.sim.specimen
+    return ServoHydraulic(**act).transfer_function(spec.m, spec.c, spec.k)
+
+
+def whole_frame(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """M, C, K of the numerical part with the SDOF specimen added at the interface, and the
+    ground load vector -M_n iota_n (the emulated reference's, docs/physical.md)."""
+    sub, spec = sc.test.substructure, sc.rig.sim.specimen
+    m, c, k = (np.array(a, float) for a in (sub.m, sub.c, sub.k))
+    ground = -(m @ np.array(sub.ground_influence, float))
+    i = sub.dofs.index(sub.interface)
+    for mat, v in ((m, spec.m), (c, spec.c), (k, spec.k)):
+        mat[i, i] += v
+    return m, c, k, ground
+
+
+def reference_peak(sc, dt: float) -> float:
+    """Peak floor-1 displacement of the whole frame under the test's ground acceleration,
+    held over each cycle (zero-order hold, the matrix exponential): the emulated reference."""
+    from scipy.linalg import expm
+
+    from rtht.excitation import sample
+
+    m, c, k, ground = whole_frame(sc)
+    n = len(m)
+    mi = np.linalg.inv(m)
+    a = np.zeros((2 * n + 1, 2 * n + 1))
+    a[:n, n : 2 * n] = np.eye(n)
+    a[n : 2 * n, :n], a[n : 2 * n, n : 2 * n] = -mi @ k, -mi @ c
+    a[n : 2 * n, 2 * n] = mi @ ground
+    g = expm(a * dt)
+    phi, gam = g[: 2 * n, : 2 * n], g[: 2 * n, 2 * n]
+    steps = int(round(sc.test.duration / dt))
+    xg = sample(sc.test.excitation.ground_acceleration, np.arange(steps) * dt)[0]
+    i = sc.test.substructure.dofs.index(sc.test.substructure.interface)
+    z, peak = np.zeros(2 * n), 0.0
+    for u in xg.tolist():
+        z = phi @ z + gam * u
+        peak = max(peak, abs(z[i]))
+    return peak
+
+
+def csi_design(sc, dt: float) -> dict:
+    """Every number the CSI compensators are built from, by the rules of the module doc."""
+    num, den = csi_plant(sc)
+    m, _, k, _ = whole_frame(sc)
+    f1 = float(np.sqrt(np.min(np.linalg.eigvals(np.linalg.solve(m, k)).real)) / (2 * np.pi))
+    w1 = 2 * np.pi * f1
+
+    def p(w: float) -> complex:
+        return complex(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
+
+    dc = p(0.0).real
+    phase1 = -math.atan2(p(w1).imag, p(w1).real)
+    inv = 1.0 / p(w1)
+    c0 = 1.0 / dc
+    c1, c2 = inv.imag / w1, (c0 - inv.real) / w1**2
+    x_ref = reference_peak(sc, dt)
+    scale = (X_PAPER / x_ref) ** 2
+    alpha = PAPER_MCSMD["alpha"] * scale
+    return {
+        "plant": (num, den),
+        "p": p,
+        "dc": dc,
+        "f1": f1,
+        "tau1": phase1 / w1,
+        "ff": {"num": [1.0], "den": [c2, c1, c0]},
+        "a_m": w1 / math.tan(phase1),
+        "x_ref": x_ref,
+        "alpha": alpha,
+        "beta": alpha / 10.0,
+        "window": int(round(2.0 / (f1 * dt))),
+        "filter_hz": 3.0 * f1,
+    }
+
+
+def csi_compensators(d: dict) -> dict[str, dict]:
+    ff, tau = d["ff"], d["tau1"]
+    ats = {"kind": "ats", "window": d["window"], "filter_hz": d["filter_hz"]}
+    mcsmd = {
+        "kind": "mcsmd", "a_m": d["a_m"], "b_m": d["a_m"], "alpha": d["alpha"],
+        "beta": d["beta"], "c_e": PAPER_MCSMD["c_e"], "k0": 0.0, "kr0": 1.0,
+    }  # fmt: skip
+    lead = BENCHMARK_LEAD.model_dump()
+    return {
+        "direct": {"kind": "direct"},
+        "pi_lead (benchmark coeffs)": {"kind": "pi_lead"},
+        "feedforward (fit)": {"kind": "feedforward", "plant": ff},
+        "feedforward (fit) + PI 2, 95": {"kind": "feedforward", "plant": ff, "kp": 2.0, "ki": 95.0},
+        "direct + extrap. order 2": {
+            "kind": "direct",
+            "stages": [{"kind": "extrapolation", "order": 2, "delay": tau}],
+        },
+        "direct + extrap. order 3": {
+            "kind": "direct",
+            "stages": [{"kind": "extrapolation", "order": 3, "delay": tau}],
+        },
+        "ats order 1, filtered": {**ats, "order": 1},
+        "ats order 2, filtered": {**ats, "order": 2},
+        "mcsmd (scaled, K 0, K_r 1)": mcsmd,
+        "mcsmd + benchmark lead": {**mcsmd, "stages": [{"kind": "tf", **lead}]},
+    }
+
+
+def print_design(d: dict, dt: float) -> None:
+    from rtht.compensators.extrapolation import lagrange_weights
+
+    num, den = d["plant"]
+    print("CSI plant u -> x (fifth order): num", np.array2string(num, precision=6))
+    print("  den", np.array2string(den, precision=6))
+    print(f"  DC gain {d['dc']:.4f}; first mode f1 = {d['f1']:.3f} Hz (whole frame, undamped)")
+    for f in (1.0, d["f1"]):
+        w = 2 * np.pi * f
+        ph = -np.angle(d["p"](w))
+        print(f"  at {f:.3f} Hz: |P| {abs(d['p'](w)):.4f}, phase delay {ph / w * 1e3:.2f} ms")
+    b0, (c2, c1, c0) = d["ff"]["num"][0], d["ff"]["den"]
+    print(f"feedforward fit b0/(c2 s^2 + c1 s + c0): b0 = {b0:g}, c2 = {c2:.6e} s^2,")
+    print(f"  c1 = {c1:.6e} s, c0 = {c0:.6f} (DC and f1 matched); fit / plant elsewhere:")
+    for f in (1.0, 2.0, 5.0, 10.0, 16.0):
+        w = 2 * np.pi * f
+        r = (b0 / (c0 - c2 * w * w + 1j * c1 * w)) / d["p"](w)
+        ph = np.degrees(np.angle(r))
+        print(f"    {f:5.1f} Hz: magnitude x{abs(r):.4f}, phase {ph:+6.2f} deg")
+    s = d["tau1"] / dt
+    for order in (2, 3):
+        gain = math.sqrt(sum(w * w for w in lagrange_weights(order, s)))
+        print(
+            f"extrapolation order {order}: delay tau1 = {d['tau1'] * 1e3:.3f} ms "
+            f"({s:.1f} samples), noise gain sqrt(sum w^2) = {gain:.4g}"
+        )
+    print(
+        f"ats: window {d['window']} samples (2 / f1), filter_hz {d['filter_hz']:.3f} (3 f1)\n"
+        f"mcsmd: a_m = b_m = {d['a_m']:.3f} rad/s (first-order lag, phase at f1), x_ref "
+        f"{d['x_ref'] * 1e3:.3f} mm, alpha = 5 x ({X_PAPER * 1e3:g} / {d['x_ref'] * 1e3:.3f})^2 "
+        f"= {d['alpha']:.3f}, beta = {d['beta']:.3f}, c_e 400, k0 0, kr0 1"
+    )
+
+
+# --- running and measuring ---------------------------------------------------------------------
+
+
+def run(scenario, ctrl: dict, seconds: float, out: Path, window: str, velocity=None) -> dict:
+    """One run with the controller replaced; metrics over ``window`` ("half": the second half
+    of the run, "all": all of it)."""
     data = scenario.test.model_dump()
     data["controller"], data["duration"] = ctrl, seconds
-    sc = scenario.model_copy(update={"test": TestConfig.model_validate(data)})
-    result = run_fast(sc, out)
+    update = {"test": TestConfig.model_validate(data)}
+    if velocity is not None:
+        limits = scenario.rig.limits.model_copy(update={"velocity": velocity})
+        update["rig"] = scenario.rig.model_copy(update={"limits": limits})
+    result = run_fast(scenario.model_copy(update=update), out)
+    dt = 1.0 / scenario.rig.loop.rate_hz
     log = open_log(out)
     c, s = log.cycles, log.sim
-    half = slice(c.size // 2, None)
-    x_num, x_meas = c["x_num"][half], c["x_meas"][half]
+    w = slice(c.size // 2 if window == "half" else 0, None)
+    x_num, x_meas = c["x_num"][w], c["x_meas"][w]
     comp = c["compute"] * 1e6
     return {
         "cycles": int(c.size),
+        "t_end": float(c["t"][-1]) if c.size else 0.0,
         "fault": result.fault or "",
         "tracking": nrms_pct(x_meas, x_num),
-        "fidelity": nrms_pct(x_num, s["emu_x1"][half]),
-        "delay_ms": delay_xcorr(x_num, x_meas, 1e-3) * 1e3 if c.size > 100 else float("nan"),
+        "fidelity": nrms_pct(x_num, s["emu_x1"][w]),
+        "delay_ms": delay_xcorr(x_num, x_meas, dt) * 1e3 if x_num.size > 100 else float("nan"),
         "p50": float(np.median(comp)),
         "p99": float(np.percentile(comp, 99)),
     }
 
 
-def law_cost(ctrl: dict, n: int = 100_000, repeat: int = 5) -> float:
+def law_cost(ctrl: dict, dt: float = 1e-3, n: int = 100_000, repeat: int = 5) -> float:
     """Best-of-``repeat`` µs per call of the compensator's command (law and stages) alone, in a
     hot loop on realistic arguments: its own cost, without the rig, the log or the pacing."""
-    import time
-
     from rtht.config import validate
     from rtht.control import make_compensator
 
@@ -105,7 +305,7 @@ def law_cost(ctrl: dict, n: int = 100_000, repeat: int = 5) -> float:
     args = [tuple(a) for a in rng.normal(0.0, 0.01, (n, 7)).tolist()]
     best = float("inf")
     for _ in range(repeat):
-        command = make_compensator(test.controller, 1e-3).command
+        command = make_compensator(test.controller, dt).command
         t0 = time.perf_counter()
         for a in args:
             command(*a)
@@ -113,36 +313,74 @@ def law_cost(ctrl: dict, n: int = 100_000, repeat: int = 5) -> float:
     return best * 1e6
 
 
+def print_costs(table: dict[str, dict], dt: float) -> None:
+    print(f"compute of the compensator alone at dt = {dt:.6g} s (command, best of 5 x 100 000")
+    print("calls, us per call)")
+    base = law_cost(table["direct"], dt)
+    for name, ctrl in table.items():
+        cost = law_cost(ctrl, dt)
+        print(f"  {name:<30} {cost:7.3f}   beyond direct {cost - base:+7.3f}")
+
+
+def run_case(sc, table: dict[str, dict], seconds: float, tmp: Path, tag: str, **kw) -> None:
+    print(
+        f"  {'compensator':<30} {'cycles':>7} {'track %':>9} {'fidel %':>9} "
+        f"{'delay ms':>9} {'comp p50':>9} {'p99 us':>7} {'beyond':>7}  end"
+    )
+    rows = {}
+    for name, ctrl in table.items():
+        out = tmp / f"{tag}-{len(rows)}.mcap"
+        r = rows[name] = run(sc, ctrl, seconds, out, **kw)
+        end = f"tripped at {r['t_end']:.3f} s: {r['fault']}" if r["fault"] else "ran to the end"
+        extra = r["p50"] - rows["direct"]["p50"]
+        print(
+            f"  {name:<30} {r['cycles']:>7} {r['tracking']:>9.3g} {r['fidelity']:>9.3g} "
+            f"{r['delay_ms']:>9.3g} {r['p50']:>9.2f} {r['p99']:>7.2f} {extra:>+7.2f}  {end}"
+        )
+    worst = max(r["p50"] - rows["direct"]["p50"] for r in rows.values())
+    print(f"  (beyond: compute median minus direct's; largest {worst:.2f} us)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="simulated time per run")
+    ap.add_argument("--seconds", type=float, default=60.0, help="simulated time per paper run")
+    ap.add_argument(
+        "--cases",
+        default=",".join(CASES),
+        help=f"comma-separated, of {', '.join(CASES)} (default: all)",
+    )
     args = ap.parse_args()
-    sc = load_scenario(CASES["Case 1 (fig12)"])
-    table = compensators(sc.test.controller.model_dump())
-    base = law_cost(table["direct"])
-    print("compute of the compensator alone (command, best of 5 x 100 000 calls, us per call)")
-    for name, ctrl in table.items():
-        cost = law_cost(ctrl)
-        print(f"  {name:<30} {cost:7.3f}   beyond direct {cost - base:+7.3f}")
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
+    paper = [c for c in cases if c != "csi"]
     with tempfile.TemporaryDirectory() as tmp:
-        for case, path in CASES.items():
+        if paper:
+            sc = load_scenario(CASES[paper[0]][1])
+            print_costs(compensators(sc.test.controller.model_dump()), 1.0 / sc.rig.loop.rate_hz)
+        for key in paper:
+            label, path = CASES[key]
             sc = load_scenario(path)
-            print(f"\n{case}, {args.seconds:g} s per run, metrics over the second half")
+            print(f"\n{label}, {args.seconds:g} s per run, metrics over the second half")
+            table = compensators(sc.test.controller.model_dump())
+            run_case(sc, table, args.seconds, Path(tmp), key, window="half")
+        if "csi" in cases:
+            label, path = CASES["csi"]
+            sc = load_scenario(path)
+            dt = 1.0 / sc.rig.loop.rate_hz
+            design = csi_design(sc, dt)
+            table = csi_compensators(design)
+            print(f"\n{label}: {path.name}, {1.0 / dt:g} Hz")
+            print_design(design, dt)
+            print_costs(table, dt)
             print(
-                f"  {'compensator':<30} {'cycles':>7} {'track %':>9} {'fidel %':>9} "
-                f"{'delay ms':>9} {'comp p50':>9} {'p99 us':>7}  trip"
+                f"\n{label}, the whole {sc.test.duration:g} s record, metrics over the whole run "
+                f"(to the trip), velocity interlock {CSI_VELOCITY:g} m/s"
             )
-            rows = {}
-            for name, ctrl in compensators(sc.test.controller.model_dump()).items():
-                out = Path(tmp) / f"{len(rows)}-{case[:6]}.mcap"
-                r = rows[name] = run(sc, ctrl, args.seconds, out)
-                print(
-                    f"  {name:<30} {r['cycles']:>7} {r['tracking']:>9.3g} {r['fidelity']:>9.3g} "
-                    f"{r['delay_ms']:>9.3g} {r['p50']:>9.2f} {r['p99']:>7.2f}  {r['fault']}"
-                )
-            base = rows["direct"]["p50"]
-            worst = max(r["p50"] - base for r in rows.values())
-            print(f"  largest compute median beyond direct: {worst:.2f} us")
+            run_case(
+                sc, table, sc.test.duration, Path(tmp), "csi", window="all", velocity=CSI_VELOCITY
+            )
 
 
 if __name__ == "__main__":

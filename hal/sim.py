@@ -303,7 +303,7 @@ class SimRigConfig(Settings):
     excitation_actuator: ActuatorConfig | None = ActuatorConfig()
     substeps: int = Field(default=SUBSTEPS, ge=1, le=1000)
     noise: NoiseConfig | None = NoiseConfig()  # the two_mass rig's; None on an assembled one
-    sensors: dict[Literal["x1", "f"], SensorConfig] = {}
+    sensors: dict[Literal["x1", "f", "u"], SensorConfig] = {}  # u: the command's D/A
     faults: list[SimFault] = []  # injected by the sim backend (here), never by sims
 
     @model_validator(mode="before")

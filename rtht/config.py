@@ -230,6 +230,10 @@ class PILeadControl(Model):
     lead: TransferFunction = BENCHMARK_LEAD
     kp: Finite = 2.0
     ki: Finite = 95.0
+    # next: the model's displacement at t_k+1, which rtht's cycle computes before every command
+    # (one sample of lead that every law gets); current: at t_k, as the benchmark's Simulink
+    # model samples its numerical substructure (docs/benchmark.md: its Table 3 needs it)
+    target: Literal["next", "current"] = "next"
     stages: list[Stage] = []
 
 

@@ -194,15 +194,17 @@ class MCSMDController(MCSController):
 
 class PILeadController(Controller):
     """The RTHS benchmark's sample controller (Silva et al. 2020): a phase lead G_T on the
-    target x_next, then a PI G_C = kp + ki/s on (lead output - x_meas), both by Tustin."""
+    target (x_next, or with ``target: current`` x_num, the benchmark's own timing), then a PI
+    G_C = kp + ki/s on (lead output - x_meas), both by Tustin."""
 
     def reset(self) -> None:
         cfg, dt = self.cfg, self.dt
         self._lead = DiscreteTF(*tustin(cfg.lead.num, cfg.lead.den, dt)).step
         self._pi = DiscreteTF(*tustin([cfg.kp, cfg.ki], [1.0, 0.0], dt)).step
+        self._current = cfg.target == "current"
 
     def command(self, x_num, x_meas, r1, r1_next, x_next, v_next, a_next=0.0):  # noqa: D102
-        return self._pi(self._lead(x_next) - x_meas)
+        return self._pi(self._lead(x_num if self._current else x_next) - x_meas)
 
 
 class FeedforwardController(Controller):

@@ -166,7 +166,9 @@ class AssembledRig:
 
     ``truth_values`` is one list updated in place every :meth:`step`: ``x1``, ``f``, then
     (with a reference) ``emu_x1``, ``emu_f``, ``emu_<dof>``... The sensors' readings are
-    ``x1_meas`` and ``f_meas``. One actuator: no r2 (``u_r2`` is ignored, ``x_r2`` is 0).
+    ``x1_meas`` and ``f_meas``; a ``u`` sensor is the command's D/A (its saturation and
+    quantization; a delay there is a transport delay). One actuator: no r2 (``u_r2`` is
+    ignored, ``x_r2`` is 0).
     """
 
     has_excitation = False
@@ -188,9 +190,9 @@ class AssembledRig:
         self.reference: System | None = None
         self.truth_values: list[float] = [0.0, 0.0]
         self._specs = dict(sensors or {})
-        unknown = set(self._specs) - {"x1", "f"}
+        unknown = set(self._specs) - {"x1", "f", "u"}
         if unknown:
-            raise ValueError(f"sensors for unknown channels {sorted(unknown)} (x1, f)")
+            raise ValueError(f"sensors for unknown channels {sorted(unknown)} (x1, f, u)")
         self._build()
 
     def _build(self) -> None:
@@ -217,8 +219,9 @@ class AssembledRig:
         for i in range(len(self.truth_values)):
             self.truth_values[i] = 0.0
         self._sensors = {
-            ch: Sensor(self._specs[ch]) if ch in self._specs else None for ch in ("x1", "f")
+            ch: Sensor(self._specs[ch]) if ch in self._specs else None for ch in ("x1", "f", "u")
         }
+        self._dac = self._sensors["u"].measure if self._sensors["u"] is not None else None
         self._stuck = False
         self.step(0.0, 0.0, 0.0, 0.0, 0.0, advance=False)
 
@@ -237,7 +240,11 @@ class AssembledRig:
         """Advance one cycle with the command u and the test's inputs held over it."""
         t = self.truth_values
         if advance:
-            self._step(self._s, t[0] if self._stuck else u)
+            if self._stuck:
+                u = t[0]
+            elif self._dac is not None:  # the command's D/A: saturation and quantization
+                u = self._dac(u)
+            self._step(self._s, u)
             if self._ref_step is not None:
                 self._ref_step(self._rs, r1, r1_dot, xg)
         self.x1, self.f = t[0], t[1]

@@ -193,7 +193,7 @@ def test_unreadable_file_is_one_line(tmp_path, rtht_cli, capsys, kind):
 
 def test_every_shipped_scenario_passes_check(rtht_cli):
     files = sorted(SCENARIOS.glob("*.yaml"))
-    assert len(files) == 10  # the paper's seven, and the physical side's three
+    assert len(files) == 14  # the paper's seven, the physical side's three, the benchmark's four
     proc = rtht_cli("check", *files)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
