@@ -111,7 +111,8 @@ class SimulatedRig:
         self._update = compile_update(phi, gamma, "rig_update")
         self.phi, self.gamma = phi, gamma  # the per-cycle map, for bulk runs
         # Actuator rod velocity = act_a * x + act_b * w, for the force through the dampers.
-        self._vel_b = (a[0, 0], b[0, 0])
+        self._vel_b = (float(a[0, 0]), float(b[0, 0]))  # floats: a numpy scalar here would make
+        # every value downstream (force, model, controller) a numpy scalar, several times slower
         self._rng = random.Random(noise.seed)
         self._stuck = self._stuck_excitation = False
         self.reset()
