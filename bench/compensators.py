@@ -22,33 +22,9 @@ velocity interlock is raised from the benchmark's 0.3 m/s to 1.0 m/s for every c
 the interlock checks the command's rate, and a controller with a proportional term on the
 noisy measurement (pi_lead's kp = 2, the feedforward's PI) makes that rate as noisy as the
 measurement (about 0.5 m/s at 4 sigma), far above the rod's own speed (docs/physical.md).
-Each compensator is configured for this plant by a rule, computed here from the plant's
-(num, den) (``sims.actuators.ServoHydraulic().transfer_function(m_e, c_e, k_e)`` with the
-rig's actuator and specimen) and the scenario's frame, never tuned against the results:
-
-- f1: the whole frame's first natural frequency (numerical part + specimen, undamped);
-  tau1 = -arg P(j w1) / w1, the plant's phase delay there;
-- ``pi_lead``: the benchmark's published lead and PI (the config default);
-- ``feedforward``: b0 / (c2 s^2 + c1 s + c0) with b0 = 1, c0 = 1 / P(0) (the DC gain
-  matched) and c1, c2 from 1/P(j w1) = c0 - c2 w1^2 + j c1 w1 (magnitude and phase matched
-  at f1): the second-order inverse exact at DC and at the first mode;
-- ``feedforward + PI``: the same, with pi_lead's kp = 2, ki = 95: the feedback loop
-  1 + (kp + ki/s) P is then the benchmark's (stable on this plant by its design), and the
-  feedforward replaces the lead as the reference path;
-- ``direct + extrapolation``: the polynomial extrapolator (order 2, 3) ``tau1`` ahead;
-- ``ats`` (order 1, 2): window = 2 first-mode periods (2 / f1 in samples), the same low-pass
-  at 3 f1 on both sides of the regression (filter_hz), initial coefficients direct (the
-  default), no bounds;
-- ``mcsmd``: reference model b_m/(s + a_m) with a_m = b_m = w1 / tan(-arg P(j w1)), the
-  first-order lag with the plant's DC gain 1 and its phase at f1, so that k0 = 0, kr0 = 1
-  (started there) are its ideal gains: the command starts as r' = x + x'/a_m, a first-order
-  lead, not the bare direct command. The gain laws integrate y_e x = c_e e x, which scales
-  with the displacement squared, so the paper's weightings (alpha 5, beta = alpha/10,
-  c_e 400, for its Case 1 reference of X_PAPER peak) are kept with alpha, beta scaled by
-  (X_PAPER / x_ref)^2, x_ref the peak of this test's reference (the whole frame's floor-1
-  displacement under the record, computed here: the emulated reference does not depend on
-  the controller);
-- ``mcsmd + lead``: the same, then the benchmark's lead G_T as a ``tf`` stage (composition).
+Each compensator is configured for this plant by the rules of
+:mod:`rtht.compensators.design`, computed from the plant's (num, den) and the scenario's frame,
+never tuned against the results.
 
     python bench/compensators.py [--seconds 60] [--cases case1,case2,csi]
 """
@@ -63,7 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rtht.config import BENCHMARK_LEAD, TestConfig, load_scenario
+from rtht.compensators.design import X_PAPER
+from rtht.compensators.design import compensators as csi_compensators
+from rtht.compensators.design import design as csi_design
+from rtht.config import TestConfig, load_scenario
 from rtht.log.reader import open_log
 from rtht.metrics import delay_xcorr, nrms_pct
 from rtht.runner import run_fast
@@ -77,8 +56,6 @@ CASES = {
 }
 ACTUATOR = {"num": [20.0], "den": [1.0, 20.0]}  # the paper's 20/(s + 20)
 CSI_VELOCITY = 1.0  # m/s: the CSI rig's velocity interlock for every compensator (see above)
-X_PAPER = 9.2e-3  # m: peak of the paper Case 1 reference (fig12's emu_x1, its 20 mm excitation)
-PAPER_MCSMD = {"alpha": 5.0, "c_e": 400.0}  # the paper's weightings (beta = alpha / 10)
 
 
 def compensators(mcsmd: dict) -> dict[str, dict]:
@@ -100,118 +77,6 @@ def compensators(mcsmd: dict) -> dict[str, dict]:
             **mcsmd,
             "stages": [{"kind": "tf", "num": [0.02, 1.0], "den": [0.01, 1.0]}],
         },
-    }
-
-
-# --- the CSI rig: the plant, the frame, and the rules ------------------------------------------
-
-
-def csi_plant(sc) -> tuple[np.ndarray, np.ndarray]:
-    """(num, den) of u -> x: the rig's servo-hydraulic actuator on its linear specimen."""
-    from sims.actuators import ServoHydraulic
-
-    act = sc.rig.sim.interface_actuator.model_dump(exclude={"kind"})
-    spec = sc.rig.sim.specimen
-    return ServoHydraulic(**act).transfer_function(spec.m, spec.c, spec.k)
-
-
-def whole_frame(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """M, C, K of the numerical part with the SDOF specimen added at the interface, and the
-    ground load vector -M_n iota_n (the emulated reference's, docs/physical.md)."""
-    sub, spec = sc.test.substructure, sc.rig.sim.specimen
-    m, c, k = (np.array(a, float) for a in (sub.m, sub.c, sub.k))
-    ground = -(m @ np.array(sub.ground_influence, float))
-    i = sub.dofs.index(sub.interface)
-    for mat, v in ((m, spec.m), (c, spec.c), (k, spec.k)):
-        mat[i, i] += v
-    return m, c, k, ground
-
-
-def reference_peak(sc, dt: float) -> float:
-    """Peak floor-1 displacement of the whole frame under the test's ground acceleration,
-    held over each cycle (zero-order hold, the matrix exponential): the emulated reference."""
-    from scipy.linalg import expm
-
-    from rtht.excitation import sample
-
-    m, c, k, ground = whole_frame(sc)
-    n = len(m)
-    mi = np.linalg.inv(m)
-    a = np.zeros((2 * n + 1, 2 * n + 1))
-    a[:n, n : 2 * n] = np.eye(n)
-    a[n : 2 * n, :n], a[n : 2 * n, n : 2 * n] = -mi @ k, -mi @ c
-    a[n : 2 * n, 2 * n] = mi @ ground
-    g = expm(a * dt)
-    phi, gam = g[: 2 * n, : 2 * n], g[: 2 * n, 2 * n]
-    steps = int(round(sc.test.duration / dt))
-    xg = sample(sc.test.excitation.ground_acceleration, np.arange(steps) * dt)[0]
-    i = sc.test.substructure.dofs.index(sc.test.substructure.interface)
-    z, peak = np.zeros(2 * n), 0.0
-    for u in xg.tolist():
-        z = phi @ z + gam * u
-        peak = max(peak, abs(z[i]))
-    return peak
-
-
-def csi_design(sc, dt: float) -> dict:
-    """Every number the CSI compensators are built from, by the rules of the module doc."""
-    num, den = csi_plant(sc)
-    m, _, k, _ = whole_frame(sc)
-    f1 = float(np.sqrt(np.min(np.linalg.eigvals(np.linalg.solve(m, k)).real)) / (2 * np.pi))
-    w1 = 2 * np.pi * f1
-
-    def p(w: float) -> complex:
-        return complex(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
-
-    dc = p(0.0).real
-    phase1 = -math.atan2(p(w1).imag, p(w1).real)
-    inv = 1.0 / p(w1)
-    c0 = 1.0 / dc
-    c1, c2 = inv.imag / w1, (c0 - inv.real) / w1**2
-    x_ref = reference_peak(sc, dt)
-    scale = (X_PAPER / x_ref) ** 2
-    alpha = PAPER_MCSMD["alpha"] * scale
-    return {
-        "plant": (num, den),
-        "p": p,
-        "dc": dc,
-        "f1": f1,
-        "tau1": phase1 / w1,
-        "ff": {"num": [1.0], "den": [c2, c1, c0]},
-        "a_m": w1 / math.tan(phase1),
-        "x_ref": x_ref,
-        "alpha": alpha,
-        "beta": alpha / 10.0,
-        "window": int(round(2.0 / (f1 * dt))),
-        "filter_hz": 3.0 * f1,
-    }
-
-
-def csi_compensators(d: dict) -> dict[str, dict]:
-    ff, tau = d["ff"], d["tau1"]
-    ats = {"kind": "ats", "window": d["window"], "filter_hz": d["filter_hz"]}
-    mcsmd = {
-        "kind": "mcsmd", "a_m": d["a_m"], "b_m": d["a_m"], "alpha": d["alpha"],
-        "beta": d["beta"], "c_e": PAPER_MCSMD["c_e"], "k0": 0.0, "kr0": 1.0,
-    }  # fmt: skip
-    lead = BENCHMARK_LEAD.model_dump()
-    return {
-        "direct": {"kind": "direct"},
-        "pi_lead (benchmark coeffs)": {"kind": "pi_lead"},
-        "feedforward (fit)": {"kind": "feedforward", "plant": ff},
-        "feedforward (fit) + PI 2, 95": {"kind": "feedforward", "plant": ff, "kp": 2.0, "ki": 95.0},
-        "direct + extrap. order 2": {
-            "kind": "direct",
-            "stages": [{"kind": "extrapolation", "order": 2, "delay": tau}],
-        },
-        "direct + extrap. order 3": {
-            "kind": "direct",
-            "stages": [{"kind": "extrapolation", "order": 3, "delay": tau}],
-        },
-        "ats order 1, filtered": {**ats, "order": 1},
-        "ats order 2, filtered": {**ats, "order": 2},
-        "mcsmd (scaled, K 0, K_r 1)": mcsmd,
-        "mcsmd + benchmark lead": {**mcsmd, "stages": [{"kind": "tf", **lead}]},
     }
 
 

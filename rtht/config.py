@@ -272,6 +272,9 @@ class ATSControl(Model):
     initial: list[Finite] | None = None  # default (1, 0, 0): direct control until identified
     bounds: list[tuple[Finite, Finite]] | None = None
     min_excitation: float = Field(default=1e-3, ge=0.0, lt=1.0)
+    # m: no identification while the measured displacement's RMS over the window is below
+    # this (sensor noise alone would identify a0 = 0 in a quiet lead-in); 0: off
+    min_rms: NonNegFloat = 0.0
     # Hz: the same low-pass on the commands and the measured displacement before the
     # regression (null: none). Sensor noise, differenced, biases the fit (errors in variables);
     # one filter on both sides leaves the identified input-output map unchanged.

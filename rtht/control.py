@@ -243,7 +243,8 @@ class ATSController(Controller):
     def reset(self) -> None:
         cfg = self.cfg
         self._id = ident = ATSIdentifier(
-            self.dt, cfg.window, cfg.order, cfg.bounds, cfg.initial, cfg.min_excitation
+            self.dt, cfg.window, cfg.order, cfg.bounds, cfg.initial, cfg.min_excitation,
+            cfg.min_rms,
         )
         self._update = ident.update
         self._u = 0.0

@@ -416,6 +416,28 @@ def test_ats_command_tracks_the_first_order_plant_exactly():
         assert xk == pytest.approx(xt, abs=1e-12)
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_ats_does_not_identify_from_sensor_noise_below_min_rms(order):
+    """A quiet lead-in: the command is ~0 and the measurement is noise. Noise is rich, so the
+    excitation test passes, and the fit gives a0 ~ 0 (it is uncorrelated with the command):
+    the command would collapse. Below ``min_rms`` the identifier keeps its coefficients; above
+    it (the motion starts) it identifies as before."""
+    rng = np.random.default_rng(7)
+    sigma, n = 1.6e-5, 3000
+    noise = rng.normal(0.0, sigma, n)
+    u = 1e-9 * rng.normal(size=n)
+    free = ATSIdentifier(DT, 1000, order)
+    _feed(free, u, noise)
+    assert abs(free.a0) < 0.1  # the collapse
+    guarded = ATSIdentifier(DT, 1000, order, min_rms=10 * sigma)
+    _feed(guarded, u, noise)
+    assert (guarded.a0, guarded.a1) == (1.0, 0.0)  # kept at the initial (direct)
+    tau, rich = 0.02, _rich(4000)
+    _feed(guarded, rich, _first_order(rich, tau))  # then a real motion, far above the noise
+    assert guarded.a0 == pytest.approx(1.0, abs=1e-6)
+    assert guarded.a1 == pytest.approx(DT / math.expm1(DT / tau), rel=1e-6)
+
+
 def test_ats_second_order_inverse():
     """G = w^2/(s^2 + 2 zeta w s + w^2), 15 Hz, zeta 0.7, driven at 1, 3, 7, 13 Hz.
 

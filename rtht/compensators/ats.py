@@ -56,7 +56,10 @@ class ATSIdentifier:
     1 for orthogonal regressors, 0 for linearly dependent ones (a single sine spans only sin
     and cos, so three regressors are dependent: a gain and a phase cannot fix three
     coefficients; order 1 identifies from one sine). The coefficients are kept (not
-    updated) when det(C) < ``min_excitation``, or when a derivative channel is below
+    updated) when det(C) < ``min_excitation``, when the measured displacement's RMS over the
+    window is below ``min_rms`` (sensor noise alone is rich, uncorrelated with the command: it
+    would identify a0 = 0 and collapse the command in a quiet lead-in), when a derivative
+    channel is below
     :data:`ROUNDING_FLOOR` of the displacement's (a constant or a ramp), or on NaN. The last
     det(C) computed is ``excitation`` (0 when the channel check failed).
 
@@ -80,6 +83,7 @@ class ATSIdentifier:
         bounds: Sequence[tuple[float, float]] | None = None,
         initial: Sequence[float] | None = None,
         min_excitation: float = 1e-3,
+        min_rms: float = 0.0,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be finite and > 0 s, got {dt}")
@@ -90,6 +94,8 @@ class ATSIdentifier:
             raise ValueError(f"window must be an int >= order + 1 = {n}, got {window!r}")
         if not (0.0 <= min_excitation < 1.0):
             raise ValueError(f"min_excitation is a det(C) in [0, 1), got {min_excitation}")
+        if not (math.isfinite(min_rms) and min_rms >= 0.0):
+            raise ValueError(f"min_rms must be finite and >= 0 m, got {min_rms}")
         bnd = [(-INF, INF)] * n if bounds is None else [(float(lo), float(hi)) for lo, hi in bounds]
         if len(bnd) != n or any(not lo <= hi for lo, hi in bnd):
             raise ValueError(f"bounds: {n} pairs (lo, hi) with lo <= hi, got {bounds!r}")
@@ -102,6 +108,7 @@ class ATSIdentifier:
         self.dt, self.window, self.order = float(dt), window, order
         self.bounds, self.initial = tuple(bnd), tuple(ini)
         self.min_excitation = float(min_excitation)
+        self.min_rms = float(min_rms)
         self.a0, self.a1 = ini[0], ini[1]
         self.a2 = ini[2] if order == 2 else 0.0
         self.excitation = 0.0
@@ -127,6 +134,7 @@ def _kernel2(obj: ATSIdentifier) -> tuple:
     fl1, fl2 = ROUNDING_FLOOR * inv_dt2, ROUNDING_FLOOR * inv_dt2 * inv_dt2
     (lo0, hi0), (lo1, hi1), (lo2, hi2) = obj.bounds
     emin, sqrt = obj.min_excitation, math.sqrt
+    s00_min = n * obj.min_rms * obj.min_rms  # the window's sum of x^2 at that RMS
     bx, bv, ba, bu = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
     i = seen = 0
     full = False
@@ -174,7 +182,7 @@ def _kernel2(obj: ATSIdentifier) -> tuple:
             f00 = f01 = f02 = f11 = f12 = f22 = g0 = g1 = g2 = 0.0
         if not full:
             return
-        if not (s00 > 0.0 and s11 > fl1 * s00 and s22 > fl2 * s00):
+        if not (s00 > s00_min and s00 > 0.0 and s11 > fl1 * s00 and s22 > fl2 * s00):
             obj.excitation = 0.0
             return
         d0, d1, d2 = 1.0 / sqrt(s00), 1.0 / sqrt(s11), 1.0 / sqrt(s22)
@@ -232,6 +240,7 @@ def _kernel1(obj: ATSIdentifier) -> tuple:
     fl1 = ROUNDING_FLOOR * inv_dt * inv_dt
     (lo0, hi0), (lo1, hi1) = obj.bounds
     emin, sqrt = obj.min_excitation, math.sqrt
+    s00_min = n * obj.min_rms * obj.min_rms  # the window's sum of x^2 at that RMS
     bx, bv, bu = [0.0] * n, [0.0] * n, [0.0] * n
     i = seen = 0
     full = False
@@ -267,7 +276,7 @@ def _kernel1(obj: ATSIdentifier) -> tuple:
             f00 = f01 = f11 = g0 = g1 = 0.0
         if not full:
             return
-        if not (s00 > 0.0 and s11 > fl1 * s00):
+        if not (s00 > s00_min and s00 > 0.0 and s11 > fl1 * s00):
             obj.excitation = 0.0
             return
         d0, d1 = 1.0 / sqrt(s00), 1.0 / sqrt(s11)
