@@ -214,6 +214,45 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return serve(load_rig(args.config), args.socket)
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Host readiness for the hard loop: a report, so exit 0 whatever it finds."""
+    import json
+    import math
+
+    from rtht import doctor
+
+    loop = None
+    if args.config:
+        from rtht.config import detect_kind, load_rig, load_scenario, load_yaml
+
+        kind = detect_kind(load_yaml(args.config))
+        if kind == "test":
+            raise CliError(f"{args.config}: a test file has no rig; give a rig or scenario file")
+        rig = load_scenario(args.config).rig if kind == "scenario" else load_rig(args.config)
+        loop = rig.loop
+    seconds = None if args.no_probe else args.probe_seconds
+    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= doctor.MAX_PROBE_S):
+        raise CliError(f"--probe-seconds {seconds:g}: must be in (0, {doctor.MAX_PROBE_S:g}]")
+    spec = doctor.LoopSpec.of(loop)
+    if not args.json:
+        probe = f", a {seconds:g} s wake-up probe" if seconds is not None else ""
+        print(f"rtht doctor: host readiness for a {spec.rate_hz:g} Hz loop at SCHED_FIFO "
+              f"{spec.priority}{probe}", flush=True)  # fmt: skip
+    findings = doctor.run(spec, probe_seconds=seconds)
+    if args.json:
+        print(json.dumps([f.to_dict() for f in findings], indent=1))
+    else:
+        print(doctor.format_text(findings))
+    return EXIT_OK
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """A grid or Monte Carlo over scenario fields (docs/sweep.md): 1 if a run was not stable."""
+    from rtht.sweep import cli
+
+    return cli(args)
+
+
 def cmd_client(args: argparse.Namespace) -> int:
     """status | start | stop | abort | estop | reset: one request to the daemon."""
     import json
@@ -298,6 +337,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--config", required=True, help="rig file (with an optional daemon section)")
     d.add_argument("--socket", help="control socket path (default: rig daemon.socket)")
     d.set_defaults(func=cmd_serve)
+    dr = sub.add_parser("doctor", help="host readiness: what the hard loop needs, and fixes")
+    dr.add_argument("--config", metavar="RIG.yaml", help="rig (or scenario) file: its loop")
+    dr.add_argument("--json", action="store_true", help="print the findings as a JSON list")
+    dr.add_argument("--no-probe", action="store_true", help="skip the wake-up probe")
+    dr.add_argument(
+        "--probe-seconds", type=float, default=5.0, metavar="S", help="probe length (default 5)"
+    )
+    dr.set_defaults(func=cmd_doctor)
+    sw = sub.add_parser("sweep", help="run a scenario over a grid or Monte Carlo of its fields")
+    sw.add_argument("sweep", metavar="SWEEP.yaml", help="sweep file (docs/sweep.md)")
+    sw.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv and PREFIX.parquet")
+    sw.add_argument("--workers", type=int, metavar="N", help="local processes (default: CPUs)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://host:8786")
+    sw.add_argument("--keep-logs", metavar="DIR", help="keep each run's MCAP log in DIR")
+    sw.add_argument("--by-case", action="store_true", help="also a summary per case")
+    sw.add_argument("--dry-run", action="store_true", help="plan and validate, run nothing")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
     for name, text in (
         ("status", "show the daemon's state, test, log, fault and counters"),
         ("start", "start a test on the daemon"),

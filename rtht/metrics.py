@@ -201,3 +201,77 @@ def tone_amplitude(
         cols += [np.cos(arg), np.sin(arg)]
     coef, *_ = np.linalg.lstsq(np.column_stack(cols) * w[:, None], x * w, rcond=None)
     return float(np.hypot(coef[2], coef[3]))
+
+
+# --- the RTHS benchmark's evaluation criteria (Silva et al. 2020) -------------------------------
+# As the benchmark's package computes them: x_m the measured interface displacement, y_n the
+# numerical model's floor displacements (row 0 the interface floor, y_n1), x_r the reference
+# (whole-structure) floor displacements, same shape; the whole record; std with ddof = 1.
+
+#: The benchmark's J1 searches lags 0 .. 49 samples.
+BENCHMARK_MAX_LAG = 49
+
+
+def std_pct(signal: np.ndarray, reference: np.ndarray) -> float:
+    """``100 std(signal - reference) / std(reference)`` (ddof 1) over the samples where both
+    are finite: the benchmark's RMS criteria (an offset of the error does not count)."""
+    s, r = _finite(signal, reference)
+    if s.size < 2:
+        return float("nan")
+    scale = np.std(r, ddof=1)
+    return float(100.0 * np.std(s - r, ddof=1) / scale) if scale > 0 else float("nan")
+
+
+def lag_pearson(measured: np.ndarray, command: np.ndarray, max_lag: int) -> int | None:
+    """The lag k in ``0 .. max_lag`` samples that maximizes the Pearson correlation of
+    ``measured[k:]`` with ``command[:N-k]`` (the first of equal maxima), over the leading
+    stretch where both are finite; None when no lag has a defined correlation."""
+    c, m = _pair(command, measured)
+    n = c.size
+    best, best_r = None, -np.inf
+    for k in range(min(max_lag, n - 2) + 1):
+        a, b = m[k:], c[: n - k]
+        a, b = a - a.mean(), b - b.mean()
+        den = np.sqrt(np.dot(a, a) * np.dot(b, b))
+        if den > 0.0:
+            r = float(np.dot(a, b) / den)
+            if r > best_r:
+                best, best_r = k, r
+    return best
+
+
+def benchmark_criteria(
+    x_m: np.ndarray, y_n: np.ndarray, x_r: np.ndarray, dt: float
+) -> dict[str, float]:
+    """The RTHS benchmark's J1..J9 (``../shared/benchmarks/rths-benchmark.md``).
+
+    ``x_m`` is the measured interface displacement (samples), ``y_n`` the numerical floor
+    displacements and ``x_r`` the reference ones, both floors x samples with the interface
+    floor first (a 1-D array is one floor). J1 (ms): the lag of :func:`lag_pearson` over
+    0..49 samples, times ``dt``, rounded to 0.1 ms; J2, J3 (%): x_m against y_n1 (std, peak);
+    J4, J5 (%): x_m against x_r1. For three floors also J6, J7: 100 std(y_ni - x_ri)/std(x_ri)
+    for floors 2 and 3, and J8, J9 the peak forms; for any other number of floors (>= 1) only
+    J1..J5. NaN for a criterion that cannot be computed (a constant reference, no samples).
+    """
+    y_n, x_r = np.atleast_2d(np.asarray(y_n, float)), np.atleast_2d(np.asarray(x_r, float))
+    if y_n.shape != x_r.shape or y_n.shape[0] < 1:
+        raise ValueError(f"y_n {y_n.shape} and x_r {x_r.shape}: floors x samples, same shape")
+    x_m = np.asarray(x_m, float)
+    k = lag_pearson(x_m, y_n[0], BENCHMARK_MAX_LAG)
+    # rounded half away from zero, to 0.1 ms (k * dt is never negative)
+    j1 = float("nan") if k is None else float(np.floor(k * dt * 1e4 + 0.5) / 10.0)
+    out = {
+        "J1": j1,
+        "J2": std_pct(x_m, y_n[0]),
+        "J3": peak_pct(x_m, y_n[0]),
+        "J4": std_pct(x_m, x_r[0]),
+        "J5": peak_pct(x_m, x_r[0]),
+    }
+    if y_n.shape[0] == 3:
+        out.update(
+            J6=std_pct(y_n[1], x_r[1]),
+            J7=std_pct(y_n[2], x_r[2]),
+            J8=peak_pct(y_n[1], x_r[1]),
+            J9=peak_pct(y_n[2], x_r[2]),
+        )
+    return out

@@ -158,6 +158,9 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, self._on_signal)
         try:
+            from rtht.doctor import log_checks
+
+            log_checks(self.rig.loop, log)  # host readiness, one doctor.<item> line each
             self._start_loop()
             log(f"serving {self.path} (rig '{self.rig.name}', backend {self.rig.backend})")
             self.notify.ready(self.state_text())

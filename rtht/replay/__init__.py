@@ -8,7 +8,15 @@ metrics, :mod:`.text` formats them (summary, comparison, JSON), :mod:`.exports` 
 and :mod:`.plots` draws the figure (the only module that imports matplotlib, when it draws).
 """
 
-from rtht.replay.analysis import FORMAT, analyse, damage_report, model_report
+from rtht.replay.analysis import (
+    FORMAT,
+    analyse,
+    benchmark_floors,
+    benchmark_report,
+    damage_report,
+    interface_dof,
+    model_report,
+)
 from rtht.replay.exports import DEFAULT_EXPORT, export, parse_channels
 from rtht.replay.loader import (
     EMULATED,
@@ -21,7 +29,7 @@ from rtht.replay.loader import (
     load,
     parse_window,
 )
-from rtht.replay.plots import plot
+from rtht.replay.plots import plot, plot_benchmark, plot_test
 from rtht.replay.text import format_compare, format_damage, format_summary, to_json
 
 __all__ = [
@@ -34,16 +42,21 @@ __all__ = [
     "Replay",
     "ReplayError",
     "analyse",
+    "benchmark_floors",
+    "benchmark_report",
     "damage_report",
     "emulate",
     "export",
     "format_compare",
     "format_damage",
     "format_summary",
+    "interface_dof",
     "load",
     "model_report",
     "parse_channels",
     "parse_window",
     "plot",
+    "plot_benchmark",
+    "plot_test",
     "to_json",
 ]

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from rtht.log.reader import LogData
-from rtht.log.schema import TOPIC_MODEL
+from rtht.log.schema import TOPIC_MODEL, dof_field
 from rtht.metrics import (
+    benchmark_criteria,
     delay_xcorr,
     frequency_evaluation_index,
     longest_run,
@@ -78,10 +79,55 @@ def model_report(rp: Replay) -> dict[str, Any]:
     }
 
 
+def interface_dof(rp: Replay) -> str | None:
+    """The numerical model's interface DOF (its /rtht/model field name): the logged test's
+    ``substructure.interface``, or, without a config, the one DOF that has no ``emu_<dof>``
+    (the reference logs the interface floor as ``emu_x1``). None when neither says."""
+    if not rp.dofs:
+        return None
+    sub = rp.test.substructure if rp.test is not None else None
+    if sub is not None:
+        i, n = sub.interface, len(rp.dofs)
+        name = dof_field(i) if isinstance(i, str) else rp.dofs[i] if -n <= i < n else None
+        return name if name in rp.dofs else None
+    lone = [d for d in rp.dofs if f"emu_{d}" not in rp.channels]
+    return lone[0] if len(lone) == 1 else None
+
+
+def benchmark_floors(rp: Replay) -> tuple[list[str], list[str]] | None:
+    """The channels of the benchmark's criteria, or None when the log cannot give them: the
+    numerical floor displacements y_n (``model.<dof>``, the interface DOF first, then the
+    others in DOF order) and the reference x_r (``emu_x1`` for the interface floor,
+    ``emu_<dof>`` for the others). A log needs a /rtht/model of two DOFs or more (floors: a
+    one-DOF test's J2..J5 are its tracking and fidelity, already reported, and the paper rig's
+    logs keep their report) and the reference of every DOF."""
+    iface = interface_dof(rp)
+    if len(rp.dofs) < 2 or iface is None or rp.emulated_source is None or not rp.has("emu_x1"):
+        return None
+    order = [iface, *(d for d in rp.dofs if d != iface)]
+    ref = ["emu_x1", *(f"emu_{d}" for d in order[1:])]
+    if not all(name in rp.channels for name in ref):
+        return None
+    return [MODEL_PREFIX + d for d in order], ref
+
+
+def benchmark_report(rp: Replay) -> dict[str, float | None] | None:
+    """J1 (ms) and J2.. (%) of the RTHS benchmark over the window (:func:`benchmark_criteria`;
+    J6..J9 only for a three-floor model), or None when the log cannot give them."""
+    floors = benchmark_floors(rp)
+    if floors is None or rp.i1 - rp.i0 < 2:
+        return None
+    y_n = np.vstack([rp.window(name) for name in floors[0]])
+    x_r = np.vstack([rp.window(name) for name in floors[1]])
+    js = benchmark_criteria(rp.window("x_meas"), y_n, x_r, rp.dt)
+    return {k: _num(v) for k, v in js.items()}
+
+
 def analyse(rp: Replay) -> dict[str, Any]:
     """The summary as one JSON-ready dict with the stable keys of docs/replay.md. A metric of
     a channel the log does not have (the gains of a direct controller) is None, as for a
-    channel logged as NaN; ``model`` is there only when the log has /rtht/model."""
+    channel logged as NaN; ``model`` is there only when the log has /rtht/model, ``benchmark``
+    only when it also has the reference of every floor (:func:`benchmark_floors`)."""
     w = rp.window
     t = w("t")
     n = int(t.size)
@@ -191,4 +237,7 @@ def analyse(rp: Replay) -> dict[str, Any]:
     }
     if TOPIC_MODEL in rp.log.layouts:  # a version-1 log has none: its JSON keeps its keys
         out["model"] = model_report(rp)
+    bench = benchmark_report(rp)
+    if bench is not None:  # only a log with the floors and their reference has the key
+        out["benchmark"] = bench
     return out

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from rtht.log.reader import LogData
+from rtht.replay.analysis import benchmark_floors, benchmark_report
 from rtht.replay.loader import MODEL_PREFIX, Replay
 
 _MAX_POINTS = 20_000  # per line: a denser line draws the same pixels, only slower
@@ -22,16 +23,105 @@ def _plot_state(log: LogData) -> str:
     return "" if log.complete else ", DAMAGED" if log.damaged else ", TRUNCATED"
 
 
-def plot(rp: Replay, out: str | Path) -> None:
-    """Paper-style figure: interface displacement (numerical, emulated, measured) and their
-    differences, interface force, the gains K and K_r (for a controller without gains: the
-    model's DOF displacements), the synchronization subspace plot and the lateness histogram.
-    Six panels, large fonts, SI units scaled to mm and ms."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _js(js: dict[str, float | None], *names: str) -> str:
+    shown = [
+        f"{j} {js[j]:.1f} {'ms' if j == 'J1' else '%'}"
+        for j in names
+        if j in js and js[j] is not None
+    ]
+    return f"  ({', '.join(shown)})" if shown else ""
+
+
+def plot(rp: Replay, out: str | Path) -> list[str]:
+    """Draw the log's figure into ``out`` and return its panels' titles (one per axes).
+
+    A benchmark log (one whose report has the benchmark's criteria: the floors of a
+    multi-DOF model and their reference, :func:`benchmark_floors`) gets the benchmark's
+    panels (:func:`plot_benchmark`); any other log the six-panel figure of :func:`plot_test`."""
+    if benchmark_floors(rp) is not None and rp.i1 - rp.i0 >= 2:
+        return plot_benchmark(rp, out)
+    return plot_test(rp, out)
+
+
+def plot_benchmark(rp: Replay, out: str | Path) -> list[str]:
+    """The RTHS benchmark's panels: each floor's displacement, numerical against the reference
+    (the interface floor first, with the measured x_meas), one panel per floor (the first
+    ten) in the left column; the tracking error x_num - x_meas and the synchronization
+    subspace plot (x_meas against x_num, with the 45-degree line) on the right. The panels'
+    titles carry the criteria (J1..J9) that judge them. mm, s."""
+    plt = _pyplot()
+    floors = benchmark_floors(rp)
+    assert floors is not None
+    js = benchmark_report(rp) or {}
+    model, ref = floors[0][:_MAX_DOF_LINES], floors[1][:_MAX_DOF_LINES]
+    n = len(model)
+    w = rp.window
+    t = w("t")
+    sl = _thin(t.size)
+    ts = t[sl]
+    title = rp.test.name if rp.test else rp.path.name
+    mosaic = [[f"floor{i}", "error" if i == 0 else "sync"] for i in range(n)]
+    with plt.rc_context({"font.size": 13, "axes.grid": True, "lines.linewidth": 1.4}):
+        fig, ax = plt.subplot_mosaic(mosaic, figsize=(16, max(9.0, 4.3 * n)), layout="constrained")
+        fig.suptitle(f"{title}  ({rp.path.name}{_plot_state(rp.log)})", fontsize=15)
+        for i, (y, x) in enumerate(zip(model, ref, strict=True)):
+            a = ax[f"floor{i}"]
+            dof = y[len(MODEL_PREFIX) :]
+            a.plot(ts, 1e3 * w(x)[sl], label="reference $x_r$")
+            a.plot(ts, 1e3 * w(y)[sl], "--", label="numerical $y_n$")
+            if i == 0:
+                a.plot(ts, 1e3 * w("x_meas")[sl], ":", label="measured $x_m$")
+                crit = _js(js, "J4", "J5")
+            else:
+                crit = _js(js, f"J{5 + i}", f"J{7 + i}") if n == 3 else ""
+            a.set(
+                title=f"Floor {i + 1} ({dof}{', interface' if i == 0 else ''}){crit}",
+                xlabel="time (s)" if i == n - 1 else "",
+                ylabel="displacement (mm)",
+            )
+            a.legend(loc="upper right")
+        a = ax["error"]
+        a.plot(ts, 1e3 * (w("x_num") - w("x_meas"))[sl], color="tab:red")
+        a.set(
+            title="Tracking error $x_{num} - x_{meas}$" + _js(js, "J2", "J3"),
+            xlabel="time (s)",
+            ylabel="error (mm)",
+        )
+        a = ax["sync"]
+        xn, xm = 1e3 * w("x_num")[sl], 1e3 * w("x_meas")[sl]
+        a.plot(xn, xm, lw=0.8)
+        ok = np.isfinite(xn) & np.isfinite(xm)
+        if ok.any():
+            lim = float(max(np.abs(xn[ok]).max(), np.abs(xm[ok]).max())) or 1.0
+            a.plot([-lim, lim], [-lim, lim], "k--", lw=1.0, label="45° (perfect tracking)")
+            a.legend(loc="upper left")
+        a.set(
+            title="Synchronization subspace" + _js(js, "J1"),
+            xlabel="numerical $x_{num}$ (mm)",
+            ylabel="measured $x_{meas}$ (mm)",
+        )
+        a.set_aspect("equal", adjustable="datalim")
+        titles = [a.get_title() for a in fig.axes]
+        fig.savefig(out, dpi=100)
+        plt.close(fig)
+    return titles
+
+
+def plot_test(rp: Replay, out: str | Path) -> list[str]:
+    """Paper-style figure: interface displacement (numerical, emulated, measured) and their
+    differences, interface force, the gains K and K_r (for a controller without gains: the
+    model's DOF displacements), the synchronization subspace plot and the lateness histogram.
+    Six panels, large fonts, SI units scaled to mm and ms."""
+    plt = _pyplot()
     w = rp.window
     t = w("t")
     sl = _thin(t.size)
@@ -112,5 +202,7 @@ def plot(rp: Replay, out: str | Path) -> None:
         )
         a.set(title="Lateness", xlabel="wake-up lateness (ms)", ylabel="cycles")
         a.legend(loc="center right")
+        titles = [a.get_title() for a in fig.axes]
         fig.savefig(out, dpi=100)
         plt.close(fig)
+    return titles

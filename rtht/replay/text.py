@@ -96,6 +96,7 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
     ]
     if "model" in m:
         rows.append(("model DOFs, peak |x|", _dofs(m["model"])))
+    rows += [(label, sep.join(_item(*it) for it in items)) for label, (sep, items) in _bench(m)]
     if m["window_s"]:
         rows.insert(4, ("window", f"{m['window_s'][0]:g} to {m['window_s'][1]:g} s"))
     return rows
@@ -111,6 +112,93 @@ def _dofs(model: dict[str, Any]) -> str:
     return ", ".join(shown) + (f", +{more} more (--json)" if more > 0 else "") or "none"
 
 
+#: One number of a row: (prefix, value, unit, scale), shown as prefix + value * scale + unit.
+Item = tuple[str, Any, str, float]
+
+
+def _item(prefix: str, v: Any, unit: str, scale: float) -> str:
+    return prefix + _f(v, unit, scale)
+
+
+def _bench(m: dict[str, Any]) -> list[tuple[str, tuple[str, list[Item]]]]:
+    """The benchmark's J1..J9 (when the log gives them) as one or two rows."""
+    js = m.get("benchmark")
+    if not js:
+        return []
+
+    def items(names: list[str]) -> list[Item]:
+        return [(f"{j} ", js[j], " ms" if j == "J1" else " %", 1.0) for j in names if j in js]
+
+    first = [j for j in ("J1", "J2", "J3", "J4", "J5") if j in js]
+    rest = [j for j in js if j not in first]
+    rows = [(f"benchmark {first[0]}-{first[-1]}", (", ", items(first)))] if first else []
+    if rest:
+        rows.append((f"benchmark {rest[0]}-{rest[-1]}", (", ", items(rest))))
+    return rows
+
+
+def _numbers(m: dict[str, Any]) -> dict[str, tuple[str, list[Item]]]:
+    """The summary rows that are numbers, by row label: (separator, items), for the
+    comparison's difference column."""
+    tm, tr, fi, g = m["timing"], m["tracking"], m["fidelity"], m["gains"]
+
+    def one(v: Any, unit: str = "", scale: float = 1.0) -> tuple[str, list[Item]]:
+        return "", [("", v, unit, scale)]
+
+    def ms(keys: tuple[str, ...]) -> tuple[str, list[Item]]:
+        return "/", [("", tm[k], " ms", 1e3) for k in keys]
+
+    out = {
+        "cycles": one(m["cycles"]),
+        "duration": one(m["duration_s"], " s"),
+        "lateness p50/p99/max": ms(("lateness_p50_s", "lateness_p99_s", "lateness_max_s")),
+        "compute p50/p99/max": ms(("compute_p50_s", "compute_p99_s", "compute_max_s")),
+        "missed deadlines": one(tm["missed_deadlines"]),
+        "tracking NRMS": one(tr["nrms_pct"], " %"),
+        "tracking peak": one(tr["peak_pct"], " %"),
+        "delay (xcorr)": one(tr["delay_s"], " ms", 1e3),
+        "tracking indicator": one(tr["ti_m2"], " mm^2", 1e6),
+        "FEI at f_eq": (
+            ", ",
+            [
+                ("amplitude ", tr["amplitude_error_pct"], " %", 1.0),
+                ("phase ", tr["phase_error_deg"], " deg", 1.0),
+                ("delay ", tr["fei_delay_s"], " ms", 1e3),
+            ],
+        ),
+        "fidelity NRMS": one(fi["nrms_pct"], " %"),
+        "fidelity peak": one(fi["peak_pct"], " %"),
+        "K start -> final": one(g["k_final"]),
+        "K_r start -> final": one(g["kr_final"]),
+    }
+    for dof, d in fi.get("dofs", {}).items():
+        out[f"fidelity {dof} NRMS/peak"] = (
+            " / ",
+            [("", d["nrms_pct"], " %", 1.0), ("", d["peak_pct"], " %", 1.0)],
+        )
+    out.update(_bench(m))
+    return out
+
+
+def _difference(a: tuple[str, list[Item]] | None, b: tuple[str, list[Item]] | None) -> str:
+    """B - A of a numeric row, item by item (``n/a`` where either is missing); "" for a row
+    that is not numeric in both or whose items differ (e.g. J1-J5 against J1-J9)."""
+    if a is None or b is None or [i[0] for i in a[1]] != [i[0] for i in b[1]]:
+        return ""
+    sep, parts = a[0], []
+    units = {i[2] for i in a[1]}
+    shared = sep == "/" and len(units) == 1  # "1/2/3 ms": the unit once, at the end
+    for (prefix, va, unit, scale), (_, vb, _, _) in zip(a[1], b[1], strict=True):
+        unit = "" if shared else unit
+        if va is None or vb is None:
+            parts.append(f"{prefix}n/a")
+        elif isinstance(va, int) and isinstance(vb, int) and scale == 1.0:
+            parts.append(f"{prefix}{vb - va:+d}{unit}")
+        else:
+            parts.append(f"{prefix}{(vb - va) * scale:+.4g}{unit}")
+    return sep.join(parts) + (units.pop() if shared else "")
+
+
 def format_summary(m: dict[str, Any]) -> str:
     rows = _rows(m)
     width = max(len(k) for k, _ in rows)
@@ -118,13 +206,27 @@ def format_summary(m: dict[str, Any]) -> str:
 
 
 def format_compare(a: dict[str, Any], b: dict[str, Any]) -> str:
-    ra, rb = _rows(a), dict(_rows(b))
-    width = max(len(k) for k, _ in ra)
-    wa = max(12, *(len(v) for _, v in ra if len(v) < 60))
+    """Two logs' summaries side by side, with B - A for the rows that are numbers (the
+    benchmark's J's included); a row only one log has shows ``n/a`` for the other."""
+    ra, rb = dict(_rows(a)), dict(_rows(b))
+    labels = list(ra)
+    for i, k in enumerate(rb):  # B's extra rows after the row that precedes them in B
+        if k not in ra:
+            prev = list(rb)[i - 1] if i else None
+            labels.insert(labels.index(prev) + 1 if prev in labels else len(labels), k)
+    na, nb = _numbers(a), _numbers(b)
+    width = max(len(k) for k in labels)
+
+    def col(r: dict[str, str]) -> int:
+        return max(12, *(len(v) for v in r.values() if len(v) < 60))
+
+    wa, wb = col(ra), col(rb)
     lines = [
-        f"  {'':<{width}}  {'A':<{wa}}  B",
+        f"  {'':<{width}}  {'A':<{wa}}  {'B':<{wb}}  B - A",
         f"  {'file':<{width}}  {a['file']:<{wa}}  {b['file']}",
     ]
-    for k, v in ra:
-        lines.append(f"  {k:<{width}}  {v:<{wa}}  {rb.get(k, 'n/a')}")
+    for k in labels:
+        va, vb = ra.get(k, "n/a"), rb.get(k, "n/a")
+        diff = _difference(na.get(k), nb.get(k))
+        lines.append(f"  {k:<{width}}  {va:<{wa}}  {vb:<{wb}}  {diff}".rstrip())
     return "\n".join(lines)
