@@ -99,3 +99,17 @@ def test_without_the_benchmarks_timing_the_fidelity_criteria_come_out_low(tmp_pa
     want = benchmark.TABLE3[1]
     assert want[3] - got[3] > 2.0  # J4 (fidelity of floor 1)
     assert got[0] < want[0]  # less delay
+
+
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
+    """sims/scenarios/benchmark/ holds every compensator's settings for each case as the rules
+    of rtht.compensators.design give them from the case's plant and frame: nothing by hand."""
+    from rtht.compensators.design import ROSTER, case_settings
+
+    generated = case_settings(SCENARIOS / f"rths-benchmark-case{case}.yaml")
+    assert [slug for slug, _, _ in generated] == [slug for slug, _, _ in ROSTER]
+    for slug, _, data in generated:
+        path = SCENARIOS / "benchmark" / f"case{case}-{slug}.yaml"
+        assert yaml.safe_load(path.read_text()) == data, path.name
+        load_scenario(path)  # and it loads (the record's path resolves from there)
