@@ -113,3 +113,20 @@ def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
         path = SCENARIOS / "benchmark" / f"case{case}-{slug}.yaml"
         assert yaml.safe_load(path.read_text()) == data, path.name
         load_scenario(path)  # and it loads (the record's path resolves from there)
+
+
+def test_case_1_runs_at_4096_hz_in_the_real_time_loop(tmp_path, rtht_cli):
+    """``rtht sim rths-benchmark-case1.yaml --realtime``: the loop process at 4096 Hz, the
+    reference logged beside it (a shared VM may stall: the log up to a deadline fault counts;
+    the lateness itself is bench/loop_latency.py's to measure, not this test's)."""
+    out = tmp_path / "rt.mcap"
+    path = SCENARIOS / "rths-benchmark-case1.yaml"
+    proc = rtht_cli("sim", path, "--realtime", "--duration", "2", "--out", out)
+    assert proc.returncode in (0, 1), proc.stderr
+    log = open_log(out)
+    assert log.cycles.size > 400
+    dt = np.median(np.diff(log.cycles["t"]))
+    assert dt == pytest.approx(1.0 / 4096)
+    assert log.layouts["/rtht/sim"].fields == (
+        "seq", "x1", "f", "emu_x1", "emu_f", "emu_floor2", "emu_floor3",
+    )  # fmt: skip
