@@ -10,6 +10,11 @@ room on the disk for the test's expected log, a directory it cannot create), why
 writing mid-test (``("fault", code, text)``: ``fault.log_disk`` when the disk is full, so
 the supervisor can name the cause and ramp the test to hold), and how many cycle records the
 closed file holds (``("closed", n)``: a recovery log with none is never advertised).
+
+With a ``live`` section in the rig (read from the log metadata's resolved rig) it also serves
+the records it drains to Foxglove clients (:mod:`rtht.live`): every k-th record and every
+event, off the hard loop and never waiting on a client. A server that cannot start (the port
+in use) is a ``warning.live`` event in the log; the test and its log go on without it.
 """
 
 from __future__ import annotations
@@ -20,12 +25,13 @@ import os
 import shutil
 import signal
 import struct
+import sys
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
 
-from rtht.log.schema import LEVEL_ERROR, LogLayout
+from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, LogLayout
 from rtht.log.writer import LogWriter
 
 from .mailbox import StatusBlock
@@ -48,6 +54,7 @@ BATCH = 4096
 LIVENESS_CHECK_NS = 50_000_000  # a heartbeat this old: is the loop process still there?
 STALLED_LOOP_TIMEOUT_NS = 60_000_000_000  # alive but silent this long: give up, close the log
 _SEQ = struct.Struct("<Q")
+LIVE_WARNING = "warning.live"  # = rtht.live.EVENT_WARNING (imported only with a live section)
 
 
 @dataclass(frozen=True)
@@ -136,6 +143,39 @@ class Drain:
         self.dt_ns = 1e9 / spec.rate_hz
         self.writer = LogWriter(spec.out, spec.metadata, spec.layout)
         self._loop_pid = 0  # from the status block, once read
+        self.live = None  # rtht.live.LiveStream, when the rig has a live section and it started
+
+    def _start_live(self) -> None:
+        """Serve the live stream if the rig asks for it; say in the log (and on stderr) where,
+        or why not. Never fails the logger."""
+        from rtht.live import EVENT_STARTED, LiveError, LiveStream, live_config
+
+        try:
+            cfg = live_config(self.spec.metadata)
+        except ValueError as exc:  # a rig file validated by the supervisor: defensive
+            cfg, error = None, f"bad live section: {exc}"
+        else:
+            error = None
+        if cfg is not None:
+            try:
+                self.live = LiveStream.start(cfg, self.spec.layout, self.spec.rate_hz)
+            except LiveError as exc:
+                error = str(exc)
+        if self.live is not None:
+            live = self.live
+            text = f"Foxglove live stream on {live.url} ({live.rate_hz:g} Hz)"
+            self.writer.event(time.time_ns(), LEVEL_INFO, EVENT_STARTED, text, live.details())
+        elif error is not None:
+            text = f"live stream not started: {error}"
+            where = {"host": cfg.host, "port": cfg.port} if cfg is not None else {}
+            self.writer.event(
+                time.time_ns(), LEVEL_WARNING, LIVE_WARNING, text, {**where, "error": error}
+            )
+        else:
+            return
+        self.writer.flush()  # the port is in the file before the test begins
+        with contextlib.suppress(OSError):
+            print(f"rtht logger: {text}", file=sys.stderr, flush=True)
 
     def run(self) -> None:
         # Anything unread is left from a test whose logger died: not ours (unless resuming it).
@@ -143,6 +183,7 @@ class Drain:
             for ring in (self.cycles, self.events):
                 ring.release(ring.pending()[1])
         hdr, test_id = self.cycles.header, self.spec.test_id
+        self._start_live()
         hdr[READY] = test_id
         next_flush = time.monotonic() + self.spec.flush_s
         try:
@@ -169,7 +210,7 @@ class Drain:
                 if self._loop_lost():
                     self._drain_events()
                     self._drain_cycles()
-                    self.writer.event(
+                    self._event(
                         time.time_ns(),
                         LEVEL_ERROR,
                         "fault.loop_lost",
@@ -180,7 +221,17 @@ class Drain:
         except OSError:
             self.writer.abandon()  # a full disk: keep what was flushed, and nothing after it
             raise
+        finally:
+            if self.live is not None:
+                self.live.close()
         self.writer.close()
+
+    def _event(self, t_ns: int, level: int, name: str, message: str) -> None:
+        self.writer.event(t_ns, level, name, message)
+        if self.live is not None:
+            self.live.event(t_ns, level, name, message)
+            if self.live.error is not None:
+                self._live_failed()
 
     def _loop_lost(self) -> bool:
         """The loop process is gone, or has not beaten for a long time. A loop that is only
@@ -212,19 +263,46 @@ class Drain:
         m0, s0, end = lay.model_offset, lay.sim_offset, lay.size
         seq_of = _SEQ.unpack_from
         base, mask, slot = ring.base, ring.mask, ring.slot
-        for i in range(tail, head):
-            off = base + (i & mask) * slot
-            t = epoch + int(seq_of(buf, off + 4)[0] * dt_ns)
-            # views of the slot, copied into the chunk before the slot is released
-            write(t, buf[off : off + m0], buf[off + m0 : off + s0], buf[off + s0 : off + end])
+        live = self.live
+        if live is None:
+            for i in range(tail, head):
+                off = base + (i & mask) * slot
+                t = epoch + int(seq_of(buf, off + 4)[0] * dt_ns)
+                # views of the slot, copied into the chunk before the slot is released
+                write(t, buf[off : off + m0], buf[off + m0 : off + s0], buf[off + s0 : off + end])
+        else:  # the same, and every k-th record to the live stream (which copies it at once)
+            every, publish = live.every, live.record
+            for i in range(tail, head):
+                off = base + (i & mask) * slot
+                seq = seq_of(buf, off + 4)[0]
+                t = epoch + int(seq * dt_ns)
+                cycle, model = buf[off : off + m0], buf[off + m0 : off + s0]
+                sim = buf[off + s0 : off + end]
+                write(t, cycle, model, sim)
+                if not seq % every:
+                    publish(t, cycle, model, sim)
+            if live.error is not None:
+                self._live_failed()
         ring.release(head)
         return head - tail
+
+    def _live_failed(self) -> None:
+        """Publishing failed: the stream stops, the log says why, the test goes on."""
+        live, self.live = self.live, None
+        live.close()
+        self.writer.event(
+            time.time_ns(),
+            LEVEL_WARNING,
+            LIVE_WARNING,
+            f"live stream stopped: {live.error}",
+            {"error": live.error},
+        )
 
     def _drain_events(self) -> int:
         ring = self.events
         tail, head = ring.pending()
         for i in range(tail, head):
             t_ns, level, name, message = decode_event_slot(ring.buf, ring.offset(i))
-            self.writer.event(t_ns, level, name, message)
+            self._event(t_ns, level, name, message)
         ring.release(head)
         return head - tail

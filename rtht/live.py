@@ -1,0 +1,191 @@
+"""The Foxglove live stream: a test's log topics, served while it runs (docs/live.md).
+
+The logger process owns it (:mod:`rtht.rt.logger`): the rig file's ``live`` section
+(:class:`rtht.config.LiveConfig`) makes each test's logger start a Foxglove WebSocket server
+(the ``foxglove-sdk`` package) and publish, beside the MCAP it writes, the same topics with
+the same schemas and the same CDR payloads: ``/rtht/cycle``, ``/rtht/model``, ``/rtht/sim``
+(with truth) every ``every``-th record, and every ``/rtht/events`` message. A client decodes a
+live message exactly as it decodes the log's message with the same ``seq``.
+
+Nothing here can hold the logger up: ``foxglove-sdk``'s server runs in its own threads (a
+tokio runtime), and :meth:`LiveStream.record` only queues each message for each subscribed
+client; a client that falls behind loses its oldest queued messages (``send_lossy`` in the
+SDK: a bounded queue per client, ``message_backlog_size``), it never makes a ``log`` call
+wait. A client that dies is dropped by the server's threads.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from rtht.config import LiveConfig
+from rtht.log.schema import (
+    LOG_SCHEMA,
+    LOG_SCHEMA_NAME,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_MODEL,
+    TOPIC_SIM,
+    LogLayout,
+    encode_event,
+    format_event_message,
+)
+
+__all__ = ["EVENT_STARTED", "EVENT_WARNING", "LiveError", "LiveStream", "decimation", "live_config"]
+
+#: The log's event when the server is up (details: host, port, url, rate_hz, every).
+EVENT_STARTED = "live.started"
+#: The log's event when it could not start (details: host, port, error); the test goes on.
+EVENT_WARNING = "warning.live"
+
+SERVER_NAME = "rtht"
+BACKLOG_S = 1.0  # each client's queue holds at least this long of the stream (or 1024 messages)
+_MIN_BACKLOG = 1024  # foxglove-sdk's default
+
+
+class LiveError(Exception):
+    """The live stream could not start (port in use, foxglove-sdk missing); the test goes on."""
+
+
+def live_config(metadata: Mapping[str, str]) -> LiveConfig | None:
+    """The rig's ``live`` section, from the log metadata the logger is given (the resolved rig
+    file: ``rtht sim --realtime`` and ``rtht serve`` both pass it), or None when it has none."""
+    try:
+        section = json.loads(metadata["rig"]).get("live")
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    return None if section is None else LiveConfig.model_validate(section)
+
+
+def decimation(loop_rate_hz: float, rate_hz: float | None) -> int:
+    """Publish every k-th record: k = loop rate / ``rate_hz`` rounded (at least 1); 1 for
+    None (every record)."""
+    if rate_hz is None or rate_hz >= loop_rate_hz:
+        return 1
+    return max(1, round(loop_rate_hz / rate_hz))
+
+
+class LiveStream:
+    """One test's Foxglove WebSocket server and its channels (start with :meth:`start`)."""
+
+    def __init__(self, cfg: LiveConfig, layout: LogLayout, loop_rate_hz: float) -> None:
+        import foxglove  # only a logger with a live section pays for the import
+
+        self.cfg = cfg
+        self.every = decimation(loop_rate_hz, cfg.rate_hz)
+        self.rate_hz = loop_rate_hz / self.every
+        per_s = self.rate_hz * (3 if layout.sim is not None else 2)
+        backlog = max(_MIN_BACKLOG, math.ceil(BACKLOG_S * per_s))
+        # A context of its own: nothing else in the process (an MCAP sink) sees these channels.
+        self._ctx = ctx = foxglove.Context()
+
+        def channel(topic: str, name: str, text: str) -> foxglove.Channel:
+            schema = foxglove.Schema(name=name, encoding=SCHEMA_ENCODING, data=text.encode())
+            return foxglove.Channel(
+                topic, message_encoding=MESSAGE_ENCODING, schema=schema, context=ctx
+            )
+
+        # The channels first: if the server cannot bind, nothing is left serving.
+        self._cycle = channel(TOPIC_CYCLE, layout.cycle.schema_name, layout.cycle.text)
+        self._model = channel(TOPIC_MODEL, layout.model.schema_name, layout.model.text)
+        self._events = channel(TOPIC_EVENTS, LOG_SCHEMA_NAME, LOG_SCHEMA)
+        self._sim = None
+        if layout.sim is not None:
+            self._sim = channel(TOPIC_SIM, layout.sim.schema_name, layout.sim.text)
+        try:
+            self._server = foxglove.start_server(
+                name=SERVER_NAME,
+                host=cfg.host,
+                port=cfg.port,
+                context=ctx,
+                message_backlog_size=backlog,
+            )
+        except (RuntimeError, OSError, ValueError) as exc:  # FoxgloveError: bind failed
+            raise LiveError(str(exc).replace("FoxgloveError: ", "")) from None
+        self.port: int = self._server.port
+        self.sent = 0  # records published (each: its cycle, model and sim messages)
+        self.error: str | None = None  # set when publishing failed: the stream is then off
+        self._closed = False
+
+    @classmethod
+    def start(cls, cfg: LiveConfig, layout: LogLayout, loop_rate_hz: float) -> LiveStream:
+        """Bind and serve; LiveError (with the reason) if it cannot."""
+        try:
+            return cls(cfg, layout, loop_rate_hz)
+        except ImportError as exc:
+            raise LiveError(f"foxglove-sdk is not installed ({exc})") from None
+        except LiveError:
+            raise
+        except Exception as exc:  # whatever the SDK raises: the log goes on without it
+            raise LiveError(f"{type(exc).__name__}: {exc}") from None
+
+    @property
+    def url(self) -> str:
+        host = self.cfg.host
+        return f"ws://{f'[{host}]' if ':' in host else host}:{self.port}"
+
+    def details(self) -> dict[str, Any]:
+        """What the ``live.started`` event says."""
+        return {
+            "host": self.cfg.host,
+            "port": self.port,
+            "url": self.url,
+            "rate_hz": self.rate_hz,
+            "every": self.every,
+        }
+
+    def record(self, log_time_ns: int, cycle: Any, model: Any, sim: Any) -> None:
+        """Publish one record's payloads (bytes-like views of the ring slot: copied here, so
+        the slot may be released once this returns). A failure turns the stream off and
+        sets :attr:`error`; it never reaches the logger."""
+        try:
+            self._cycle.log(bytes(cycle), log_time=log_time_ns)
+            self._model.log(bytes(model), log_time=log_time_ns)
+            if self._sim is not None:
+                self._sim.log(bytes(sim), log_time=log_time_ns)
+        except Exception as exc:
+            self._fail(exc)
+            return
+        self.sent += 1
+
+    def event(
+        self,
+        log_time_ns: int,
+        level: int,
+        name: str,
+        message: str,
+        details: dict[str, Any] | None = None,
+    ) -> None:
+        """Publish one ``/rtht/events`` message, encoded as the log writer encodes it."""
+        payload = encode_event(log_time_ns, level, name, format_event_message(message, details))
+        try:
+            self._events.log(payload, log_time=log_time_ns)
+        except Exception as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        self.error = f"{type(exc).__name__}: {exc}"
+        self.record = self.event = _ignore  # type: ignore[method-assign]
+
+    def close(self) -> None:
+        """Stop the server (its clients see the connection close). Safe to call twice; never
+        raises (the log is closed after it)."""
+        if self._closed:
+            return
+        self._closed = True
+        for ch in (self._cycle, self._model, self._sim, self._events):
+            if ch is not None:
+                with contextlib.suppress(Exception):
+                    ch.close()
+        with contextlib.suppress(Exception):
+            self._server.stop()
+
+
+def _ignore(*args: Any, **kw: Any) -> None:
+    return None
