@@ -276,15 +276,9 @@ def cmd_client(args: argparse.Namespace) -> int:
     elif not reply["ok"]:
         print(f"rtht {args.command}: refused: {reply.get('error')}", file=sys.stderr)
     elif args.command == "status":
-        c = reply.get("counters", {})
-        print(f"state    {reply.get('state')}")
-        print(f"test     {reply.get('test') or '-'}")
-        print(f"log      {reply.get('log') or '-'}")
-        print(f"fault    {reply.get('fault') or '-'}")
-        age = reply.get("heartbeat_age")
-        beat = f"heartbeat {age:.3f} s ago" if age is not None else "not running"
-        print(f"loop     pid {reply.get('loop_pid') or '-'}, {beat}")
-        print("counters " + ", ".join(f"{k} {v}" for k, v in c.items()))
+        from rtht.watch import status_lines
+
+        print("\n".join(status_lines(reply)))
     else:
         extra = f", log {reply['log']}" if reply.get("log") else ""
         print(f"rtht {args.command}: {reply.get('message', 'ok')}{extra}")
@@ -293,6 +287,17 @@ def cmd_client(args: argparse.Namespace) -> int:
     if args.command == "status" and reply.get("state") in ("fault-stop", "estop"):
         return EXIT_FAULT
     return EXIT_OK
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """A terminal dashboard of the daemon's status until Ctrl-C (which leaves the test be)."""
+    from rtht.daemon.client import ClientError, default_socket
+    from rtht.watch import watch
+
+    try:
+        return watch(args.socket or default_socket(), args.interval)
+    except (ClientError, ValueError) as exc:
+        raise CliError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -370,6 +375,12 @@ def build_parser() -> argparse.ArgumentParser:
         cl.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
         cl.add_argument("--json", action="store_true", help="print the reply as JSON")
         cl.set_defaults(func=cmd_client)
+    wa = sub.add_parser("watch", help="live dashboard of the daemon: state, progress, metrics")
+    wa.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
+    wa.add_argument(
+        "--interval", type=float, default=0.5, metavar="S", help="refresh period (default 0.5)"
+    )
+    wa.set_defaults(func=cmd_watch)
     return p
 
 

@@ -376,3 +376,81 @@ def test_the_client_reads_a_refusal_even_when_its_request_cannot_be_sent(tmp_pat
     finally:
         t.join(10.0)
         server.close()
+
+
+FIG12 = REPO / "sims" / "scenarios" / "fig12-mcsmd-case1-initial-gains-noise.yaml"
+
+
+def _finite(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def test_status_has_progress_live_metrics_controller_fields_rt_and_events(tmp_path):
+    """`rtht status --json` during an MCSMD test: test time of its duration, the last
+    second's tracking error, force peak, lateness p99 and misses, the gains k and kr, the rt
+    privileges spelled out and the recent events; values plausible, never timed."""
+    d = Served(tmp_path, ideal=False)
+    try:
+        before = d.status()
+        assert before["test_time"] is None and before["live"] is None
+        assert set(before["rt"]) >= {"fifo", "mlock", "pinned", "priority"}
+        d.start(str(FIG12), duration=8.0)
+
+        def moving(s):
+            live = s["live"] or {}
+            return (
+                s["state"] == "running"
+                and _finite(live.get("tracking_rms"))
+                and (live["tracking_rms"] > 0 and s["test_time"] > 0.5)
+            )
+
+        d.wait(moving, "moving with live metrics")
+        r = rtht("status", "--socket", d.sock, "--json")
+        assert r.returncode == 0, r.stderr
+        first = json.loads(r.stdout)
+        assert first["state"] == "running" and first["duration"] == pytest.approx(8.0)
+        assert 0 < first["test_time"] <= first["duration"]
+        live = first["live"]
+        for key in ("tracking_rms", "tracking_peak", "force_peak", "lateness_p99", "lateness_max"):
+            assert _finite(live[key]) and live[key] >= 0, (key, live)
+        assert live["tracking_rms"] > 0 and live["tracking_peak"] >= live["tracking_rms"]
+        assert live["lateness_max"] >= live["lateness_p99"]
+        assert isinstance(live["misses"], int) and live["misses"] >= 0
+        assert 0 < live["cycles"] <= 1000 and live["window"] <= 1.0
+        assert isinstance(first["counters"]["misses"], int)
+        gains = live["controller"]
+        assert {"k", "kr"} <= set(gains) and all(_finite(gains[g]) for g in ("k", "kr"))
+        rt = first["rt"]
+        assert isinstance(rt["fifo"], bool) and isinstance(rt["mlock"], bool)
+        assert rt["pinned"] is None or isinstance(rt["pinned"], int)
+        assert rt["bits"] == (rt["fifo"] * 1 | rt["mlock"] * 2 | (rt["pinned"] is not None) * 4)
+        names = [e["name"] for e in first["events"]]
+        assert "daemon.start" in names and "state" in names  # the daemon's and the loop's
+        later = d.wait(lambda s: s["test_time"] > first["test_time"], "test time advancing")
+        assert later["test_time"] <= later["duration"]
+        text = rtht("status", "--socket", d.sock)
+        assert text.returncode == 0 and text.stdout.startswith("state    ")
+        assert "/ 8.0 s" in text.stdout and "tracking rms" in text.stdout
+        assert "control  k " in text.stdout and "rt       " in text.stdout
+        st = d.wait_ended()
+        assert st["state"] == "hold" and st["reason"] == "complete"
+        assert st["test_time"] == pytest.approx(st["duration"])  # ramp-out is not test time
+        names = [e["name"] for e in st["events"]]
+        assert "daemon.end" in names
+    finally:
+        assert d.close() == 0, d.stderr()
+
+
+def test_a_stopped_tests_progress_stops_where_it_was_stopped(tmp_path):
+    d = Served(tmp_path)
+    try:
+        d.start({**SINE_TEST, "duration": 30.0})
+        d.wait_cycles(500)
+        assert d.req({"cmd": "stop"})["ok"]
+        st = d.wait_ended()
+        assert st["reason"] == "stop" and 0 < st["test_time"] < st["duration"] == 30.0
+        assert st["test_time"] * 1000 < st["counters"]["cycles"]  # the ramp-out not counted
+        names = [e["name"] for e in st["events"]]
+        assert "daemon.stop" in names and "command.stop" in names
+    finally:
+        assert d.close() == 0, d.stderr()

@@ -37,13 +37,14 @@ from rtht.config import (
     load_test,
     validate,
 )
+from rtht.control import CONTROLLERS
 from rtht.cycle import cycle_count, rig_layout
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
-from rtht.rt.mailbox import Command, Phase, Result
+from rtht.rt.mailbox import Command, Phase, Result, spell_rt
 from rtht.rt.ring import check_fits
 from rtht.runner import config_metadata
 from rtht.safety import State
@@ -56,6 +57,9 @@ SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts
 RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
+RECENT_EVENTS = 20  # the status reply's recent events (the loop's and the daemon's own)
+LIVE_EVERY_S = 0.2  # the last second's metrics are recomputed at most this often
+LEVELS = ("unknown", "debug", "info", "warning", "error", "fatal")  # rtht.log.schema LEVEL_*
 
 
 class DaemonError(Exception):
@@ -142,6 +146,10 @@ class Daemon:
         self.restart_deadline = 0.0
         self._signal: int | None = None
         self._watch_errors = 0
+        self.recent: deque[dict[str, Any]] = deque(maxlen=RECENT_EVENTS)
+        self._event_cursor = 0  # the next loop event to read (peeked, never consumed)
+        self._live: dict[str, Any] | None = None  # the last second's metrics, as last computed
+        self._live_at = -math.inf
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -185,7 +193,27 @@ class Daemon:
         host = LoopHost(self.rig)
         host.status_timeout = 0.005  # the daemon never waits on a loop stopped mid-write
         self.host, self._last_st = host, None
+        self._event_cursor = 0  # a new shared block: its event ring starts at 0
         return host
+
+    def note(self, level: str, name: str, text: str) -> None:
+        """One of the daemon's own events for the status reply's ``events`` (bounded)."""
+        self.recent.append(
+            {"t": time.time(), "source": "daemon", "level": level, "name": name, "text": text}
+        )
+
+    def _read_loop_events(self) -> None:
+        """The loop's new events (state, warnings, faults) into ``recent``: peeked from the
+        event ring, which the logger alone consumes."""
+        if self.host is None:
+            return
+        events, self._event_cursor = self.host.events_since(self._event_cursor)
+        for t_ns, level, name, message in events[-RECENT_EVENTS:]:
+            self.recent.append({
+                "t": t_ns * 1e-9, "source": "loop",
+                "level": LEVELS[level] if 0 <= level < len(LEVELS) else "unknown",
+                "name": name, "text": message.split("\n", 1)[0][:300],
+            })  # fmt: skip
 
     def _start_loop(self) -> None:
         try:
@@ -326,6 +354,8 @@ class Daemon:
         self.current_test, self.recovery_log = p.test, None
         self.test_name, self.log_path = p.test.name, str(p.handle.out)
         log(f"test {p.test.name} started, log {p.handle.out}")
+        self._live, self._live_at = None, -math.inf
+        self.note("info", "daemon.start", f"test {p.test.name} started, log {p.handle.out}")
         self.server.fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
         if self.stopping:  # SIGTERM arrived while the test was being started
             self._stop_test("shutting down")
@@ -367,6 +397,7 @@ class Daemon:
 
     def _refuse_start(self, p: Pending, error: str) -> None:
         """Answer a START that will not run once its logger has removed the empty file."""
+        self.note("warning", "daemon.refused", f"start refused: {error}"[:300])
         if p.handle is None:
             self.server.fill(p.answer, {"ok": False, "error": error})
             return
@@ -400,6 +431,7 @@ class Daemon:
         if self.host is None:
             return {"ok": False, "error": "no loop process (restarting)"}
         self._cancel_unposted_start(f"{code.name.lower()} by {cause}")
+        self.note("info", f"daemon.{code.name.lower()}", f"{code.name.lower()} ({cause})")
         if self.pending is not None and self.pending.seq is not None:
             self.host.mailbox.withdraw(self.pending.seq)
 
@@ -445,6 +477,7 @@ class Daemon:
     def cmd_estop(self, req: dict, answer: Answer) -> Reply | None:
         self.fault, self.fault_state = "command.estop: e-stop by operator", State.ESTOP
         log("e-stop")
+        self.note("error", "daemon.estop", "e-stop requested")
         if self.host is None:
             return {"ok": False, "error": "no loop process: the rig is not commanded"}
         if self.restart is not None:  # sent to the new loop as soon as it holds
@@ -478,6 +511,7 @@ class Daemon:
             return {"ok": False, "error": "a reset is already restarting the loop process"}
         st = self._st()
         cleared = self.fault
+        self.note("info", "daemon.reset", f"reset ({cleared or 'no fault'})")
         if st.state == State.ESTOP or self.fault_state == State.ESTOP:
             log("reset after e-stop: restarting the loop process")
             self.requests.clear()
@@ -582,6 +616,7 @@ class Daemon:
         if self.pending is not None:
             self._advance_start()
         st = self._st()
+        self._read_loop_events()
         if self.handle is not None:
             self.handle.poll()
             if st.phase != Phase.TESTING and st.test_id == self.handle.test_id:
@@ -603,6 +638,7 @@ class Daemon:
         """The loop process is gone: the rig is no longer commanded. Keep answering status
         (with the cause) while the logger ends the log, then exit 1 (systemd restarts)."""
         log(f"{fault}: the rig is no longer commanded")
+        self.note("error", "daemon.loop", f"{fault}: the rig is no longer commanded")
         self.fault, self.fault_state = fault, State.FAULT_STOP
         self.exit_code = 1
         self.stopping = True
@@ -640,6 +676,7 @@ class Daemon:
             meta = config_metadata(self.current_test, self.rig, "daemon-recovery")
             self.recovery = self.host.launch_logger(out, meta, h.layout, resume_id=h.test_id)
         log(f"{self.fault}: aborting the test")
+        self.note("error", "daemon.logger", f"{self.fault}: aborting the test")
         self.fault_state = State.FAULT_STOP
         self._to_loop(Command.ABORT, cause, Answer())
 
@@ -666,6 +703,9 @@ class Daemon:
         if state in (State.FAULT_STOP, State.ESTOP):
             self.fault_state = state
         log(f"test {self.test_name} ended: {state.label} ({st.reason}) {self.fault or ''}")
+        fault = f": {self.fault}" if self.fault else ""
+        level = "info" if state == State.HOLD else "error"
+        self.note(level, "daemon.end", f"test {self.test_name} ended ({st.reason}){fault}")
 
     # --- status -------------------------------------------------------------------------
 
@@ -742,6 +782,8 @@ class Daemon:
         if fault is None and st is not None and st.phase == Phase.TESTING and st.fault:
             fault = st.fault  # tripped, ramping to hold now
         age = self._heartbeat_age(st) if st is not None else None
+        rate = self.rig.loop.rate_hz
+        timed = st is not None and st.test_cycles > 0
         return {
             "state": self.state(st),
             "test": self.test_name,
@@ -753,12 +795,36 @@ class Daemon:
             "testing": self.handle is not None or self.pending is not None,
             "starting": self._start_phase(),
             "logger_pid": self.handle.logger.pid if self.handle is not None else None,
-            "rt": st.rt if st is not None else 0,
+            "test_time": st.running_cycles / rate if timed else None,
+            "duration": st.test_cycles / rate if timed else None,
+            "live": self.live(st),
+            "events": sorted(self.recent, key=lambda e: e["t"]),
+            "rt": spell_rt(st.rt, st.rt_cpu, st.rt_priority) if st is not None else None,
             "loop_pid": st.pid if st is not None else None,
             "loop_alive": bool(live and self.loop_lost_at is None),
             "loop_state": State(st.state).label if st is not None else None,  # its own word
             "heartbeat_age": round(age, 4) if age is not None and math.isfinite(age) else None,
         }
+
+    def live(self, st) -> dict[str, Any] | None:
+        """The last second's metrics of the running test, from its records in the cycle
+        ring (docs/daemon.md, "Progress, live metrics and rtht watch"); recomputed at most
+        every LIVE_EVERY_S however many clients ask. After the test they stay as computed."""
+        h, now = self.handle, time.monotonic()
+        if h is None or st is None or st.test_id != h.test_id or now - self._live_at < LIVE_EVERY_S:
+            return self._live
+        self._live_at = now
+        try:
+            fields = CONTROLLERS[self.current_test.controller.kind].fields
+            live = self.host.last_second(h.layout, h.test_id, fields)
+        except Exception:  # noqa: BLE001 - the status must stay reachable without them
+            self._watch_errors += 1
+            if self._watch_errors <= 10:
+                log(f"internal error in the live metrics: {traceback.format_exc()}")
+            return self._live
+        if live is not None:
+            self._live = live
+        return self._live
 
 
 def serve(rig: RigConfig, socket_path: str | None = None) -> int:

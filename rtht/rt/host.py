@@ -17,14 +17,28 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 
+import numpy as np
+
 from rtht.config import RigConfig, TestConfig
 from rtht.cycle import rig_layout
 from rtht.log.schema import LogLayout
+from rtht.safety import Flag, State
 
 from .logger import LoggerSpec, logger_main
 from .loop import LoopSpec, loop_main
 from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
-from .ring import CANCEL, CYCLE_SLOT, EVENT_SLOT, READY, check_fits, cycle_ring
+from .ring import (
+    CANCEL,
+    CYCLE_SLOT,
+    EVENT_SLOT,
+    HEAD,
+    READY,
+    TEST_OPEN,
+    check_fits,
+    cycle_ring,
+    decode_event_slot,
+    event_ring,
+)
 from .sched import choose_cpus
 from .shm import SHM_DIR, Layout, SharedBlock, remove_stale
 
@@ -84,7 +98,9 @@ class LoopHost:
             ) from None
         self.mailbox = Mailbox(self.block)
         self.status_block = StatusBlock(self.block)
-        self.ring_header = cycle_ring(self.block).header
+        self.ring = cycle_ring(self.block)
+        self.ring_header = self.ring.header
+        self.event_ring = event_ring(self.block)
         self.ctx = mp.get_context("spawn")
         self.loop_cpu, self.other_cpus = choose_cpus(rig.loop.cpu)
         self.env = env or {}
@@ -185,6 +201,71 @@ class LoopHost:
         if time.monotonic() > deadline:
             raise HostError("loop process did not acknowledge the command")
         time.sleep(0.0005)
+
+    # --- reading the rings without consuming them (status, rtht watch) ---------------------
+
+    def recent_records(self, layout: LogLayout, n: int, test_id: int) -> np.ndarray | None:
+        """A copy of the last ``n`` (at most) cycle records of test ``test_id`` in the ring,
+        oldest first, as ``layout.cycle``'s dtype; None when the ring holds none of it.
+
+        Reads only, never consumes (the logger owns the tail) and costs the loop nothing: the
+        records are published (below ``head``), and a published slot is rewritten only when
+        the loop has lapped the ring since; rows it could have rewritten while they were
+        copied are dropped, as are records of an earlier test (``seq`` restarts at 0)."""
+        ring = self.ring
+        hdr = ring.header
+        if hdr[TEST_OPEN] != test_id:
+            return None
+        head = hdr[HEAD]
+        n = min(n, head, ring.capacity // 2)
+        if n <= 0:
+            return None
+        raw = np.ndarray((ring.capacity, ring.slot), np.uint8, buffer=ring.buf, offset=ring.base)
+        size = layout.cycle.size
+        try:  # the slots head-n .. head-1, in at most two runs (the ring wraps): a copy
+            i0 = (head - n) & ring.mask
+            k = min(n, ring.capacity - i0)
+            if k == n:
+                data = raw[i0 : i0 + n, :size].copy()
+            else:
+                data = np.concatenate((raw[i0:, :size], raw[: n - k, :size]))
+        finally:
+            del raw  # no export of the shared block outlives the call
+        rows = data.view(layout.cycle.dtype).reshape(n)
+        lapped = hdr[HEAD] - ring.capacity + 1 - (head - n)  # rows below this may be torn
+        if lapped > 0:
+            rows = rows[lapped:]
+        if hdr[TEST_OPEN] != test_id or not rows.size:
+            return None
+        seq = rows["seq"].astype(np.int64)
+        breaks = np.flatnonzero(np.diff(seq) <= 0)  # a test's seq only grows
+        if breaks.size:
+            rows = rows[breaks[-1] + 1 :]
+        return rows
+
+    def last_second(
+        self, layout: LogLayout, test_id: int, fields: tuple[str, ...] = ()
+    ) -> dict | None:
+        """The last second's live metrics of test ``test_id``, from its records in the ring
+        (:meth:`recent_records`; docs/daemon.md, "Live metrics"). None without records."""
+        rate = self.rig.loop.rate_hz
+        rows = self.recent_records(layout, max(1, round(rate)), test_id)
+        if rows is None:
+            return None
+        return window_metrics(rows, 1.0 / rate, fields)
+
+    def events_since(self, cursor: int) -> tuple[list[tuple[int, int, str, str]], int]:
+        """The loop's events published since ``cursor`` (an index into the event ring), read
+        without consuming them: ``([(t_ns, level, name, message)], next cursor)``. Events
+        the ring has already reused are skipped."""
+        ring = self.event_ring
+        head = ring.header[HEAD]
+        cursor = max(cursor, head - ring.capacity + 1)
+        out = [decode_event_slot(ring.buf, ring.offset(i)) for i in range(cursor, head)]
+        first_safe = ring.header[HEAD] - ring.capacity + 1  # rewritten meanwhile: torn
+        if first_safe > cursor:
+            out = out[first_safe - cursor :]
+        return out, head
 
     # --- tests ------------------------------------------------------------------------------
 
@@ -377,3 +458,36 @@ class LoopHost:
 
     def __exit__(self, *exc: object) -> None:
         self.shutdown()
+
+
+def _finite(x: float) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def window_metrics(rows: np.ndarray, dt: float, fields: tuple[str, ...] = ()) -> dict:
+    """Metrics of a window of cycle records (oldest first): the tracking error
+    ``x_num - x_meas`` (RMS, peak) over its running cycles (None when it has none: a ramp or
+    hold), the interface force peak ``|f_meas|``, lateness p99 and max, missed deadlines,
+    and the controller's declared ``fields`` as of the last record. Non-finite values (a
+    sensor fault) are None: the reply stays strict JSON."""
+    running = rows["state"] == int(State.RUNNING)
+    with np.errstate(invalid="ignore", over="ignore"):
+        e = (rows["x_num"] - rows["x_meas"])[running]  # field by field: rows are packed
+        rms = float(np.sqrt(np.mean(e * e))) if e.size else None
+        peak = float(np.max(np.abs(e))) if e.size else None
+        late = np.array(rows["lateness"])  # contiguous
+        out = {
+            "cycles": int(rows.size),
+            "window": rows.size * dt,
+            "t": _finite(rows["t"][-1]),
+            "tracking_rms": _finite(rms) if rms is not None else None,
+            "tracking_peak": _finite(peak) if peak is not None else None,
+            "force_peak": _finite(np.max(np.abs(rows["f_meas"]))),
+            "lateness_p99": _finite(np.percentile(late, 99)),
+            "lateness_max": _finite(np.max(late)),
+            "misses": int(np.count_nonzero(rows["flags"] & int(Flag.LATE))),
+        }
+    names = rows.dtype.names
+    out["controller"] = {f: _finite(rows[f][-1]) for f in fields if f in names}
+    return out

@@ -52,6 +52,7 @@ from .mailbox import (
     OVERFLOWS,
     PHASE,
     PID,
+    RUN_END,
     STATE,
     STATUS_FIELDS,
     Command,
@@ -138,7 +139,13 @@ class RealtimeLoop:
         # a reset's restart) is acted on at the first idle poll, never taken as the baseline.
         self.estop_seen = 0
         self._estop_if_requested()
-        self._publish(phase=Phase.READY, state=self.state, rt=rt.bits)
+        self._publish(
+            phase=Phase.READY,
+            state=self.state,
+            rt=rt.bits,
+            rt_cpu=rt.cpu + 1 if rt.cpu is not None else 0,
+            rt_priority=rt.priority if rt.fifo else 0,
+        )
 
     def _publish(self, **fields: int) -> None:
         w = self.status.begin()
@@ -340,6 +347,8 @@ class RealtimeLoop:
             overflows=0,
             last_fault=0,
             t0_ns=epoch,
+            ramp_in=plan.n_in,
+            run_end=0,
         )
         self.status.set_end("", "")
         ack(seq, Result.OK, f"test {test_id} started")
@@ -478,13 +487,18 @@ class RealtimeLoop:
         tripped it, and ramp from the last command to hold. Returns the new record count."""
         self._trip_event(cycle, reason, info, seq)
         end = plan.fault(seq, last if last is not None else cycle.last_command)
-        self._publish(state=plan.state)
+        self._publish(state=plan.state, **self._run_end(seq))
         return end
 
     def _ramp_out(self, plan: RampPlan, cycle: Cycle, seq: int) -> int:
         end = plan.ramp_out(seq, cycle.last_command)
-        self._publish(state=plan.state)
+        self._publish(state=plan.state, **self._run_end(seq))
         return end
+
+    def _run_end(self, seq: int) -> dict[str, int]:
+        """The status word ``run_end`` (1 + the records when the running phase ended: the
+        test's progress stops there), set once per test by the first ramp-out or fault."""
+        return {} if self.status.words[RUN_END] else {"run_end": seq + 1}
 
     def _trip_event(self, cycle: Cycle, reason: str, info: dict[str, Any], seq: int) -> None:
         """Log why the test fault-stops when it happens, with the values that tripped it (rare:

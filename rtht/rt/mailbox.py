@@ -16,6 +16,9 @@ so, so a START either runs with its logger or never runs.
 The status block is a seqlock: the loop makes ``lock`` odd, writes the words, makes it even
 again. A reader copies the words and retries if ``lock`` was odd or changed meanwhile, so
 reading status costs the loop nothing and never blocks it. Word layout: see ``STATUS_FIELDS``.
+Words written once per test or per process (``ramp_in``, ``run_end``, ``rt_cpu``,
+``rt_priority``) add nothing to a cycle; the last second's metrics are not here at all: the
+supervisor computes them from the records in the cycle ring (:meth:`LoopHost.last_second`).
 """
 
 from __future__ import annotations
@@ -75,6 +78,10 @@ STATUS_FIELDS = (
     "reason",
     "fault_len",
     "estop_ack",
+    "ramp_in",
+    "run_end",
+    "rt_cpu",
+    "rt_priority",
 )
 (
     _LOCK,
@@ -98,11 +105,29 @@ STATUS_FIELDS = (
     REASON,
     FAULT_LEN,
     ESTOP_ACK,
+    RAMP_IN,
+    RUN_END,
+    RT_CPU,
+    RT_PRIORITY,
 ) = range(len(STATUS_FIELDS))
 assert len(STATUS_FIELDS) <= STATUS_WORDS
 
 # rt bits: which privileges the loop got
 RT_FIFO, RT_MLOCK, RT_PINNED = 1, 2, 4
+
+
+def spell_rt(bits: int, cpu: int | None = None, priority: int = 0) -> dict[str, object]:
+    """The ``rt`` bits spelled out: ``{"fifo": bool, "priority": n, "mlock": bool, "pinned":
+    the CPU (None: not pinned), "bits": n}`` (the daemon's status, ``rtht watch``)."""
+    fifo = bool(bits & RT_FIFO)
+    return {
+        "fifo": fifo,
+        "priority": priority if fifo else 0,
+        "mlock": bool(bits & RT_MLOCK),
+        "pinned": cpu if bits & RT_PINNED else None,
+        "bits": bits,
+    }
+
 
 _SEQ, _CODE, _LEN, ESTOP_WORD, WITHDRAW_WORD = 0, 1, 2, 3, 4
 REPLY_MAX = STATUS_REPLY // 2  # the first half holds the command reply, the second the fault
@@ -144,6 +169,21 @@ class Status:
     reason: str = ""  # why the last test ended (REASONS)
     fault: str = ""  # the last fault's text, with the values that tripped it
     estop_ack: int = 0  # the e-stop counter the loop has acted on
+    ramp_in: int = 0  # the test's ramp-in records: its running cycles begin there
+    run_end: int = 0  # 1 + the records when the running phase ended (stop, fault, end); 0: not yet
+    rt_cpu: int | None = None  # the CPU the loop is pinned to (None: not pinned)
+    rt_priority: int = 0  # its SCHED_FIFO priority (0: not granted)
+
+    @property
+    def running_cycles(self) -> int:
+        """Running cycles done so far (the test's progress; ramps and holds excluded)."""
+        end = self.run_end - 1 if self.run_end else self.cycle
+        return max(0, min(end, self.cycle, self.planned) - self.ramp_in)
+
+    @property
+    def test_cycles(self) -> int:
+        """The test's planned running cycles (its duration at the rate)."""
+        return max(0, self.planned - self.ramp_in)
 
 
 class Mailbox:
@@ -259,4 +299,8 @@ class StatusBlock:
             reason=REASONS[code] if code < len(REASONS) else "",
             fault=fault.decode("utf-8", "replace"),
             estop_ack=words[ESTOP_ACK],
+            ramp_in=words[RAMP_IN],
+            run_end=words[RUN_END],
+            rt_cpu=words[RT_CPU] - 1 if words[RT_CPU] else None,
+            rt_priority=words[RT_PRIORITY],
         )
