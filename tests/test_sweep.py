@@ -1,0 +1,424 @@
+"""``rtht sweep``: the expression evaluator, field paths, reproducible draws, the shipped
+perturbed-plant sweep, and a tiny real sweep on the local process pool and on a Dask
+``LocalCluster`` (the same rows), written to CSV and Parquet."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from rtht.cli import main
+from rtht.config import load_scenario
+from rtht.sweep import (
+    Expr,
+    ExprError,
+    SweepError,
+    draw_inputs,
+    get_path,
+    load_sweep,
+    plan,
+    run_sweep,
+    set_path,
+    sweep_from_dict,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "sims" / "scenarios"
+CASE1 = SCENARIOS / "rths-benchmark-case1.yaml"
+PERTURBED = REPO / "sims" / "sweeps" / "rths-benchmark-perturbed.yaml"
+ORIGIN = SCENARIOS / "the-sweep.yaml"  # scenario paths in the dicts below are relative to it
+
+
+# --- expressions ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "env", "want"),
+    [
+        ("2 * 0.0097 * sqrt(k_e * 29.13)", {"k_e": 1.19e6}, 2 * 0.0097 * math.sqrt(1.19e6 * 29.13)),
+        ("base + 1.19e6 - k_e", {"base": 24864883.8796, "k_e": 1.2e6}, 24854883.8796),
+        ("-x ** 2", {"x": 3.0}, -9.0),
+        ("(a - b) / 4", {"a": 10.0, "b": 2.0}, 2.0),
+        ("+a", {"a": 1.5}, 1.5),
+        ("min(a, b, 3)", {"a": 5.0, "b": 4.0}, 3.0),
+        ("max(a, -b)", {"a": -5.0, "b": 4.0}, -4.0),
+        ("abs(-a)", {"a": 2.0}, 2.0),
+        ("exp(log(3))", {}, 3.0),
+        ("2 ** 0.5", {}, math.sqrt(2.0)),
+        ("7", {}, 7.0),
+        (3.5, {}, 3.5),
+    ],
+)
+def test_expressions_evaluate_arithmetic_of_named_numbers(text, env, want):
+    assert Expr(text, env)(env) == pytest.approx(want, rel=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [
+        ("__import__('os').system('true')", "not allowed"),
+        ("x.real", "Attribute is not allowed"),
+        ("a[0]", "Subscript is not allowed"),
+        ("'text'", "not allowed"),
+        ("True", "not allowed"),
+        ("None", "not allowed"),
+        ("lambda: 1", "Lambda is not allowed"),
+        ("a if a else 1", "IfExp is not allowed"),
+        ("a < 1", "Compare is not allowed"),
+        ("a // 2", "FloorDiv is not allowed"),
+        ("a % 2", "Mod is not allowed"),
+        ("~a", "Invert is not allowed"),
+        ("open(a)", "calling 'open' is not allowed"),
+        ("sqrt", "sqrt is a function"),
+        ("sqrt(1, 2)", "sqrt() takes 1 argument"),
+        ("min(a)", "min() takes at least 2"),
+        ("sqrt(x=1)", "keywords"),
+        ("sqrt(*a)", "not allowed"),
+        ("[a]", "List is not allowed"),
+        ("1e999", "not a finite number"),
+        ("b + 1", "unknown name 'b'"),
+        ("", "cannot parse"),
+        ("a +", "cannot parse"),
+        ("1" + "+1" * 600, "longer than"),
+        ("(" * 400 + "1" + ")" * 400, "too many nested parentheses"),
+    ],
+)
+def test_expressions_refuse_anything_else_in_one_line(text, why):
+    with pytest.raises(ExprError) as exc:
+        Expr(text, {"a"})
+    assert why in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [
+        ("sqrt(a)", "math domain error in sqrt"),
+        ("log(a + 1)", "math domain error in log"),
+        ("1 / (a + 1)", "division by zero"),
+        ("10 ** 10 ** 10", "overflow"),
+        ("a ** 0.5", "fractional power"),
+        ("exp(1000)", "overflow"),
+    ],
+)
+def test_an_expression_that_cannot_be_evaluated_says_why(text, why):
+    with pytest.raises(ExprError) as exc:
+        Expr(text, {"a"})({"a": -1.0})
+    assert why in str(exc.value)
+
+
+# --- paths ------------------------------------------------------------------------------------
+
+
+def test_paths_reach_nested_mappings_and_lists():
+    tree = {"test": {"substructure": {"k": [[1.0, 2.0], [3.0, 4.0]]}}, "rig": {"sim": {}}}
+    assert get_path(tree, ["test", "substructure", "k", 1, 0]) == 3.0
+    set_path(tree, ["test", "substructure", "k", 0, 1], 9.0)
+    assert tree["test"]["substructure"]["k"] == [[1.0, 9.0], [3.0, 4.0]]
+    set_path(tree, ["rig", "sim", "interface_actuator", "beta1"], 430.0)  # sections made
+    assert tree["rig"]["sim"] == {"interface_actuator": {"beta1": 430.0}}
+    with pytest.raises(ExprError, match="test.substructure has no 'kk'"):
+        get_path(tree, ["test", "substructure", "kk"])
+    with pytest.raises(ExprError, match="is a list of 2, no index 2"):
+        get_path(tree, ["test", "substructure", "k", 2])
+    with pytest.raises(ExprError, match="not a section or a list"):
+        get_path(tree, ["test", "substructure", "k", 0, 0, "x"])
+
+
+def sweep(**kw) -> dict:
+    return {"scenario": "rths-benchmark-case1.yaml", "set": {"test.duration": 3.0}, **kw}
+
+
+@pytest.mark.parametrize(
+    ("data", "why"),
+    [
+        (sweep(set={"rig.sim.specimen.kk": 1.0}), "set.rig.sim.specimen.kk: unknown path: "
+         "rig.sim.specimen has no 'kk' (it has kind, m, c, k)"),
+        (sweep(set={"test.substructure.k.3.0": "base"}), "is a list of 3, no index 3"),
+        (sweep(set={"test.name": 1.0}), "set.test.name: the field is 'rths-benchmark-case1', "
+         "not a number"),
+        (sweep(set={"rig.sim": 1.0}), "set.rig.sim: the field is a section"),
+        (sweep(set={"rig.limits.tracking_error": "base * 2"}), "base is not set"),
+        (sweep(set={"rig.sim.specimen.k": "-1"}), "every run is refused; the first: "),
+        (sweep(set={"foo.bar": 1.0}), "a field path is test.… or rig.…"),
+        (sweep(set={"test.duration": "d"}), "unknown name 'd' (known: base)"),
+        (sweep(set={"test.duration": True}), "True is not a number or an expression"),
+        (sweep(parameters={"d": {"normal": [1, 2]}}, set={"test.duration": "d"}),
+         "random parameters (d) need a seed and runs"),
+        (sweep(runs=3), "runs > 1 repeats the same run"),
+        (sweep(parameters={"u": {"value": 1.0}}), "unused: u"),
+        (sweep(parameters={"base": {"value": 1.0}}, set={"test.duration": "base"}),
+         "'base' is reserved"),
+        (sweep(parameters={"d": {"normal": [1, 2], "values": [1]}}, set={"test.duration": "d"}),
+         "give exactly one of"),
+        (sweep(parameters={"d": {"values": [1], "min": 0}}, set={"test.duration": "d"}),
+         "min and max truncate a random variable"),
+        (sweep(scenarios=["a.yaml"]), "either scenario"),
+        (sweep(scenario="nowhere.yaml"), "case nowhere"),
+        (sweep(bogus=1), "bogus"),
+    ],
+)  # fmt: skip
+def test_a_bad_sweep_file_is_one_line_naming_its_field(data, why):
+    with pytest.raises(SweepError) as exc:
+        plan(sweep_from_dict(data, ORIGIN))
+    assert why in str(exc.value)
+    assert str(exc.value).startswith(str(ORIGIN))
+    assert "\n" not in str(exc.value)
+
+
+def test_a_value_the_scenario_refuses_is_that_runs_error_not_the_sweeps():
+    data = sweep(parameters={"f": {"values": [8900.0, -1.0]}}, set={"rig.limits.force": "f"})
+    tasks = plan(sweep_from_dict(data, ORIGIN))
+    assert [t.inputs["f"] for t in tasks] == [8900.0, -1.0]
+    assert tasks[0].error is None and tasks[0].scenario is not None
+    assert tasks[0].scenario.rig.limits.force == 8900.0
+    assert tasks[1].scenario is None
+    assert "rig.limits.force" in tasks[1].error and "greater than 0" in tasks[1].error
+
+
+# --- reproducible draws -----------------------------------------------------------------------
+
+
+def test_draws_are_reproducible_by_seed_and_independent_of_order():
+    data = sweep(
+        seed=11,
+        runs=5,
+        parameters={"k": {"normal": [1.19e6, 5e4]}, "a3": {"normal": [3.3, 1.3], "min": 0.0}},
+        set={"rig.sim.specimen.k": "k", "rig.sim.interface_actuator.a3": "a3"},
+    )
+    one = [t.inputs for t in plan(sweep_from_dict(data, ORIGIN))]
+    assert one == [t.inputs for t in plan(sweep_from_dict(data, ORIGIN))]
+    cfg = sweep_from_dict(data, ORIGIN).config
+    assert [draw_inputs(cfg, 0, d, {}) for d in reversed(range(5))][::-1] == [
+        {k: v for k, v in i.items() if not k.startswith("set.")} for i in one
+    ]
+    # numpy's spawning tree: draw d of case i is SeedSequence(seed).spawn(...)[i].spawn(...)[d]
+    child = np.random.SeedSequence(11).spawn(1)[0].spawn(5)[3]
+    assert one[3]["k"] == np.random.default_rng(child).normal(1.19e6, 5e4)
+    other = [t.inputs for t in plan(sweep_from_dict({**data, "seed": 12}, ORIGIN))]
+    assert all(a["k"] != b["k"] for a, b in zip(one, other, strict=True))
+    # a second case draws its own numbers and leaves the first case's alone
+    two = plan(sweep_from_dict({**data, "scenario": None, "scenarios": [
+        "rths-benchmark-case1.yaml", "rths-benchmark-case2.yaml"]}, ORIGIN))  # fmt: skip
+    assert [t.inputs for t in two[:5]] == one
+    assert [t.case for t in two] == ["rths-benchmark-case1"] * 5 + ["rths-benchmark-case2"] * 5
+    assert two[5].inputs["k"] != one[0]["k"]
+
+
+def test_a_grid_times_draws_shares_the_draws_across_grid_points():
+    data = sweep(
+        seed=3,
+        runs=2,
+        parameters={"k": {"uniform": [1e6, 1.4e6]}, "z": {"linspace": [0.01, 0.03, 3]}},
+        set={"rig.sim.specimen.k": "k", "rig.sim.specimen.c": "2 * z * sqrt(k * 29.13)"},
+    )
+    tasks = plan(sweep_from_dict(data, ORIGIN))
+    assert [(t.point, t.draw) for t in tasks] == [(p, d) for p in range(3) for d in range(2)]
+    assert [t.inputs["z"] for t in tasks] == pytest.approx([0.01, 0.01, 0.02, 0.02, 0.03, 0.03])
+    assert {t.inputs["k"] for t in tasks if t.draw == 0} == {tasks[0].inputs["k"]}
+    assert tasks[0].inputs["k"] != tasks[1].inputs["k"]
+
+
+def test_the_shipped_perturbed_sweep_keeps_every_cases_reference():
+    """80 runs, four cases; each run's plant is the notes' draw and the numerical part is
+    re-partitioned so that numerical + physical is the case file's own frame."""
+    sw = load_sweep(PERTURBED)
+    tasks = plan(sw)
+    assert len(tasks) == 80 and not any(t.error for t in tasks)
+    assert [t.case for t in tasks[::20]] == ["case1", "case2", "case3", "case4"]
+    for t in tasks:
+        nominal = load_scenario(SCENARIOS / f"rths-benchmark-{t.case}.yaml")
+        sc, i = t.scenario, t.inputs
+        act, spec, sub = sc.rig.sim.interface_actuator, sc.rig.sim.specimen, sc.test.substructure
+        assert (act.beta1, act.beta2, act.a3, spec.k) == (i["beta1"], i["beta2"], i["a3"], i["k_e"])
+        assert act.a3 >= 0.0
+        assert spec.c == pytest.approx(2 * 0.0097 * math.sqrt(spec.k * 29.13), rel=1e-12)
+        n_spec, n_sub = nominal.rig.sim.specimen, nominal.test.substructure
+        assert sub.k[0][0] + spec.k == pytest.approx(n_sub.k[0][0] + n_spec.k, rel=1e-14)
+        assert sub.c[0][0] + spec.c == pytest.approx(n_sub.c[0][0] + n_spec.c, rel=1e-12)
+        assert sub.k[1:] == n_sub.k[1:] and sub.m == n_sub.m
+    draws = np.array([[t.inputs[n] for n in ("beta1", "beta2", "a3", "k_e")] for t in tasks])
+    assert draws.mean(axis=0) == pytest.approx([425.0, 9.9976e4, 3.3, 1.19e6], rel=0.05)
+
+
+# --- real sweeps ------------------------------------------------------------------------------
+
+#: 3 grid points x 2 draws of a 3 s test from the record's start: the force limit 8900 N runs
+#: to the end, 300 N trips within the first second, -1 N is refused by the rig's validation.
+TINY = {
+    "name": "tiny",
+    "scenario": "rths-benchmark-case1.yaml",
+    "seed": 5,
+    "runs": 2,
+    "parameters": {
+        "k_e": {"normal": [1.19e6, 5.0e4]},
+        "force": {"values": [8900.0, 300.0, -1.0]},
+    },
+    "derived": {"c_e": "2 * 0.0097 * sqrt(k_e * 29.13)"},
+    "set": {
+        "test.duration": 3.0,
+        "test.excitation.ground_acceleration.pad_before": 0.0,
+        "rig.limits.force": "force",
+        "rig.sim.specimen.k": "k_e",
+        "rig.sim.specimen.c": "c_e",
+        "test.substructure.k.0.0": "base + 1.19e6 - k_e",
+    },
+}
+
+
+def comparable(rows):
+    """Rows without the host's wall time; NaN-free (nulls stay None)."""
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "tiny"
+    return run_sweep(sweep_from_dict(TINY, ORIGIN), out, workers=2)
+
+
+def test_a_tiny_sweep_on_the_local_pool_writes_csv_and_parquet(local):
+    assert len(local.rows) == 6 and [r["run"] for r in local.rows] == list(range(6))
+    by_force = {f: [r for r in local.rows if r["force"] == f] for f in (8900.0, 300.0, -1.0)}
+    assert all(r["stable"] and r["completed"] and r["fault"] is None for r in by_force[8900.0])
+    assert all(not r["stable"] and r["fault"] == "fault.force" for r in by_force[300.0])
+    assert all(r["error"] and "rig.limits.force" in r["error"] for r in by_force[-1.0])
+    for r in by_force[8900.0]:
+        assert r["cycles"] == r["planned"] == 3 * 4096
+        assert 1000.0 < r["peak_force_N"] < 8900.0
+        assert r["peak_force_N"] == max(r["peak_f_meas_N"], r["peak_f_N"])
+        assert 0.0 < r["tracking.nrms_pct"] < 50.0
+        assert r["set.test.substructure.k.0.0"] == pytest.approx(
+            24864883.8796 + 1.19e6 - r["k_e"], rel=1e-15
+        )
+    for r in by_force[300.0]:
+        assert r["cycles"] < 4096 and r["peak_f_meas_N"] > 300.0
+
+    sets = [f"set.{p}" for p in TINY["set"]]
+    outcome = ["completed", "stable", "fault", "fault_text", "cycles", "planned",
+               "peak_force_N", "peak_f_meas_N", "peak_f_N"]  # fmt: skip
+    want = ["run", "case", "point", "draw", "k_e", "force", "c_e", *sets, *outcome]
+    assert local.columns[: len(want)] == want
+    assert local.columns[-2:] == ["wall_s", "error"]
+    assert {"tracking.nrms_pct", "tracking.delay_s", "fidelity.nrms_pct"} <= set(local.columns)
+    assert not [c for c in local.columns if c.startswith(("timing.", "events", "file"))]
+
+    table = pq.read_table(local.parquet)
+    assert table.column_names == local.columns
+    assert b"rtht.sweep" in table.schema.metadata
+    assert comparable(table.to_pylist()) == comparable(local.rows)
+    with open(local.csv, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == local.columns and len(rows) == 6
+    for got, want_row in zip(rows, local.rows, strict=True):
+        for c in ("k_e", "peak_force_N", "tracking.nrms_pct"):
+            v = want_row[c]
+            assert (got[c] == "") if v is None else float(got[c]) == v  # floats round-trip
+        assert got["stable"] == str(want_row["stable"])
+
+
+def test_the_same_sweep_in_this_process_gives_the_same_rows(local):
+    serial = run_sweep(sweep_from_dict(TINY, ORIGIN), workers=1)
+    assert comparable(serial.rows) == comparable(local.rows)
+
+
+def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_rows(local):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None
+    ) as cluster:
+        res = run_sweep(sweep_from_dict(TINY, ORIGIN), scheduler=cluster.scheduler_address)
+    assert comparable(res.rows) == comparable(local.rows)
+
+
+def test_the_command_line_writes_the_table_prints_the_summary_and_exits_1_on_a_trip(
+    tmp_path, capsys
+):
+    path = tmp_path / "tiny.yaml"
+    scenario = str(CASE1)
+    small = {**TINY, "scenario": scenario, "runs": 1}
+    import yaml
+
+    path.write_text(yaml.safe_dump(small))
+    out = tmp_path / "res" / "tiny"
+    logs = tmp_path / "logs"
+    code = main(["sweep", str(path), "--out", str(out), "--workers", "1", "--quiet",
+                 "--keep-logs", str(logs)])  # fmt: skip
+    text = capsys.readouterr().out
+    assert code == 1  # one grid point trips, one is refused
+    assert "tiny: 3 runs (3 grid points) on 1 local worker(s)" in text
+    assert "stable: 1/3 runs; tripped: 1 (fault.force 1); errors: 1" in text
+    assert "tracking.nrms_pct" in text and "set.rig.limits.force" not in text  # = force
+    assert (tmp_path / "res" / "tiny.csv").is_file()
+    rows = pq.read_table(tmp_path / "res" / "tiny.parquet").to_pylist()
+    names = [f"tiny-0000{i}-rths-benchmark-case1.mcap" for i in (0, 1)]
+    assert [Path(r["log"]).name if r["log"] else None for r in rows] == [*names, None]
+    assert all(Path(r["log"]).is_file() for r in rows[:2])
+    # outputs and logs are never overwritten
+    assert main(["sweep", str(path), "--out", str(out), "--quiet"]) == 2
+    assert "tiny.csv: exists" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--dry-run", "--keep-logs", str(logs)]) == 2
+    assert "exists; logs are never overwritten" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--dry-run"]) == 1  # one run refused
+    dry = capsys.readouterr().out
+    assert "3 runs" in dry and "refused: 1" in dry
+
+
+def test_ctrl_c_stops_the_sweep_soon_and_writes_the_rows_done(tmp_path):
+    """SIGINT to the process group, as a terminal's Ctrl-C: the runs in progress stop, the
+    runs not started are cancelled, the rows done are written, exit 1, no process left."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    path = tmp_path / "long.yaml"
+    data = {**TINY, "scenario": str(CASE1), "runs": 40, "parameters": {
+        "k_e": TINY["parameters"]["k_e"]}, "set": {"test.duration": 8.0,
+        "rig.sim.specimen.k": "k_e"}}  # fmt: skip
+    data.pop("derived")
+    path.write_text(yaml.safe_dump(data))
+    logs, out = tmp_path / "logs", tmp_path / "out"
+    exe = Path(sys.executable).with_name("rtht")
+    argv = [str(exe), "sweep", str(path), "--out", str(out), "--workers", "2", "--quiet",
+            "--keep-logs", str(logs)]  # fmt: skip
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    try:
+        for _ in range(600):  # until the third run has started: one or two are done
+            if len(list(logs.glob("*.mcap"))) >= 3:
+                break
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        stopped = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1
+    assert "Traceback" not in stderr
+    assert "rtht sweep: interrupted:" in stderr
+    assert stopped < 20.0  # 40 runs would take about 20 s more on 2 workers
+    rows = pq.read_table(out.with_suffix(".parquet")).to_pylist()
+    assert 1 <= len(rows) < 40
+    assert all(Path(r["log"]).is_file() for r in rows if r["stable"])
+    for _ in range(100):  # the workers are gone with the parent
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("a worker of the interrupted sweep is still running")
