@@ -769,6 +769,9 @@ class EmulatedCanBackend(CanBackend):
         self._truth = truth_getter(self.settings["sim"])
         try:
             self.emulator = CanRigEmulator(self.settings, self.settings["sim"], self.dt)
+        except ValueError as exc:  # a rig model the loop rate cannot integrate
+            self.close_bus()
+            raise HalError(f"can-emulated: the sim rig: {exc}") from None
         except BaseException:
             self.close_bus()
             raise

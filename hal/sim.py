@@ -424,6 +424,12 @@ def truth_fields(
                 for i, d in enumerate(part.dofs)
                 if i != part.interface
             ]
+            taken = [f"emu_{d.lower()}" for i, d in enumerate(part.dofs) if i != part.interface]
+            if {"emu_x1", "emu_f"} & set(taken):
+                raise HalError(
+                    "an assembled rig logs the reference's interface as emu_x1 and emu_f: a "
+                    "DOF other than the interface may not be named x1 or f"
+                )
         return tuple(fields)
     fields = [
         ("x1", "m, true interface displacement"),
@@ -491,7 +497,10 @@ class SimBackend(HardwareInterface):
         self._sample()
 
     def on_configure(self) -> None:
-        self.rig = build_rig(self.settings, self.dt)
+        try:
+            self.rig = build_rig(self.settings, self.dt)
+        except ValueError as exc:  # a model the loop rate cannot integrate
+            raise HalError(f"sim: {exc}") from None
         self._two = self.rig.has_excitation
         self._monitor = not _assembled(self.settings)
         self._truth = truth_getter(self.settings)

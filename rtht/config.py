@@ -538,11 +538,12 @@ class LiveConfig(Model):
     address unless the rig file names another: an open port on a lab PC is the rig file's
     decision, made explicitly."""
 
-    host: str = Field(default="127.0.0.1", min_length=1, pattern=r"^[^\s\x00]+$")
-    port: int = Field(default=8765, ge=0, le=65535)  # 0: any free port (the log names it)
+    host: str = Field(default="127.0.0.1", min_length=1, pattern=r"^[^\s\x00\[\]]+$")
+    port: int = Field(default=8765, ge=0, le=65535, strict=True)  # 0: any free port
+    # (the log names it); strict: `port: true` is no port
     # Hz of the per-cycle topics (every k-th record, k = loop rate / rate_hz rounded, at
     # least 1); null: every record. /rtht/events are always sent whole.
-    rate_hz: PositiveFloat | None = 100.0
+    rate_hz: Annotated[float, Field(ge=0.1, le=MAX_RATE_HZ)] | None = 100.0
 
 
 class RigConfig(Model):

@@ -733,7 +733,10 @@ def _probe(spec: LoopSpec, seconds: float) -> dict[str, Any]:
 
     from rtht.rt.sched import DeadlineSleeper, apply_rt
 
-    rep = apply_rt(spec.priority, spec.cpu)
+    # One priority below the loop's: a loop that starts during the probe preempts it on the
+    # same CPU, so the probe can never delay a test (at the loop's own priority it would share
+    # the CPU round-robin and could fault-stop one)
+    rep = apply_rt(max(1, spec.priority - 1), spec.cpu)
     period = int(round(1e9 / spec.rate_hz))
     n = max(1, int(seconds * spec.rate_hz))
     late = np.zeros(n, dtype=np.int64)

@@ -180,11 +180,23 @@ class Record:
 History = tuple[np.ndarray, np.ndarray] | Record | None
 
 
+#: The steps a record may have: a microsecond to a minute (a record sampled outside that is
+#: a unit error, and a tiny step makes the pads' sample counts overflow).
+MIN_RECORD_STEP, MAX_RECORD_STEP = 1e-6, 60.0
+
+
 def load_record(sig: RecordedMotion) -> Record:
     """Read a recorded motion, pad it and (``quantity: displacement``) integrate it twice with
     the baseline correction of :func:`baseline`: what a test needs of it, done once."""
     path = Path(sig.path)
     step, acc = read_record(sig)
+    if not (MIN_RECORD_STEP <= step <= MAX_RECORD_STEP):
+        raise ConfigError(
+            f"{path}: the record's step {step:g} s is outside "
+            f"[{MIN_RECORD_STEP:g}, {MAX_RECORD_STEP:g}] s"
+        )
+    if not np.all(np.isfinite(acc)):  # finite in the file, beyond a float once scaled
+        raise ConfigError(f"{path}: the record overflows once converted and scaled (scale?)")
     pads = []
     for name, pad in (("pad_before", sig.pad_before), ("pad_after", sig.pad_after)):
         k = round(pad / step)

@@ -1145,6 +1145,12 @@ def cli(args: Any) -> int:
     for path in output_paths(out):
         if path.exists():
             raise SweepError(f"{path}: exists; give another --out")
+        try:  # before hours of runs: the directory exists and takes a file
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=path.parent):
+                pass
+        except OSError as exc:
+            raise SweepError(f"{path}: cannot be written ({exc.strerror or exc})") from None
     print(f"rtht sweep: {sweep.name}: {total} runs ({shape or '1 run'}) on {where}", flush=True)
     res = run_sweep(
         sweep,

@@ -238,7 +238,13 @@ def watch(
                         error = str(new.get("error"))
                 except ClientError as exc:
                     error = str(exc)
-                live.update(render(reply, socket, error), refresh=True)
+                try:
+                    screen = render(reply, socket, error)
+                except (TypeError, ValueError, AttributeError, KeyError, OverflowError) as exc:
+                    # a reply this watch cannot draw (another daemon version): say so, go on
+                    reply, error = {}, f"cannot show the daemon's reply: {type(exc).__name__}"
+                    screen = render(reply, socket, error)
+                live.update(screen, refresh=True)
                 shown += 1
     except KeyboardInterrupt:
         pass  # Ctrl-C: the dashboard ends, the test goes on

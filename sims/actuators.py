@@ -52,6 +52,7 @@ class FirstOrder:
                 v = {b.term("act_v", rate): 1.0}
             if self.stroke is not None:
                 v = {end_stop(b, "act_vs", x, b.symbol("act_vr", v), self.stroke): 1.0}
+                b.clamp(x, self.stroke)
         b.deriv(x, v)
         return {x: 1.0}, v
 
@@ -124,6 +125,7 @@ class ServoHydraulic:
             return {f: 1.0}
         lim = self.force_limit
         b.deriv(f, {end_stop(b, "hyd_fs", f, b.symbol("hyd_fr", rate), lim): 1.0})
+        b.clamp(f, lim)
         return {b.term("hyd_force", f"min(max({f}, {-lim!r}), {lim!r})"): 1.0}
 
     def transfer_function(self, m: float, c: float, k: float) -> tuple[np.ndarray, np.ndarray]:

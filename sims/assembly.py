@@ -226,11 +226,13 @@ class AssembledRig:
         self.step(0.0, 0.0, 0.0, 0.0, 0.0, advance=False)
 
     def stick_interface(self, stuck: bool = True) -> None:
-        """Freeze the rod where it is (a seized valve), for fault tests: the command is then
-        the rod's own position, which a kinematic actuator holds."""
+        """Freeze the rig where it is (a seized valve), for fault tests: the rod, the
+        specimen and the load cell reading stay as they are; commands move nothing."""
         self._stuck = stuck
 
     def hydraulics_off(self) -> None:
+        """E-stop: pressure off, the valve closed, the rod locked where it is (the whole rig
+        frozen: a locked rod holds its specimen, and a servo loop left running would not)."""
         self._stuck = True
 
     def step(
@@ -240,11 +242,10 @@ class AssembledRig:
         """Advance one cycle with the command u and the test's inputs held over it."""
         t = self.truth_values
         if advance:
-            if self._stuck:
-                u = t[0]
-            elif self._dac is not None:  # the command's D/A: saturation and quantization
+            if self._dac is not None:  # the command's D/A, fed even while the rig is locked
                 u = self._dac(u)
-            self._step(self._s, u)
+            if not self._stuck:  # locked: the rig's state stays where it is
+                self._step(self._s, u)
             if self._ref_step is not None:
                 self._ref_step(self._rs, r1, r1_dot, xg)
         self.x1, self.f = t[0], t[1]

@@ -117,6 +117,9 @@ class SensorSpec:
             raise ValueError(f"delay must be an int number of samples >= 0, not {self.delay!r}")
         if not _is_int(self.seed) or self.seed < 0:
             raise ValueError(f"seed must be an int >= 0, not {self.seed!r}")
+        q = self.q
+        if q is not None and not (math.isfinite(q) and q > 0.0):
+            raise ValueError(f"the quantization step must be finite and > 0, got {q!r}")
 
     @property
     def q(self) -> float | None:

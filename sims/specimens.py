@@ -10,7 +10,7 @@ it is its *restoring force* R at DOF 0 (inertia included); the numerical substru
 
 - :class:`Linear`: M, C, K, or an SDOF (m, c, k). The paper's c-A-a chain is
   ``Linear(m=[[0, 0], [0, m_a]], c=..., k=...)`` with the r2 end anchored; the RTHS benchmark's
-  first story is ``Linear.sdof(29.13, 114.22, 1.19e6)`` (Silva et al. 2020).
+  first story is ``Linear(29.13, 114.22, 1.19e6)`` (Silva et al. 2020).
 - :class:`BoucWen`: a hysteretic spring with viscous damping (Bouc 1967, Wen 1976):
   R = m ẍ + c ẋ + α k x + (1 - α) k z, ż = A ẋ - β |ẋ| |z|^(n-1) z - γ ẋ |z|^n.
 - :class:`MRDamper`: the phenomenological model of Spencer, Dyke, Sain and Carlson (1997),

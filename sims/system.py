@@ -50,6 +50,7 @@ class System:
     held: tuple[tuple[str, str], ...]  # (name, source at the cycle's start)
     terms: tuple[tuple[str, str], ...]  # (name, source at each stage)
     outputs: tuple[str, ...]
+    clamps: tuple[tuple[str, float], ...]  # (state, limit): |state| <= limit after each step
     a: np.ndarray
     b: np.ndarray
     e: np.ndarray
@@ -59,7 +60,7 @@ class System:
 
     @property
     def linear(self) -> bool:
-        return not self.terms
+        return not self.terms and not self.clamps
 
     def frequency_response(self, output: str, input: str, freq_hz) -> np.ndarray:
         """Continuous-time response of ``output`` to ``input`` at these frequencies (a linear
@@ -86,6 +87,7 @@ class Builder:
         self.terms: list[tuple[str, str]] = []
         self.derivs: dict[str, Lin] = {}
         self.outputs: dict[str, Lin] = {}
+        self.clamps: list[tuple[str, float]] = []
         self._names: set[str] = set()
 
     def _new(self, name: str) -> str:
@@ -129,6 +131,11 @@ class Builder:
             raise ValueError(f"derivative of {state!r} given twice")
         self.derivs[state] = dict(lin)
 
+    def clamp(self, state: str, limit: float) -> None:
+        """Hold ``state`` within ±limit after every integration step (an end stop: the rate
+        term stops the motion there, this keeps a step from carrying it past)."""
+        self.clamps.append((state, float(limit)))
+
     def output(self, name: str, lin: Lin) -> None:
         if name in self.outputs:
             raise ValueError(f"output {name!r} given twice")
@@ -159,7 +166,7 @@ class Builder:
         c, d, f = rows(list(self.outputs.values()))
         return System(
             tuple(self.states), tuple(self.inputs), tuple(self.held), tuple(self.terms),
-            tuple(self.outputs), a, b, e, c, d, f,
+            tuple(self.outputs), tuple(self.clamps), a, b, e, c, d, f,
         )  # fmt: skip
 
 
@@ -178,8 +185,16 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
     lines += [f"    {name} = {src}" for name, src in system.held]
     terms = [f"    {name} = {src}" for name, src in system.terms]
     t_names = [t for t, _ in system.terms]
+    for name, mat in (("A", system.a), ("B", system.b), ("E", system.e)):
+        if not np.all(np.isfinite(mat)):
+            raise ValueError(f"the rig's model is not finite ({name} has inf or nan)")
     if system.linear:
         phi, gamma = zoh(system.a, system.b, dt)
+        if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
+            raise ValueError(
+                "the rig's discretized model is not finite at this loop rate (a stiffness, "
+                "bandwidth or gain far too large for dt?)"
+            )
         lines += [
             f"    n_{x} = {affine_source([*phi[i], *gamma[i]], [*st, *w_names])}"
             for i, x in enumerate(st)
@@ -205,6 +220,10 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
             f"        {x} = {x}_0 + {h / 6.0!r} * ({ks[0][i]} + 2.0 * {ks[1][i]} + "
             f"2.0 * {ks[2][i]} + {ks[3][i]})"
             for i, x in enumerate(st)
+        ]
+        lines += [
+            f"        {x} = {-lim!r} if {x} < {-lim!r} else {lim!r} if {x} > {lim!r} else {x}"
+            for x, lim in system.clamps
         ]
         lines += terms  # the outputs' terms at the cycle's end
     lines += [f"    s[{i}] = {x}" for i, x in enumerate(st)]

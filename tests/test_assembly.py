@@ -15,6 +15,7 @@ from scipy.signal import cont2discrete, freqz
 from sims.actuators import FirstOrder, ServoHydraulic, TransferFunction
 from sims.assembly import AssembledRig, reference_system, rig_system
 from sims.rig import Actuator, EmulatedPart, SimulatedRig, Specimen
+from sims.sensors import SensorSpec
 from sims.specimens import BoucWen, Linear, MRDamper
 from sims.system import compile_stepper
 
@@ -295,3 +296,54 @@ def test_mr_damper_small_amplitude_stiffness_is_its_linearization():
     jw = 2j * math.pi * f
     want = sp.k1 + c1 * jw * (c0 * jw + kp) / ((c0 + c1) * jw + kp)
     assert abs(got - want) / abs(want) < 2e-3
+
+
+# --- what a rig does when it must not move ---------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "actuator, specimen",
+    [
+        (ServoHydraulic(), Linear(M_E, C_E, K_E)),
+        (TransferFunction((200.0,), (1.0, 100.0)), Linear(0.0, 0.0, 1e3)),  # DC gain 2
+        (FirstOrder(bandwidth=20.0), Linear(0.0, 0.0, 1e3)),
+    ],
+)
+def test_an_estop_locks_the_rig_where_it_is_on_every_actuator(actuator, specimen):
+    """Hydraulics off: nothing moves afterwards, whatever is commanded (a rig whose command
+    only approximately holds its rod, a servo loop or a DC gain of 2, would drift or run away)."""
+    rig = AssembledRig(specimen, actuator, DT)
+    for i in range(2000):
+        rig.step(0.005 if i < 1000 else -0.005, 0.0, 0.0, 0.0)
+    rig.hydraulics_off()
+    x0, f0 = rig.x1, rig.f
+    assert abs(x0) > 1e-4
+    for _ in range(4096):
+        rig.step(0.01, 0.0, 0.0, 0.0)
+    assert (rig.x1, rig.f) == (x0, f0)
+
+
+def test_the_dac_runs_through_an_estop_so_no_stale_command_comes_out_after():
+    rig = AssembledRig(
+        Linear(0.0, 0.0, 1.0), FirstOrder(ideal=True), 1e-3, sensors={"u": SensorSpec(delay=5)}
+    )
+    for k in range(50):
+        rig.step(0.001 * k, 0.0, 0.0, 0.0)
+    rig.stick_interface(True)
+    for _ in range(100):
+        rig.step(0.02, 0.0, 0.0, 0.0)
+    rig.stick_interface(False)
+    rig.step(0.02, 0.0, 0.0, 0.0)
+    assert rig.x1 == pytest.approx(0.02)  # the held command, not one from before the stop
+
+
+def test_the_stroke_end_stop_holds_even_at_one_substep():
+    rig = rig_system(FirstOrder(bandwidth=200.0, stroke=0.01), Linear(0.0, 0.0, 1.0), 1e-3)
+    x = run(rig, [(1.0,)] * 300, substeps=1, dt=1e-3)[:, 0]
+    assert np.max(x) == pytest.approx(0.01, rel=1e-12)
+    assert x[-1] == pytest.approx(0.01, rel=1e-12)
+
+
+def test_a_model_too_stiff_for_the_loop_rate_is_an_error_not_a_traceback():
+    with pytest.raises(ValueError, match="not finite"):
+        AssembledRig(Linear(0.0, 0.0, 1e308), FirstOrder(bandwidth=1e308), 1e-3)

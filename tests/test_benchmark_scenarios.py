@@ -84,7 +84,7 @@ def test_case_1_reproduces_table_3(tmp_path):
 def test_without_the_benchmarks_timing_the_fidelity_criteria_come_out_low(tmp_path):
     """The cause of the miss, kept as a check: rtht's own timing (the model's next sample as
     the target, the force at once) gives the test one sample less delay than the benchmark's
-    Simulink model, and J4-J9 drop by 2-4 points (docs/benchmark.md)."""
+    Simulink model, and J4-J9 drop by 2-11 points (docs/benchmark.md)."""
     data = benchmark.scenario(1)
     data["test"]["controller"] = {"kind": "pi_lead"}
     del data["rig"]["sim"]["sensors"]["f"]["delay"]

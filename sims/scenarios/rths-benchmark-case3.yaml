@@ -10,7 +10,7 @@
 # the force reaches the numerical substructure one sample late, as the notes set it (delay: 1).
 # Controller: the sample controller (phase lead, then PI 2 + 95/s; Tustin at 4096 Hz) on the
 # numerical displacement at the present sample (target: current), the benchmark's timing.
-# Both timings are the benchmark's definition; without them J4-J9 come out 2-4 points low
+# Both timings are the benchmark's definition; without them J4-J9 come out 2-11 points low
 # (docs/benchmark.md).
 # Limits: the 8900 N actuator force as an interlock; the ±7 mm stroke; velocity 1 m/s, since the
 # interlock checks the command's rate, which the PI makes as noisy as the measurement.
