@@ -745,7 +745,10 @@ def execute(
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(tasks) <= 1:
         for t in tasks:
-            on_row(run_task(t))
+            row = run_task(t)
+            on_row(row)
+            if row.get("fault") == "command.stop":  # Ctrl-C, which run_fast took for its run
+                raise KeyboardInterrupt
         return
     _execute_pool(tasks, on_row, workers)
 

@@ -369,7 +369,8 @@ def test_the_command_line_writes_the_table_prints_the_summary_and_exits_1_on_a_t
     assert "3 runs" in dry and "refused: 1" in dry
 
 
-def test_ctrl_c_stops_the_sweep_soon_and_writes_the_rows_done(tmp_path):
+@pytest.mark.parametrize("workers", ["2", "1"])  # 1: the runs go in the rtht process itself
+def test_ctrl_c_stops_the_sweep_soon_and_writes_the_rows_done(tmp_path, workers):
     """SIGINT to the process group, as a terminal's Ctrl-C: the runs in progress stop, the
     runs not started are cancelled, the rows done are written, exit 1, no process left."""
     import os
@@ -388,7 +389,7 @@ def test_ctrl_c_stops_the_sweep_soon_and_writes_the_rows_done(tmp_path):
     path.write_text(yaml.safe_dump(data))
     logs, out = tmp_path / "logs", tmp_path / "out"
     exe = Path(sys.executable).with_name("rtht")
-    argv = [str(exe), "sweep", str(path), "--out", str(out), "--workers", "2", "--quiet",
+    argv = [str(exe), "sweep", str(path), "--out", str(out), "--workers", workers, "--quiet",
             "--keep-logs", str(logs)]  # fmt: skip
     proc = subprocess.Popen(
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
