@@ -125,8 +125,8 @@ class ServoHydraulic:
             return {f: 1.0}
         lim = self.force_limit
         b.deriv(f, {end_stop(b, "hyd_fs", f, b.symbol("hyd_fr", rate), lim): 1.0})
-        b.clamp(f, lim)
-        return {b.term("hyd_force", f"min(max({f}, {-lim!r}), {lim!r})"): 1.0}
+        b.clamp(f, lim)  # the force state itself stays within ±lim
+        return {f: 1.0}
 
     def transfer_function(self, m: float, c: float, k: float) -> tuple[np.ndarray, np.ndarray]:
         """u -> x on an SDOF specimen (m, c, k), fifth order: the benchmark notes' plant,

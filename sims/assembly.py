@@ -218,12 +218,13 @@ class AssembledRig:
         self._rs = [0.0] * len(self.reference.states) if self.reference is not None else []
         for i in range(len(self.truth_values)):
             self.truth_values[i] = 0.0
-        self._sensors = {
-            ch: Sensor(self._specs[ch]) if ch in self._specs else None for ch in ("x1", "f", "u")
-        }
-        self._dac = self._sensors["u"].measure if self._sensors["u"] is not None else None
+        # each channel's reading function, chosen here: the identity where no sensor is set
+        read = {ch: Sensor(self._specs[ch]).measure if ch in self._specs else None
+                for ch in ("x1", "f", "u")}  # fmt: skip
+        self._read_x1, self._read_f = read["x1"] or _same, read["f"] or _same
+        self._dac = read["u"]
         self._stuck = False
-        self.step(0.0, 0.0, 0.0, 0.0, 0.0, advance=False)
+        self._sample()
 
     def stick_interface(self, stuck: bool = True) -> None:
         """Freeze the rig where it is (a seized valve), for fault tests: the rod, the
@@ -235,24 +236,26 @@ class AssembledRig:
         frozen: a locked rod holds its specimen, and a servo loop left running would not)."""
         self._stuck = True
 
-    def step(
-        self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0,
-        advance: bool = True,
-    ) -> None:  # fmt: skip
+    def step(self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0) -> None:
         """Advance one cycle with the command u and the test's inputs held over it."""
-        t = self.truth_values
-        if advance:
-            if self._dac is not None:  # the command's D/A, fed even while the rig is locked
-                u = self._dac(u)
-            if not self._stuck:  # locked: the rig's state stays where it is
-                self._step(self._s, u)
-            if self._ref_step is not None:
-                self._ref_step(self._rs, r1, r1_dot, xg)
-        self.x1, self.f = t[0], t[1]
-        sx, sf = self._sensors["x1"], self._sensors["f"]
-        self.x1_meas = sx.measure(t[0]) if sx is not None else t[0]
-        self.f_meas = sf.measure(t[1]) if sf is not None else t[1]
+        if self._dac is not None:  # the command's D/A, fed even while the rig is locked
+            u = self._dac(u)
+        if not self._stuck:  # locked: the rig's state stays where it is
+            self._step(self._s, u)
+        if self._ref_step is not None:
+            self._ref_step(self._rs, r1, r1_dot, xg)
+        self._sample()
 
+    def _sample(self) -> None:
+        t = self.truth_values
+        self.x1, self.f = t[0], t[1]
+        self.x1_meas = self._read_x1(t[0])
+        self.f_meas = self._read_f(t[1])
+
+
+def _same(x: float) -> float:
+    """The reading of a channel without a sensor: the true value."""
+    return x
 
 ACTUATORS = {
     "first_order": actuators.FirstOrder,

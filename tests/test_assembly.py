@@ -227,8 +227,16 @@ def test_assembled_reference_is_the_whole_frame_by_modal_closed_form():
     x = q @ phi.T
     assert np.allclose(out[:, 0], x[:, 0], rtol=0, atol=1e-9 * np.max(np.abs(x)))
     assert np.allclose(out[:, 2:], x[:, 1:], rtol=0, atol=1e-9 * np.max(np.abs(x)))
-    # the specimen's force on floor 1 is -(m_e x'' + c_e x' + k_e x); statically -k_e x
-    assert out[-1, 1] == pytest.approx(-K_E * out[-1, 0] - M_E * 0.0, rel=2e-2)
+    # the specimen's force on floor 1 is -(m_e x'' + c_e x' + k_e x), inertia included: against
+    # central differences of the closed form (error ~ (w dt)^2, far below the inertia's share)
+    x1 = x[:, 0]
+    v = (x1[2:] - x1[:-2]) / (2 * DT)
+    a = (x1[2:] - 2 * x1[1:-1] + x1[:-2]) / DT**2
+    want = -(M_E * a + C_E * v + K_E * x1[1:-1])
+    scale = np.max(np.abs(want))
+    assert np.max(np.abs(out[1:-1, 1] - want)) < 2e-3 * scale
+    inertia = np.max(np.abs(M_E * a))
+    assert inertia > 1e-2 * scale  # the check would see a wrong or missing inertia term
 
 
 def test_reference_of_a_nonlinear_specimen_converges_at_fourth_order():
