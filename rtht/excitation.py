@@ -268,6 +268,7 @@ def read_record(sig: RecordedMotion) -> tuple[float, np.ndarray]:
 _AT2_NEW = re.compile(r"NPTS\s*=\s*([^\s,]+)\s*,?\s*DT\s*=\s*([^\s,]+)", re.IGNORECASE)
 _AT2_OLD = re.compile(r"\s*(\S+)\s+(\S+)\s+NPTS\s*,\s*DT\b", re.IGNORECASE)
 _AT2_UNITS = re.compile(r"\bUNITS\s+OF\s+(\S+)", re.IGNORECASE)
+_ASCII_DIGITS = re.compile(r"[0-9]+")
 
 
 def read_at2(path: Path) -> tuple[float, np.ndarray]:
@@ -292,11 +293,15 @@ def read_at2(path: Path) -> tuple[float, np.ndarray]:
             f"'4000  0.0050  NPTS, DT'), got {_clip(lines[3])}"
         )
     npts_txt, dt_txt = m.groups()
-    if not npts_txt.isdigit():
+    # ASCII digits only: str.isdigit() is also true of '²' and other digits int() refuses
+    if not _ASCII_DIGITS.fullmatch(npts_txt):
         raise ConfigError(f"{path}: line 4: NPTS {_clip(npts_txt)} is not a whole number")
-    npts = int(npts_txt)
+    digits = npts_txt.lstrip("0") or "0"  # and short: int() refuses over 4300 digits
+    npts = int(digits) if len(digits) <= 12 else -1
     if not 2 <= npts <= MAX_RECORD_SAMPLES:
-        raise ConfigError(f"{path}: line 4: NPTS {npts} is not in 2..{MAX_RECORD_SAMPLES}")
+        raise ConfigError(
+            f"{path}: line 4: NPTS {_clip(npts_txt)} is not in 2..{MAX_RECORD_SAMPLES}"
+        )
     try:
         dt = float(dt_txt)
     except ValueError:

@@ -139,6 +139,21 @@ BAD_AT2 = {
     "text-dt": (at2_text(VALUES, 0.01).replace("DT=0.01000000", "DT=fast"), "line 4: DT"),
     "no-npts": (at2_text(VALUES, 0.01).replace("NPTS=", "N="), "line 4: no NPTS and DT"),
     "npts-not-whole": (at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS=   11.5"), "NPTS"),
+    # str.isdigit() is true of a superscript two and int() refuses it (was a ValueError)
+    "npts-superscript": (
+        at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= \u00b2"),
+        "line 4: NPTS '\u00b2' is not a whole number",
+    ),
+    "npts-other-digits": (
+        at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= \u0661\u0661"),
+        "line 4: NPTS '\u0661\u0661' is not a whole number",
+    ),
+    "npts-5000-digits": (  # int() refuses a string over 4300 digits (was a ValueError)
+        at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= " + "9" * 5000),
+        "line 4: NPTS '99999",
+    ),
+    "npts-too-many": (at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= 8388609"),
+                      "line 4: NPTS '8388609' is not in 2..8388608"),
     "text-value": (at2_text(VALUES, 0.01).replace("1.2000000E-03", "abc", 1), "line 5: 'abc'"),
     "nan-value": (at2_text(VALUES, 0.01).replace("1.2000000E-03", "NaN", 1), "line 5: non-fin"),
     "other-unit": (at2_text(VALUES, 0.01, units="UNITS OF CM/SEC/SEC"), "line 3: the header"),
@@ -172,6 +187,19 @@ def test_a_broken_at2_stops_the_start_naming_the_input(tmp_path, capsys):
     lines = out.err.splitlines()
     assert len(lines) == 1 and "Traceback" not in out.err, out.err
     assert lines[0] == f"rtht: error: {err.value}"
+
+
+@pytest.mark.parametrize("name", ["npts-superscript", "npts-5000-digits"])
+def test_rtht_check_on_a_hostile_npts_is_one_line_naming_the_file_and_line(
+    tmp_path, capsys, name
+):
+    (tmp_path / "bad.AT2").write_text(BAD_AT2[name][0])
+    path = scenario(tmp_path, {"ground_acceleration": {"kind": "record", "path": "bad.AT2"}})
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.startswith(f"rtht: error: {path}: test.excitation.ground_acceleration: ")
+    assert f"{tmp_path / 'bad.AT2'}: line 4: NPTS " in err
 
 
 def test_config_refuses_an_at2_in_another_unit_and_inconsistent_fields(tmp_path):
