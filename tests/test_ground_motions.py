@@ -152,8 +152,10 @@ BAD_AT2 = {
         at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= " + "9" * 5000),
         "line 4: NPTS '99999",
     ),
-    "npts-too-many": (at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= 8388609"),
-                      "line 4: NPTS '8388609' is not in 2..8388608"),
+    "npts-too-many": (
+        at2_text(VALUES, 0.01).replace("NPTS=     11", "NPTS= 8388609"),
+        "line 4: NPTS '8388609' is not in 2..8388608",
+    ),
     "text-value": (at2_text(VALUES, 0.01).replace("1.2000000E-03", "abc", 1), "line 5: 'abc'"),
     "nan-value": (at2_text(VALUES, 0.01).replace("1.2000000E-03", "NaN", 1), "line 5: non-fin"),
     "other-unit": (at2_text(VALUES, 0.01, units="UNITS OF CM/SEC/SEC"), "line 3: the header"),
@@ -190,9 +192,7 @@ def test_a_broken_at2_stops_the_start_naming_the_input(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name", ["npts-superscript", "npts-5000-digits"])
-def test_rtht_check_on_a_hostile_npts_is_one_line_naming_the_file_and_line(
-    tmp_path, capsys, name
-):
+def test_rtht_check_on_a_hostile_npts_is_one_line_naming_file_and_line(tmp_path, capsys, name):
     (tmp_path / "bad.AT2").write_text(BAD_AT2[name][0])
     path = scenario(tmp_path, {"ground_acceleration": {"kind": "record", "path": "bad.AT2"}})
     assert main(["check", str(path)]) == 2
