@@ -18,7 +18,7 @@ from rtht.config import RigConfig, Scenario, TestConfig, backend_settings
 from rtht.cycle import Cycle, rig_layout
 from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, LogLayout
 from rtht.log.writer import LogWriter
-from rtht.safety import Flag, State
+from rtht.safety import Flag, State, exception_summary, raised_in, raised_where
 
 FLUSH_EVERY_S = 0.5  # wall time between log flushes: a crash loses at most this much
 
@@ -112,9 +112,14 @@ def run_fast(
         wall0 = time.perf_counter()
         next_flush = wall0 + FLUSH_EVERY_S
         k = 0
+        failed: BaseException | None = None
         with _StopOnInterrupt() as stop:
             while k < n:
-                trip = step(k, 0.0, clock())
+                try:
+                    trip = step(k, 0.0, clock())
+                except Exception as exc:  # noqa: BLE001 - fault.internal, as in the loop
+                    failed = exc
+                    break
                 k += 1
                 if trip:
                     break
@@ -131,7 +136,22 @@ def run_fast(
         result.cycles = k
         result.wall_s = time.perf_counter() - wall0
         t_end = t0_ns + int(k * dt * 1e9)
-        if cycle.trip_flags:
+        if failed is not None:  # the cycle raised: no record of it; the run stops at hold
+            code, where = "fault.internal", raised_where(failed)
+            text = f"{exception_summary(failed)} at cycle {k} in {where}"
+            details = {"cycle": k, "exception": exception_summary(failed), "where": where,
+                       "flags": int(Flag.INTERNAL), "limits": ["internal"]}  # fmt: skip
+            if raised_in(failed, type(backend).write):  # never command through it again
+                details["estop"] = True
+                text += "; e-stop (the backend's write failed)"
+                try:
+                    backend.estop()
+                except Exception as exc:  # noqa: BLE001 - logged, the run still ends
+                    details["estop_error"] = exception_summary(exc)
+            result.fault, result.fault_text = code, text
+            writer.event(t_end, LEVEL_ERROR, code, f"fault-stop at t={k * dt:.3f} s: {text}",
+                         details)  # fmt: skip
+        elif cycle.trip_flags:
             code, text, details = cycle.interlocks.describe(cycle.trip_flags, cycle.trip_values)
             if cycle.trip_flags & Flag.SENSOR_HEALTH and backend.health_text():
                 text = f"{text}: {backend.health_text()}"

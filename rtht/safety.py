@@ -44,6 +44,7 @@ class Flag(IntFlag):
     DEADLINE = 1 << 8
     LATE = 1 << 9  # this cycle missed its deadline (counted, not a fault by itself)
     LOG_OVERFLOW = 1 << 10
+    INTERNAL = 1 << 11  # an exception in a cycle (model, law, stage, backend): fault.internal
 
     @property
     def code(self) -> str:
@@ -55,6 +56,7 @@ TRIP_FLAGS = ~(Flag.LATE | Flag.LOG_OVERFLOW) & 0xFFFFFFFF
 # Which flag names a trip when several are set in one cycle: what was measured first (a bad
 # force reading also makes that cycle's command jump), then the model, then the commands.
 CAUSE_ORDER = (
+    Flag.INTERNAL,
     Flag.NONFINITE,
     Flag.SENSOR_HEALTH,
     Flag.FORCE,
@@ -152,9 +154,44 @@ class Interlocks:
             Flag.NONFINITE: "non-finite sensor or state value",
             Flag.SENSOR_HEALTH: f"sensor health bad ({_health_names(values.get('health', 0))})",
             Flag.DEADLINE: "too many deadline misses",
+            Flag.INTERNAL: "exception in the cycle",
         }
         text = "; ".join(texts[f] for f in Flag if f and flags & f and f in texts)
         details = {"flags": int(flags), "limits": names}
         details.update({k: (v if math.isfinite(v) else str(v)) for k, v in values.items()})
         cause = next((f.code for f in CAUSE_ORDER if flags & f), names[0] if names else "unknown")
         return "fault." + cause, text, details
+
+
+SUMMARY_CHARS = 200  # an exception's summary in a fault.internal event
+
+
+def exception_summary(exc: BaseException) -> str:
+    """``ExcType: message``, the message's first line, at most SUMMARY_CHARS: what a
+    ``fault.internal`` event carries (rare path: may allocate)."""
+    text = str(exc).strip().split("\n", 1)[0]
+    line = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return line if len(line) <= SUMMARY_CHARS else line[: SUMMARY_CHARS - 3] + "..."
+
+
+def raised_in(exc: BaseException, func: object) -> bool:
+    """Whether ``exc`` passed through a call of ``func`` (a function or method of a class):
+    the loop's test of "the backend's write failed" (then nothing may be sent through it)."""
+    code = getattr(func, "__code__", None)
+    tb = exc.__traceback__
+    while tb is not None and code is not None:
+        if tb.tb_frame.f_code is code:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def raised_where(exc: BaseException) -> str:
+    """The innermost frame the exception came from, ``function (file:line)``, for the event."""
+    tb = exc.__traceback__
+    if tb is None:
+        return "unknown"
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    code = tb.tb_frame.f_code
+    return f"{code.co_name} ({code.co_filename.rsplit('/', 1)[-1]}:{tb.tb_lineno})"

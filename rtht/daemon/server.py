@@ -55,6 +55,7 @@ LOAD_TIMEOUT_S = 10.0  # a test file not read by then is refused (a hung mount)
 LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
 SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
 RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
+LOOP_START_S = 120.0  # at start-up: a loaded host may take long to spawn and configure it
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
 RECENT_EVENTS = 20  # the status reply's recent events (the loop's and the daemon's own)
@@ -77,6 +78,8 @@ class LoopRequest:
     code: Command
     cause: str
     done: Callable[[Result | None, str], None]
+    deadline: float = math.inf  # monotonic: past it, the requester is told it is unconfirmed
+    answered: bool = False  # told already (unconfirmed): the loop's late answer is only logged
 
 
 @dataclass
@@ -216,13 +219,17 @@ class Daemon:
             })  # fmt: skip
 
     def _start_loop(self) -> None:
+        """Start the loop process and wait (generously: LOOP_START_S) for its HAL; any failure
+        is a DaemonError: one line, exit code 2 (docs/daemon.md, "Exit codes")."""
         try:
-            self._new_host().start()
-        except HostError as exc:
+            self._new_host().start(LOOP_START_S)
+        except (HostError, OSError, TimeoutError) as exc:
             if self.host is not None:
-                self.host.shutdown()
+                with contextlib.suppress(Exception):
+                    self.host.shutdown()
             self.host = None
-            raise DaemonError(str(exc)) from None
+            text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise DaemonError(f"loop process did not start: {text}") from None
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._signal = signum  # acted on in the main loop: a handler must not re-enter it
@@ -436,6 +443,10 @@ class Daemon:
             self.host.mailbox.withdraw(self.pending.seq)
 
         def done(result: Result | None, text: str) -> None:
+            if req.answered:  # the requester was told it was not confirmed: log the outcome
+                log(f"{code.name.lower()} ({cause}) answered late by the loop: {text or result}")
+                return
+            req.answered = True
             if result is None or result != Result.OK:
                 self.server.fill(answer, {"ok": False, "error": text or "refused"})
             else:
@@ -443,9 +454,20 @@ class Daemon:
                 self.server.fill(answer, {"ok": True, "message": text or code.name.lower(),
                                     "state": state})  # fmt: skip
 
-        self.requests.append(LoopRequest(code, cause, done))
+        req = LoopRequest(code, cause, done, time.monotonic() + ESTOP_CONFIRM_S)
+        self.requests.append(req)
         self._pump()
         return None
+
+    def _unconfirmed(self, req: LoopRequest) -> None:
+        """A STOP/ABORT the loop has not acknowledged within ESTOP_CONFIRM_S (a frozen loop, a
+        cycle stuck in a call): tell the requester so, as e-stop does. The request stays
+        posted (or queued): a loop that comes back still acts on it."""
+        what = req.code.name.lower()
+        age = self._heartbeat_age()
+        req.done(None, f"{what} requested but not confirmed by the loop within "
+                 f"{ESTOP_CONFIRM_S:g} s (heartbeat {age:.1f} s old): the loop may be frozen; "
+                 "use rtht estop or the hardware e-stop")  # fmt: skip
 
     def _pump(self) -> None:
         """Post the next queued loop request when the mailbox slot is free; answer the one in
@@ -453,6 +475,11 @@ class Daemon:
         host = self.host
         if host is None:
             return
+        now = time.monotonic()
+        pending = [self.inflight[1]] if self.inflight is not None else []
+        for r in [*pending, *self.requests]:  # first: nothing below may keep them waiting
+            if not r.answered and now > r.deadline:
+                self._unconfirmed(r)
         if self.inflight is not None:
             seq, req = self.inflight
             try:
@@ -467,10 +494,16 @@ class Daemon:
             self.inflight = None
             req.done(*answer)
         posted_start = self.pending is not None and self.pending.seq is not None
-        if self.requests and not posted_start and not host.busy():  # else: next tick
+        try:
+            busy = host.busy()
+        except TimeoutError:  # the loop stopped inside a status write: next tick
+            return
+        if self.requests and not posted_start and not busy:  # else: next tick
             req = self.requests.popleft()
             try:
                 self.inflight = (host.post(req.code, req.cause.encode()), req)
+            except TimeoutError:  # status unreadable this instant: it goes first next tick
+                self.requests.appendleft(req)
             except HostError as exc:
                 req.done(None, str(exc))
 

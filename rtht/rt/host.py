@@ -111,14 +111,25 @@ class LoopHost:
     # --- loop process -----------------------------------------------------------------------
 
     def start(self, timeout: float = 60.0) -> Status:
-        """Start the loop process and wait until its HAL is configured (phase READY)."""
-        self.spawn()
+        """Start the loop process and wait until its HAL is configured (phase READY). Every
+        failure is a HostError (one line for the operator). The wait is generous: on a loaded
+        host a spawn and its imports take seconds, and a status read that meets the loop
+        inside a write (``status_timeout`` may be tiny: the daemon's) is tried again."""
+        try:
+            self.spawn()
+        except OSError as exc:
+            raise HostError(f"cannot start the loop process: {exc.strerror or exc}") from None
         deadline = time.monotonic() + timeout
-        while (st := self.ready()) is None:
+        while True:
+            try:
+                st = self.ready()
+            except TimeoutError:  # the loop is inside a status write: look again
+                st = None
+            if st is not None:
+                return st
             if time.monotonic() > deadline:
-                raise HostError("loop process did not become ready")
+                raise HostError(f"loop process did not become ready within {timeout:g} s")
             time.sleep(0.01)
-        return st
 
     def spawn(self) -> None:
         """Start the loop process; poll :meth:`ready` (the daemon never waits on it)."""

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import hal
+from hal import Lifecycle
 from rtht.config import (
     ConfigError,
     RigConfig,
@@ -40,7 +41,14 @@ from rtht.config import (
 )
 from rtht.cycle import Cycle
 from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING
-from rtht.safety import TRIP_FLAGS, Flag, State
+from rtht.safety import (
+    TRIP_FLAGS,
+    Flag,
+    State,
+    exception_summary,
+    raised_in,
+    raised_where,
+)
 
 from .mailbox import (
     CYCLE,
@@ -63,13 +71,17 @@ from .mailbox import (
 )
 from .profile import ENV as PROFILE_ENV
 from .profile import PhaseProfiler
-from .ring import EventWriter, RingRecorder, cycle_ring, event_ring
+from .ring import TEST_DONE, TEST_OPEN, EventWriter, RingRecorder, cycle_ring, event_ring
 from .sched import DeadlineSleeper, RtReport, apply_rt, resolve_spin, rt_budget
 from .shm import SharedBlock
 
 START_LEAD_NS = 2_000_000  # first deadline this far after setup, so cycle 0 is not late
 IDLE_POLL_S = 0.001
 BUILD_BEAT_S = 0.005  # heartbeat period while a START is built
+# The longest wait between two looks at the mailbox in a test, whatever loop.rate_hz: below
+# 100 Hz the wait for the next deadline is cut into slices of this (heartbeat published after
+# each), so an e-stop, stop or abort is acted on within it (docs/realtime.md, "Latency").
+SLICE_NS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -170,7 +182,7 @@ class RealtimeLoop:
                 self.last_seq = seq
                 _, code, arg = mbox.read()
                 if code == Command.START:
-                    if self.run_test(seq, arg) == "shutdown":
+                    if self._run_guarded(seq, arg) == "shutdown":
                         return
                 elif code == Command.SHUTDOWN:
                     self.status.acknowledge(seq, Result.OK)
@@ -185,6 +197,25 @@ class RealtimeLoop:
             w[HEARTBEAT] = time.perf_counter_ns()
             self.status.end()
             time.sleep(IDLE_POLL_S)
+
+    def _run_guarded(self, seq: int, arg: bytes) -> str:
+        """:meth:`run_test`, and an exception outside its cycles (activating the HAL, reading
+        the hold position) e-stops the HAL and refuses the START: the loop serves on."""
+        try:
+            return self.run_test(seq, arg)
+        except Exception as exc:  # noqa: BLE001 - the loop process must never die of a test
+            text = f"fault.internal: {exception_summary(exc)} in {raised_where(exc)}"
+            print(f"rtht loop: {text}: e-stop", file=sys.stderr, flush=True)
+            with contextlib.suppress(Exception):
+                self.backend.estop()
+            self.state = State.ESTOP
+            self._publish(phase=Phase.READY, state=State.ESTOP)
+            if self.status.words[STATUS_FIELDS.index("cmd_ack")] != seq:
+                self.status.acknowledge(seq, Result.REJECTED, f"{text}: e-stop")
+            else:  # the test had begun: its logger ends the log at the mark
+                hdr = self.recorder._hdr
+                hdr[TEST_DONE] = hdr[TEST_OPEN]
+            return "internal"
 
     def _estop_if_requested(self) -> bool:
         """Act on an e-stop request (the mailbox's own word) outside a test: HAL e-stop, state
@@ -354,6 +385,12 @@ class RealtimeLoop:
         ack(seq, Result.OK, f"test {test_id} started")
         try:
             reason, k, info = self._cycles(cycle, t0, n, plan)
+        except Exception as exc:  # noqa: BLE001 - the defence itself failed: e-stop, go on
+            info = {"cycle": self.status.words[CYCLE], "exception": exception_summary(exc),
+                    "where": raised_where(exc), "misses": 0, "max_lateness": 0.0,
+                    "running_cycles": 0}  # fmt: skip
+            reason, k = "internal", info["cycle"]
+            self._internal_estop(cycle, info, k)
         finally:
             gc.enable()
             gc.unfreeze()
@@ -361,17 +398,29 @@ class RealtimeLoop:
                 del self.sleeper.sleep_until  # the class's again
                 with contextlib.suppress(OSError):
                     profiler.dump(profile)
-        if reason != "estop":
-            self.backend.deactivate()
+        if reason != "estop" and self.backend.state == Lifecycle.ACTIVE:
+            try:
+                self.backend.deactivate()
+            except Exception as exc:  # noqa: BLE001 - a backend that cannot hold: e-stop it
+                info.setdefault("exception", exception_summary(exc))
+                info.setdefault("where", raised_where(exc))
+                info.setdefault("cycle", k)
+                reason = "internal"
+                self._internal_estop(cycle, info, k)
         self._finish(cycle, test, test_id, reason, k, n, info)
         gc.collect()
         return reason
 
     def _cycles(self, cycle: Cycle, t0: int, n: int, plan: RampPlan) -> tuple[str, int, dict]:
         """The hard loop: ramp-in, running, then ramp-out or fault ramp and hold (all of zero
-        length for an un-sequenced test). Returns (why it ended, records written, details)."""
+        length for an un-sequenced test). Returns (why it ended, records written, details).
+
+        Its last line of defence: an exception in a cycle (model, law, stage, backend) is
+        ``fault.internal``; the fault ramp then runs on what still works (the model frozen),
+        and where nothing does (the backend's write failed, or the fault ramp itself raised)
+        the HAL is e-stopped. Zero cost while nothing raises (Python 3.11's try)."""
         loop_cfg = self.rig.loop
-        step, step_hold, sleep_until = cycle.step, cycle.step_hold, self.sleeper.sleep_until
+        step, step_hold = cycle.step, cycle.step_hold
         clock = time.perf_counter_ns
         rec = self.recorder
         mwords = self.mailbox.words
@@ -379,10 +428,15 @@ class RealtimeLoop:
         sw = self.status.words
         dt_ns_f = 1e9 / loop_cfg.rate_hz
         dt_ns = int(dt_ns_f)
+        # below 1/SLICE_NS the wait between cycles is sliced: e-stop, stop and abort are seen
+        # and the heartbeat published within a slice, whatever the rate
+        sliced = dt_ns > SLICE_NS
+        sleep_until = self._sliced_sleep(sw, mwords) if sliced else self.sleeper.sleep_until
         bound_ns = int(loop_cfg.lateness_bound * 1e9)
         max_consec = loop_cfg.max_consecutive_misses
         last_seq = self.last_seq
         getppid, supervisor = os.getppid, self.supervisor_pid
+        write = type(self.backend).write
         seq = k = misses = consec = max_late = seen_dropped = 0
         in_gap = False
         reason, info = "complete", {}
@@ -392,92 +446,151 @@ class RealtimeLoop:
         # records to write: the ramp-in's and every running cycle; a ramp-out or fault ramp
         # moves it when it starts
         end = n + plan.n_in
-        while seq < end:
-            deadline = t0 + int(seq * dt_ns_f)
-            sleep_until(deadline)
-            wake = clock()
-            late = wake - deadline
-            if running:
-                if late > bound_ns:
-                    reason, running = "lateness", False
-                    info = {"cycle": seq, "lateness": late * 1e-9}
-                    end = self._fault(plan, cycle, seq, reason, info)
-                    continue  # this cycle runs as the first ramp cycle, at once
-                trip = step(k, late * 1e-9, wake)
-                k += 1
-            else:
-                trip = 0
-                u, u_r2, state = plan.command(seq)
-                flags = step_hold(seq, u, u_r2, state, late * 1e-9, wake)
-                if flags & TRIP_FLAGS and plan.state != State.FAULT_STOP:
-                    reason = "trip"
-                    cycle.record_hold_trip(flags & TRIP_FLAGS, seq, u, u_r2)
-                    end = self._fault(plan, cycle, seq + 1, reason, {}, (u, u_r2))
-                elif plan.state == State.RAMP_IN and seq + 1 == plan.n_in:
-                    running = True
-                    self._publish(state=State.RUNNING)
-            seq += 1
-            if late > dt_ns:
-                misses += 1
-                consec += 1
-            else:
-                consec = 0
-            if late > max_late:
-                max_late = late
-            sw[0] += 1
-            sw[CYCLE] = seq
-            sw[MISSES] = misses
-            sw[MAX_LATENESS] = max_late
-            sw[OVERFLOWS] = rec.dropped
-            sw[HEARTBEAT] = wake
-            sw[0] += 1
-            if running:
-                if trip:
-                    reason, running = "trip", False
-                    end = self._fault(plan, cycle, seq, reason, {})
-                elif consec > max_consec:
-                    reason, running = "misses", False
-                    info = {"cycle": seq - 1, "consecutive": consec}
-                    end = self._fault(plan, cycle, seq, reason, info)
-                elif k == n:
-                    running = False
-                    end = self._ramp_out(plan, cycle, seq)
-            if in_gap or rec.dropped != seen_dropped:
-                in_gap = self._overflow(seq - 1, in_gap, rec.dropped != seen_dropped)
-                seen_dropped = rec.dropped
-            if mwords[ESTOP_WORD] != estop_seen:
-                self.estop_seen = mwords[ESTOP_WORD]
-                self.backend.estop()
-                sw[0] += 1
-                sw[ESTOP_ACK] = self.estop_seen
-                sw[0] += 1
-                reason = "estop"
+        while True:
+            try:
+                while seq < end:
+                    deadline = t0 + int(seq * dt_ns_f)
+                    if not sleep_until(deadline):  # True: sliced, mail came first (below)
+                        wake = clock()
+                        late = wake - deadline
+                        if running:
+                            if late > bound_ns:
+                                reason, running = "lateness", False
+                                info = {"cycle": seq, "lateness": late * 1e-9}
+                                end = self._fault(plan, cycle, seq, reason, info)
+                                continue  # this cycle runs as the first ramp cycle, at once
+                            trip = step(k, late * 1e-9, wake)
+                            k += 1
+                        else:
+                            trip = 0
+                            u, u_r2, state = plan.command(seq)
+                            flags = step_hold(seq, u, u_r2, state, late * 1e-9, wake)
+                            if flags & TRIP_FLAGS and plan.state != State.FAULT_STOP:
+                                reason = "trip"
+                                cycle.record_hold_trip(flags & TRIP_FLAGS, seq, u, u_r2)
+                                end = self._fault(plan, cycle, seq + 1, reason, {}, (u, u_r2))
+                            elif plan.state == State.RAMP_IN and seq + 1 == plan.n_in:
+                                running = True
+                                self._publish(state=State.RUNNING)
+                        seq += 1
+                        if late > dt_ns:
+                            misses += 1
+                            consec += 1
+                        else:
+                            consec = 0
+                        if late > max_late:
+                            max_late = late
+                        sw[0] += 1
+                        sw[CYCLE] = seq
+                        sw[MISSES] = misses
+                        sw[MAX_LATENESS] = max_late
+                        sw[OVERFLOWS] = rec.dropped
+                        sw[HEARTBEAT] = wake
+                        sw[0] += 1
+                        if running:
+                            if trip:
+                                reason, running = "trip", False
+                                end = self._fault(plan, cycle, seq, reason, {})
+                            elif consec > max_consec:
+                                reason, running = "misses", False
+                                info = {"cycle": seq - 1, "consecutive": consec}
+                                end = self._fault(plan, cycle, seq, reason, info)
+                            elif k == n:
+                                running = False
+                                end = self._ramp_out(plan, cycle, seq)
+                        if in_gap or rec.dropped != seen_dropped:
+                            in_gap = self._overflow(seq - 1, in_gap, rec.dropped != seen_dropped)
+                            seen_dropped = rec.dropped
+                    if mwords[ESTOP_WORD] != estop_seen:
+                        self.estop_seen = mwords[ESTOP_WORD]
+                        self.backend.estop()
+                        sw[0] += 1
+                        sw[ESTOP_ACK] = self.estop_seen
+                        sw[0] += 1
+                        reason = "estop"
+                        break
+                    if mwords[0] != last_seq:
+                        last_seq = self.last_seq = mwords[0]
+                        cmd, self.cause = self._command_in_test(last_seq)
+                        if cmd == "abort" and (running or plan.state != State.FAULT_STOP):
+                            reason, running = cmd, False
+                            end = self._fault(plan, cycle, seq, cmd, {})
+                            if sliced:  # the ramp starts now, not at the next deadline
+                                t0 = clock() - int(seq * dt_ns_f)
+                        elif cmd in ("stop", "shutdown") and (
+                            running or plan.state == State.RAMP_IN
+                        ):
+                            reason, running = cmd, False
+                            self.event(
+                                LEVEL_INFO, f"command.{cmd}",
+                                f"stopped ({self.cause}) at cycle {seq}", {"cause": self.cause},
+                            )  # fmt: skip
+                            end = self._ramp_out(plan, cycle, seq)
+                            if sliced:
+                                t0 = clock() - int(seq * dt_ns_f)
+                        elif cmd == "shutdown" and reason == "complete":
+                            reason = cmd  # finish the ramp already under way, then exit
+                    if (
+                        (sliced or not seq & 1023)
+                        and getppid() != supervisor
+                        and (running or plan.state != State.FAULT_STOP)
+                    ):
+                        reason, running = "orphaned", False
+                        end = self._fault(plan, cycle, seq, reason, {})
                 break
-            if mwords[0] != last_seq:
-                last_seq = mwords[0]
-                cmd, self.cause = self._command_in_test(last_seq)
-                if cmd == "abort" and (running or plan.state != State.FAULT_STOP):
-                    reason, running = cmd, False
-                    end = self._fault(plan, cycle, seq, cmd, {})
-                elif cmd in ("stop", "shutdown") and (running or plan.state == State.RAMP_IN):
-                    reason, running = cmd, False
-                    self.event(
-                        LEVEL_INFO, f"command.{cmd}", f"stopped ({self.cause}) at cycle {seq}",
-                        {"cause": self.cause},
-                    )  # fmt: skip
-                    end = self._ramp_out(plan, cycle, seq)
-                elif cmd == "shutdown" and reason == "complete":
-                    reason = cmd  # finish the ramp already under way, then exit
-            if (
-                not seq & 1023
-                and getppid() != supervisor
-                and (running or plan.state != State.FAULT_STOP)
-            ):
-                reason, running = "orphaned", False
-                end = self._fault(plan, cycle, seq, reason, {})
+            except Exception as exc:  # noqa: BLE001 - the loop must never die from a cycle
+                info = {"cycle": seq, "exception": exception_summary(exc)}
+                info["where"] = raised_where(exc)
+                # nothing left to ramp with: the write failed, or the fault ramp itself raised
+                dead = raised_in(exc, write) or plan.state == State.FAULT_STOP
+                reason, running = "internal", False
+                if not dead:
+                    try:
+                        end = self._fault(plan, cycle, seq, reason, info)
+                        continue  # this cycle runs as the first fault-ramp cycle, at once
+                    except Exception as exc2:  # noqa: BLE001
+                        info["then"] = exception_summary(exc2)
+                self._internal_estop(cycle, info, seq)
+                break
         self.last_seq = last_seq
         info.update(misses=misses, max_lateness=max_late * 1e-9, running_cycles=k)
         return reason, seq, info
+
+    def _sliced_sleep(self, sw, mwords):
+        """The wait at a rate below 1/SLICE_NS: to the deadline in slices of at most
+        SLICE_NS, publishing the heartbeat after each, and back early (True) as soon as mail
+        (an e-stop, a command) is waiting, so none waits for the next cycle."""
+        sleep_until, clock = self.sleeper.sleep_until, time.perf_counter_ns
+
+        def sleep(deadline: int) -> bool:
+            while True:
+                now = clock()
+                if deadline - now <= SLICE_NS:
+                    sleep_until(deadline)
+                    return False
+                sleep_until(now + SLICE_NS)
+                sw[0] += 1
+                sw[HEARTBEAT] = clock()
+                sw[0] += 1
+                if mwords[ESTOP_WORD] != self.estop_seen or mwords[0] != self.last_seq:
+                    return True
+
+        return sleep
+
+    def _internal_estop(self, cycle: Cycle, info: dict[str, Any], seq: int) -> None:
+        """No fault ramp through a broken cycle: e-stop the HAL (the backend's ``on_estop``:
+        hydraulics off) first, then log why (rare: may allocate)."""
+        info["estop"] = True
+        try:
+            self.backend.estop()
+        except Exception as exc:  # noqa: BLE001 - logged; the hardware e-stop remains
+            info["estop_error"] = exception_summary(exc)
+        self.state = State.ESTOP
+        try:
+            self._trip_event(cycle, "internal", info, seq)
+        except Exception:  # noqa: BLE001 - the e-stop stands without its event
+            self.status.set_end("internal", f"fault.internal: {info['exception']}")
+        self._publish(state=State.ESTOP, **self._run_end(seq))
 
     def _fault(
         self, plan: RampPlan, cycle: Cycle, seq: int, reason: str, info: dict[str, Any],
@@ -520,6 +633,16 @@ class RealtimeLoop:
         if reason == "orphaned":
             return LEVEL_ERROR, "fault.supervisor", f"supervisor lost at cycle {seq}", \
                 "fault.supervisor: supervisor lost", {}  # fmt: skip
+        if reason == "internal":
+            where = info.get("where", "unknown")
+            text = f"{info['exception']} at cycle {info['cycle']} in {where}"
+            if info.get("estop"):
+                text += "; e-stop (no fault ramp through a failed backend write or ramp)"
+                if "estop_error" in info:
+                    text += f", and the e-stop raised {info['estop_error']}"
+            details = dict(info, flags=int(Flag.INTERNAL), limits=["internal"])
+            return LEVEL_ERROR, "fault.internal", f"fault-stop: {text}", \
+                f"fault.internal: {text}", details  # fmt: skip
         if reason == "trip":
             code, text, details = cycle.interlocks.describe(cycle.trip_flags, cycle.trip_values)
             health = self.backend.health_text() if cycle.trip_flags & Flag.SENSOR_HEALTH else ""
@@ -580,13 +703,17 @@ class RealtimeLoop:
         info: dict[str, Any],
     ) -> None:
         fault, state, fault_text = 0, State.HOLD, ""
-        if reason in ("trip", "lateness", "misses", "abort", "orphaned"):
+        if reason in ("trip", "lateness", "misses", "abort", "orphaned", "internal"):
             fault_text = self.status.read().fault  # logged when it happened (_fault)
             state = State.FAULT_STOP
             if reason == "trip":
                 fault = cycle.trip_flags
             elif reason in ("lateness", "misses"):
                 fault = int(Flag.DEADLINE)
+            elif reason == "internal":
+                fault = int(Flag.INTERNAL)
+                if info.get("estop"):
+                    state = State.ESTOP  # as after an operator's: restart the loop to run again
         elif reason == "estop":
             self.event(LEVEL_ERROR, "command.estop", f"e-stop at cycle {records}: hydraulics off")
             fault_text, state = "command.estop: e-stop by operator", State.ESTOP
