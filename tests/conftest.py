@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from procs import DIE_WITH_PARENT
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "sims" / "scenarios"
@@ -21,7 +22,8 @@ def rtht_cli() -> Callable[..., subprocess.CompletedProcess]:
 
     def run(*args: str | Path, cwd: Path | None = None) -> subprocess.CompletedProcess:
         return subprocess.run(
-            [str(exe), *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=600
+            [str(exe), *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=600,
+            **DIE_WITH_PARENT,
         )
 
     return run

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from procs import DIE_WITH_PARENT
 
 from rtht.daemon.client import ClientError, request
 from rtht.log.reader import open_log
@@ -108,6 +109,7 @@ class Served:
             stdout=subprocess.DEVNULL, stderr=err,
             env={**os.environ, **(env or {})}, cwd=REPO,
             start_new_session=True,  # daemon, loop and logger: one group to reap
+            **DIE_WITH_PARENT,  # and a killed suite stops them too
         )  # fmt: skip
         SPAWNED.append(proc.pid)
         return proc

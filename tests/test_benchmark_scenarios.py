@@ -19,6 +19,25 @@ from sims import benchmark
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 
 
+def assert_same_tree(got, want, where: str, rel: float = 1e-12) -> None:
+    """``got == want`` for nested dicts and lists, floats to ``rel`` (keys, strings, ints and
+    structure exactly)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and got.keys() == want.keys(), where
+        for key in want:
+            assert_same_tree(got[key], want[key], f"{where}.{key}", rel)
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_same_tree(g, w, f"{where}[{i}]", rel)
+    elif isinstance(want, float) and not isinstance(want, bool):
+        assert isinstance(got, float | int) and got == pytest.approx(want, rel=rel, abs=0.0), (
+            f"{where}: {got!r} != {want!r}"
+        )
+    else:
+        assert type(got) is type(want) and got == want, f"{where}: {got!r} != {want!r}"
+
+
 @pytest.mark.parametrize("case", [1, 2, 3, 4])
 def test_the_shipped_case_files_are_the_notes_numbers(case):
     path = SCENARIOS / f"rths-benchmark-case{case}.yaml"
@@ -111,7 +130,9 @@ def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
     assert [slug for slug, _, _ in generated] == [slug for slug, _, _ in ROSTER]
     for slug, _, data in generated:
         path = SCENARIOS / "benchmark" / f"case{case}-{slug}.yaml"
-        assert yaml.safe_load(path.read_text()) == data, path.name
+        # to 1e-12 relative: a numpy or scipy release may move the last digit of a design
+        # (lstsq, eig), never the design itself
+        assert_same_tree(yaml.safe_load(path.read_text()), data, path.name)
         load_scenario(path)  # and it loads (the record's path resolves from there)
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from hal_util import virtual_can_rig
 from mcap.reader import make_reader
 from scipy.signal import cont2discrete
@@ -200,10 +201,15 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
     /rtht/model with three named floors that an independent integration of the model under
     the logged ground acceleration and force reproduces, and rtht replay reads it."""
     out = tmp_path / f"frame3-{mode}.mcap"
-    args = ["sim", FRAME3, "--out", out, "--duration", "3"]
+    path = FRAME3
+    if mode == "realtime":  # deadline rules no VM stall reaches: not what this test is about
+        data = yaml.safe_load(FRAME3.read_text())
+        data["rig"]["loop"] = {"lateness_bound": 5.0, "max_consecutive_misses": 1_000_000}
+        path = tmp_path / FRAME3.name
+        path.write_text(yaml.safe_dump(data))
+    args = ["sim", path, "--out", out, "--duration", "3"]
     proc = rtht_cli(*args, *(["--realtime"] if mode == "realtime" else []))
-    # --realtime on a shared VM may stop at a stall (fault.deadline): the log up to it counts
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr
     assert out.exists()
     assert topics_of(out) == {"/rtht/cycle", "/rtht/model", "/rtht/sim", "/rtht/events"}
     topics = read_topics(out)

@@ -12,6 +12,7 @@ import stat
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -214,59 +215,94 @@ def test_client_cli_output_and_exit_codes(daemon, tmp_path):
     assert open_log(st["log"]).complete
 
 
-def drain(ns: socket.socket, window: float) -> list[str]:
-    """Every datagram that arrives within ``window`` seconds."""
-    got, end = [], time.monotonic() + window
-    while (left := end - time.monotonic()) > 0:
-        ns.settimeout(left)
-        try:
-            got.append(ns.recv(4096).decode())
-        except TimeoutError:
-            break
-    return got
+class NotifyListener:
+    """A real ``$NOTIFY_SOCKET``: a thread receives every datagram as it arrives (a listener
+    that only reads when asked lets the daemon's watchdog pings fill the 10-datagram queue,
+    ``net.unix.max_dgram_qlen``, and the datagram awaited is dropped)."""
+
+    def __init__(self, path: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.settimeout(0.1)
+        self.msgs: list[tuple[float, str]] = []  # (arrival, datagram)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self.sock.recv(4096).decode()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with self._lock:
+                self.msgs.append((time.monotonic(), m))
+
+    def until(self, pred, since: int = 0) -> int:
+        """Index of the first datagram at or after ``since`` that ``pred`` accepts."""
+        end = time.monotonic() + LIMIT_S
+        while time.monotonic() < end:
+            with self._lock:
+                got = self.msgs[since:]
+            for i, (_, m) in enumerate(got):
+                if pred(m):
+                    return since + i
+            time.sleep(0.01)
+        raise AssertionError(f"no such datagram after #{since}: {self.texts()[since:]}")
+
+    def quiet_for(self, what: str, gap: float) -> None:
+        """Wait until no ``what`` datagram has arrived for ``gap`` seconds."""
+        end = time.monotonic() + LIMIT_S
+        while time.monotonic() < end:
+            with self._lock:
+                last = max((t for t, m in self.msgs if m == what), default=0.0)
+            if time.monotonic() - last >= gap:
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"{what} never stopped: {self.texts()[-20:]}")
+
+    def texts(self) -> list[str]:
+        with self._lock:
+            return [m for _, m in self.msgs]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.sock.close()
 
 
 def test_notify_protocol_over_a_real_datagram_socket(tmp_path):
-    path = str(tmp_path / "notify.sock")
-    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    ns.bind(path)
-    ns.settimeout(LIMIT_S)
-    env = {"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"}
+    ns = NotifyListener(str(tmp_path / "notify.sock"))
+    env = {"NOTIFY_SOCKET": ns.sock.getsockname(), "WATCHDOG_USEC": "200000"}
     d = Served(tmp_path, env=env, daemon={"heartbeat_timeout": 0.2})
-    msgs: list[str] = []
-
-    def until(pred) -> str:
-        while True:
-            m = ns.recv(4096).decode()
-            msgs.append(m)
-            if pred(m):
-                return m
-
     try:
-        ready = until(lambda m: "READY=1" in m)
-        assert "STATUS=hold" in ready
-        until(lambda m: m == "WATCHDOG=1")
-        until(lambda m: m == "WATCHDOG=1")  # repeated while the loop is alive and on time
+        i = ns.until(lambda m: "READY=1" in m)
+        assert "STATUS=hold" in ns.texts()[i]
+        i = ns.until(lambda m: m == "WATCHDOG=1", i)
+        i = ns.until(lambda m: m == "WATCHDOG=1", i + 1)  # repeated while the loop is alive
         d.start({**SINE_TEST, "duration": 1.0})
-        until(lambda m: m.startswith("STATUS=running"))
+        i = ns.until(lambda m: m.startswith("STATUS=running"), i)
         d.wait_ended()
         loop_pid = d.status()["loop_pid"]
         os.kill(loop_pid, signal.SIGSTOP)  # the loop stops: its heartbeat goes stale
         try:
-            pings_after = drain(ns, 1.0), drain(ns, 1.0)  # pings in flight, then none
+            # the pings stop (0.1 s apart while fresh: a 1 s gap is the daemon withholding them)
+            ns.quiet_for("WATCHDOG=1", 1.0)
             assert d.status()["ok"] and d.proc.poll() is None  # the daemon itself answers
+            i = len(ns.texts())
         finally:
             os.kill(loop_pid, signal.SIGCONT)
-        assert "WATCHDOG=1" not in pings_after[1], pings_after
-        ns.settimeout(LIMIT_S)
-        until(lambda m: m == "WATCHDOG=1")  # back once the heartbeat is fresh
+        i = ns.until(lambda m: m == "WATCHDOG=1", i)  # back once the heartbeat is fresh
         d.proc.send_signal(signal.SIGTERM)
-        until(lambda m: "STOPPING=1" in m)
+        ns.until(lambda m: "STOPPING=1" in m, i)
         assert d.proc.wait(LIMIT_S) == 0
     finally:
         d.close()
         ns.close()
-    assert np.any(["STATUS=hold" in m for m in msgs])
+    assert any("STATUS=hold" in m for m in ns.texts())
 
 
 def _request_as(uid: int, gid: int, path: str, req: dict) -> dict:

@@ -12,6 +12,7 @@ import socket
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -466,32 +467,49 @@ def test_a_stream_of_short_requests_does_not_grow_the_daemon(tmp_path):
         assert d.close() == 0, d.stderr()
 
 
-def test_the_heartbeat_goes_on_while_the_loop_builds_a_slow_test(tmp_path):
-    rows = 600_000  # a long recorded motion: parsing it takes the loop seconds
-    csv_path = tmp_path / "motion.csv"
+def _watch_a_slow_build(d: Served, tmp_path: Path, rows: int) -> list[tuple[float, float]]:
+    """START a test with a ``rows``-long recorded motion (parsing it takes the loop a while)
+    and return (when seen, the loop's heartbeat time) while it built the test; the test runs
+    out."""
+    csv_path = tmp_path / f"motion-{rows}.csv"
     t = np.arange(rows) * 1e-3
     np.savetxt(csv_path, np.c_[t, 0.001 * np.sin(t)], delimiter=",", fmt="%.6f")
-    test = {**SINE_TEST, "name": "slow-build", "duration": 1.0,
+    test = {**SINE_TEST, "name": "slow-build", "duration": 0.2,
             "excitation": {"r2": {"kind": "csv", "path": str(csv_path)}}}  # fmt: skip
+    beats: list[tuple[float, float]] = []
+    s = connect(d.sock)
+    s.sendall(json.dumps({"cmd": "start", "test": test}).encode() + b"\n")
+    end = time.monotonic() + LIMIT_S
+    while time.monotonic() < end:
+        st = d.status()
+        if st["starting"] == "loop":  # the loop is building it now
+            now = time.monotonic()
+            beats.append((now, now - st["heartbeat_age"]))
+        elif beats or not st["starting"]:
+            break
+        time.sleep(0.02)
+    reply = first_reply(s)
+    s.close()
+    assert reply["ok"], reply
+    assert d.wait_ended()["reason"] == "complete"
+    return beats
+
+
+def test_the_heartbeat_goes_on_while_the_loop_builds_a_slow_test(tmp_path):
+    """Whatever the machine's speed: a build seen for less than 0.5 s is repeated with a
+    record twice as long (up to 8 x 300 000 rows); over the build seen, the heartbeat must
+    have moved by half its span (a loop that does not beat while it builds leaves it still,
+    its spread only the replies' jitter)."""
     d = Served(tmp_path)
-    beats = []
     try:
-        s = connect(d.sock)
-        s.sendall(json.dumps({"cmd": "start", "test": test}).encode() + b"\n")
-        end = time.monotonic() + LIMIT_S
-        while time.monotonic() < end:
-            st = d.status()
-            if st["starting"] == "loop":  # the loop is building it now
-                beats.append(time.monotonic() - st["heartbeat_age"])
-            elif beats or not st["starting"]:
+        for rows in (300_000, 600_000, 1_200_000, 2_400_000):
+            beats = _watch_a_slow_build(d, tmp_path, rows)
+            seen = beats[-1][0] - beats[0][0] if beats else 0.0
+            if seen >= 0.5:
                 break
-            time.sleep(0.05)
-        reply = first_reply(s)
-        s.close()
-        assert reply["ok"], reply
-        assert len(beats) >= 3, beats  # the build was seen for a while
-        assert beats[-1] - beats[0] > 0.05, beats  # and the heartbeat moved during it
-        assert d.wait_ended()["reason"] == "complete"
+        assert seen >= 0.5, beats  # the build was seen for a while
+        moved = max(b for _, b in beats) - min(b for _, b in beats)
+        assert moved >= seen / 2, (seen, beats)
     finally:
         assert d.close() == 0, d.stderr()
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procs import DIE_WITH_PARENT
 
 from rtht.config import Scenario, load_yaml, validate
 from rtht.log import open_log
@@ -47,7 +48,7 @@ def scenario(loop: dict | None = None, faults: list | None = None, duration: flo
 def wide_scenario_file(tmp_path: Path) -> Path:
     """The scenario file with wide deadline limits, for tests of something else."""
     data = load_yaml(SCENARIO)
-    data["rig"]["loop"] = {"lateness_bound": 1.0, "max_consecutive_misses": 100000}
+    data["rig"]["loop"] = {"lateness_bound": 5.0, "max_consecutive_misses": 1_000_000}
     path = tmp_path / "scenario.yaml"
     path.write_text(json.dumps(data))
     return path
@@ -103,7 +104,9 @@ def test_records_contiguous_and_complete_at_1khz(tmp_path):
 def test_stall_is_a_counted_miss_and_model_time_advances_one_dt_per_cycle(tmp_path):
     stall_at = 1.0
     sc = scenario(
-        loop={"lateness_bound": 0.5, "max_consecutive_misses": 100},
+        # bounds no shared machine reaches: this test counts misses, the deadline faults have
+        # tests of their own below
+        loop={"lateness_bound": 5.0, "max_consecutive_misses": 1_000_000},
         faults=[{"kind": "stall", "t": stall_at, "duration": 0.005}],
         duration=2.0,
     )
@@ -163,7 +166,9 @@ def test_too_many_consecutive_misses_is_a_deadline_fault(tmp_path):
 
 def _cli(*args: str, env=None, prefix=()) -> subprocess.CompletedProcess:
     cmd = [*prefix, sys.executable, "-m", "rtht.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    return subprocess.run(
+        cmd, capture_output=True, text=True, env=env, timeout=300, **DIE_WITH_PARENT
+    )
 
 
 def _refusal_prefixes():
@@ -191,7 +196,8 @@ def test_refused_rt_privileges_warn_once_and_the_test_runs(tmp_path, extra_env, 
     if prefix:  # capsh runs a shell: hand it the command line
         cmd = " ".join(["exec", sys.executable, "-m", "rtht.cli", *args])
         proc = subprocess.run(
-            [*prefix, "-c", cmd], capture_output=True, text=True, env=env, timeout=300
+            [*prefix, "-c", cmd], capture_output=True, text=True, env=env, timeout=300,
+            **DIE_WITH_PARENT,
         )
     else:
         proc = _cli(*args, env=env)
@@ -214,6 +220,7 @@ def test_sigkill_of_the_process_group_leaves_a_readable_log(tmp_path):
         [sys.executable, "-m", "rtht.cli", "sim", str(path), "--realtime",
          "--duration", "60", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
+        **DIE_WITH_PARENT,
     )  # fmt: skip
     try:
         seen = wait_for_cycles(out, 1500, lambda: proc.poll() is None)

@@ -1,0 +1,80 @@
+"""The suite itself: a killed pytest leaves no daemon, real-time loop or logger behind, and
+every test has a time bound."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+from daemon_util import LIMIT_S
+
+TESTS = Path(__file__).resolve().parent
+
+INNER = '''
+import json, os, time
+from daemon_util import SINE_TEST, Served
+
+def test_serves_until_killed(tmp_path):
+    d = Served(tmp_path)
+    d.start({**SINE_TEST, "duration": 600.0})
+    d.wait_cycles(50)
+    st = d.status()
+    pids = [d.proc.pid, st["loop_pid"]] + [p for p in [st.get("logger_pid")] if p]
+    os.write(int(os.environ["PIDS_FD"]), (json.dumps(pids) + "\\n").encode())
+    time.sleep(600)
+'''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
+    """SIGKILL to pytest mid-test (no fixture teardown runs): the daemon it started, with its
+    running test's loop and logger, is gone soon after (the parent-death signal)."""
+    import json
+
+    (tmp_path / "test_inner.py").write_text(textwrap.dedent(INNER))
+    r, w = os.pipe()
+    env = {**os.environ, "PIDS_FD": str(w), "PYTHONPATH": str(TESTS)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "0",
+         "--rootdir", str(tmp_path), "-c", os.devnull, str(tmp_path / "test_inner.py")],
+        env=env, pass_fds=(w,), cwd=tmp_path,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    os.close(w)
+    pids: list[int] = []
+    try:
+        with os.fdopen(r) as pipe:
+            line = pipe.readline()  # the inner test is running its daemon's test
+        assert line, "the inner test never started its daemon"
+        pids = json.loads(line)
+        assert len(pids) >= 2 and all(map(_alive, pids))
+        proc.kill()  # pytest dies at once: no teardown, no reaper
+        proc.wait(LIMIT_S)
+        end = time.monotonic() + LIMIT_S
+        while any(map(_alive, pids)) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not [p for p in pids if _alive(p)], "left behind"
+    finally:
+        for p in pids:  # never leave them to the next test, whatever happened
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p, signal.SIGKILL)
+
+
+def test_every_test_has_a_time_bound(pytestconfig):
+    """pytest-timeout is active with a finite default (pyproject's ``timeout``)."""
+    assert pytestconfig.pluginmanager.hasplugin("timeout")
+    bound = float(pytestconfig.getini("timeout"))
+    assert 0 < bound <= 900
