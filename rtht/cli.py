@@ -267,8 +267,9 @@ def cmd_client(args: argparse.Namespace) -> int:
         req["test"] = str(Path(args.test).resolve())  # the daemon's cwd is not ours
         if args.duration is not None:
             req["duration"] = args.duration
+    path = args.socket or default_socket()
     try:
-        reply = request(args.socket or default_socket(), req)
+        reply = request(path, req)
     except ClientError as exc:
         raise CliError(str(exc)) from None
     if args.json:
@@ -276,8 +277,11 @@ def cmd_client(args: argparse.Namespace) -> int:
     elif not reply["ok"]:
         print(f"rtht {args.command}: refused: {reply.get('error')}", file=sys.stderr)
     elif args.command == "status":
-        from rtht.watch import status_lines
+        from rtht.watch import status_lines, status_problem
 
+        problem = status_problem(reply)
+        if problem:  # another daemon version, or not the daemon: one line, exit 2
+            raise CliError(f"{path}: cannot show the daemon's status: {problem}")
         print("\n".join(status_lines(reply)))
     else:
         extra = f", log {reply['log']}" if reply.get("log") else ""
@@ -384,23 +388,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    from hal import HalError
-    from rtht.config import ConfigError
+# Bad input raised by modules that only some handlers import (module, class). They are looked
+# up in sys.modules when an exception arrives, never imported here: the client path (estop,
+# stop, abort, status, watch) imports neither, so an e-stop does not wait for scipy
+# (docs/user-guide.md, "The client path imports nothing heavy").
+_LAZY_BAD_INPUT = (("rtht.yamlsafe", "ConfigError"), ("hal.base", "HalError"))
 
+
+def _is_bad_input(exc: BaseException) -> bool:
+    """Whether ``exc`` is the operator's bad input (one line, exit 2) rather than a bug."""
+    if isinstance(exc, CliError | FileExistsError):
+        return True
+    for module, name in _LAZY_BAD_INPUT:
+        loaded = sys.modules.get(module)  # not loaded: the handler cannot have raised it
+        if loaded is not None and isinstance(exc, getattr(loaded, name)):
+            return True
+    return False
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CliError, HalError, FileExistsError) as exc:
-        print(f"rtht: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("rtht: interrupted", file=sys.stderr)
         return EXIT_FAULT
     except BrokenPipeError:  # output piped into `head` and the like: not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+    except Exception as exc:
+        if not _is_bad_input(exc):
+            raise
+        print(f"rtht: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

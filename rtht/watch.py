@@ -7,7 +7,9 @@ test, a progress bar (test time / duration), the last second's metrics, the rt p
 the recent events. It sends nothing but status requests, so it can never disturb a test;
 Ctrl-C ends it with exit code 0. A daemon that stops answering mid-watch is shown as such and
 asked again at the next refresh (a restart by systemd is picked up); one that does not answer
-the first request is the client's one-line error, exit code 2, as for ``rtht status``.
+the first request is the client's one-line error, exit code 2, as for ``rtht status``; so is
+a first reply :func:`status_problem` refuses (a later one is shown as an error above the last
+good reply).
 """
 
 from __future__ import annotations
@@ -34,19 +36,119 @@ _STATE_STYLE = {
 _LEVEL_STYLE = {"warning": "yellow", "error": "red", "fatal": "bold red", "debug": "dim"}
 
 
+# --- the reply's shape: checked once, so the text and the frames can trust it ---------------
+
+_NULL, _BOOL, _NUM, _STR = "null", "a boolean", "a number", "a string"
+_DICT, _LIST = "an object", "a list"
+_NUM_OR_NULL = (_NUM, _NULL)
+_TEXT_OR_NULL = (_STR, _NULL)
+# docs/daemon.md, "Protocol" and "Progress, live metrics": the fields status and watch show
+_STATUS_FIELDS: dict[str, tuple[str, ...]] = {
+    "state": (_STR,),
+    "test": _TEXT_OR_NULL,
+    "log": _TEXT_OR_NULL,
+    "fault": _TEXT_OR_NULL,
+    "counters": (_DICT,),
+    "test_time": _NUM_OR_NULL,
+    "duration": _NUM_OR_NULL,
+    "live": (_DICT, _NULL),
+    "events": (_LIST,),
+    "rt": (_DICT, _NULL),
+    "loop_pid": _NUM_OR_NULL,
+    "heartbeat_age": _NUM_OR_NULL,
+}
+_LIVE_FIELDS = {
+    **dict.fromkeys(("cycles", "window", "t", "tracking_rms", "tracking_peak"), _NUM_OR_NULL),
+    **dict.fromkeys(("force_peak", "lateness_p99", "lateness_max", "misses"), _NUM_OR_NULL),
+    "controller": (_DICT, _NULL),
+}
+_RT_FIELDS = {"fifo": (_BOOL,), "mlock": (_BOOL,), "priority": _NUM_OR_NULL, "pinned": _NUM_OR_NULL}
+_EVENT_FIELDS = {"t": _NUM_OR_NULL, "level": (_STR,), "name": (_STR,), "text": (_STR,)}
+
+
+_MAX_INT = int(sys.float_info.max)  # beyond, an integer has no float: formatting it overflows
+
+
+def _kind(v: Any) -> str:
+    """What a JSON value is, in the words of the error line."""
+    if v is None:
+        return _NULL
+    for kind, types in ((_BOOL, bool), (_STR, str), (_DICT, dict), (_LIST, list)):
+        if isinstance(v, types):
+            return kind
+    if isinstance(v, float) or (isinstance(v, int) and abs(v) <= _MAX_INT):
+        return _NUM
+    return "a number no float can hold" if isinstance(v, int) else type(v).__name__
+
+
+def _fields_problem(where: str, obj: dict[str, Any], fields: dict[str, tuple[str, ...]]) -> str:
+    for key, kinds in fields.items():
+        if key in obj and (kind := _kind(obj[key])) not in kinds:
+            return f"{where}{key} is {kind}, not {' or '.join(kinds)}"
+    return ""
+
+
+def _values_problem(where: str, obj: dict[str, Any]) -> str:
+    for key, v in obj.items():
+        if (kind := _kind(v)) not in _NUM_OR_NULL:
+            return f"{where}.{key} is {kind}, not a number or null"
+    return ""
+
+
+def status_problem(reply: dict[str, Any]) -> str:
+    """Why this status reply cannot be shown ('' if it can): a field ``rtht status`` or
+    ``rtht watch`` shows, of another type than docs/daemon.md gives it (another daemon
+    version, or not the daemon). A field the reply lacks is shown as ``-``; only ``state``
+    is required."""
+    if "state" not in reply:
+        return "it has no state"
+    problem = _fields_problem("", reply, _STATUS_FIELDS)
+    if problem:
+        return problem
+    live, rt = reply.get("live") or {}, reply.get("rt") or {}
+    problem = (
+        _values_problem("counters", reply.get("counters") or {})
+        or _fields_problem("live.", live, _LIVE_FIELDS)
+        or _values_problem("live.controller", live.get("controller") or {})
+        or _fields_problem("rt.", rt, _RT_FIELDS)
+    )
+    for i, e in enumerate(reply.get("events") or ()):
+        if problem:
+            break
+        if not isinstance(e, dict):
+            problem = f"events[{i}] is {_kind(e)}, not an object"
+        else:
+            problem = _fields_problem(f"events[{i}].", e, _EVENT_FIELDS)
+    return problem
+
+
 # --- numbers as an operator reads them -------------------------------------------------------
 
 
+def _finite(v: Any) -> bool:
+    return _kind(v) == _NUM and math.isfinite(v)
+
+
 def _num(v: Any, scale: float = 1.0, fmt: str = ".3f", unit: str = "") -> str:
-    if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+    if not _finite(v):
         return "-"
     return f"{v * scale:{fmt}}{unit}"
+
+
+def _clock(t: Any) -> str:
+    """An event's wall time as ``HH:MM:SS``; ``--`` for one no clock can show."""
+    if not _finite(t):
+        return "--"
+    try:
+        return time.strftime("%H:%M:%S", time.localtime(t))
+    except (OverflowError, OSError, ValueError):  # beyond the platform's time_t
+        return "--"
 
 
 def progress_text(reply: dict[str, Any]) -> str:
     """``12.3 / 20.0 s (61.5 %)``, or ``-`` without a test."""
     t, d = reply.get("test_time"), reply.get("duration")
-    if not isinstance(t, int | float) or not isinstance(d, int | float) or d <= 0:
+    if not (_finite(t) and _finite(d) and d > 0):
         return "-"
     return f"{t:.1f} / {d:.1f} s ({100.0 * t / d:.1f} %)"
 
@@ -98,17 +200,20 @@ def rt_text(rt: Any) -> str:
 
 
 def event_text(e: dict[str, Any]) -> str:
-    t = e.get("t")
-    when = time.strftime("%H:%M:%S", time.localtime(t)) if isinstance(t, int | float) else "--"
-    return f"{when} {e.get('level', '?')} {e.get('name', '?')}: {e.get('text', '')}"
+    return f"{_clock(e.get('t'))} {e.get('level', '?')} {e.get('name', '?')}: {e.get('text', '')}"
+
+
+def heartbeat_text(reply: dict[str, Any]) -> str:
+    age = reply.get("heartbeat_age")
+    return f"heartbeat {age:.3f} s ago" if _kind(age) == _NUM else "not running"
 
 
 def status_lines(reply: dict[str, Any], events: int = 3) -> list[str]:
-    """What ``rtht status`` prints (its first line is ``state    <state>``)."""
+    """What ``rtht status`` prints (its first line is ``state    <state>``), for a reply
+    :func:`status_problem` passed."""
     live = reply.get("live")
-    age = reply.get("heartbeat_age")
-    beat = f"heartbeat {age:.3f} s ago" if age is not None else "not running"
-    c = reply.get("counters", {})
+    beat = heartbeat_text(reply)
+    c = reply.get("counters") or {}
     lines = [
         f"state    {reply.get('state')}",
         f"test     {reply.get('test') or '-'}",
@@ -153,7 +258,7 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     bar.add_column(width=9)
     bar.add_column(ratio=1)
     bar.add_column(no_wrap=True)
-    timed = isinstance(t, int | float) and isinstance(d, int | float) and d > 0
+    timed = _finite(t) and _finite(d) and d > 0
     bar.add_row(
         Text("progress", style="dim"),
         ProgressBar(total=d if timed else 1.0, completed=min(t, d) if timed else 0.0),
@@ -170,9 +275,7 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     grid.add_row("lateness", lateness_text(live, reply))
     grid.add_row("control", controller_text(live))
     grid.add_row("rt", rt_text(reply.get("rt")))
-    age = reply.get("heartbeat_age")
-    beat = f"heartbeat {age:.3f} s ago" if isinstance(age, int | float) else "not running"
-    grid.add_row("loop", f"pid {reply.get('loop_pid') or '-'}, {beat}")
+    grid.add_row("loop", f"pid {reply.get('loop_pid') or '-'}, {heartbeat_text(reply)}")
     grid.add_row("log", str(reply.get("log") or "-"))
     parts.append(grid)
     events = Table(box=None, show_header=True, header_style="dim", pad_edge=False, expand=True)
@@ -182,11 +285,10 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     events.add_column("text", ratio=1, overflow="ellipsis", no_wrap=True)
     recent = (reply.get("events") or [])[-SHOWN_EVENTS:]
     for e in recent:
-        ts = e.get("t")
-        when = time.strftime("%H:%M:%S", time.localtime(ts)) if isinstance(ts, int | float) else ""
         level = str(e.get("level", ""))
         events.add_row(
-            when, Text(level, style=_LEVEL_STYLE.get(level, "")), str(e.get("name", "")),
+            _clock(e.get("t")), Text(level, style=_LEVEL_STYLE.get(level, "")),
+            str(e.get("name", "")),
             str(e.get("text", "")),
         )  # fmt: skip
     if not recent:
@@ -221,6 +323,9 @@ def watch(
         if not reply.get("ok"):  # refused (permission denied, say): as rtht status, exit 1
             print(f"rtht watch: refused: {reply.get('error')}", file=sys.stderr)
             return 1
+        problem = status_problem(reply)
+        if problem:  # as rtht status: one line, exit 2
+            raise ClientError(f"{socket}: cannot show the daemon's status: {problem}")
         error = None
         with Live(
             render(reply, socket, error), console=console, auto_refresh=False,
@@ -232,17 +337,19 @@ def watch(
                 time.sleep(interval)
                 try:
                     new = ask()
-                    if new.get("ok"):
-                        reply, error = new, None
-                    else:
+                    if not new.get("ok"):
                         error = str(new.get("error"))
+                    elif problem := status_problem(new):  # the last good reply stays shown
+                        error = f"cannot show the daemon's status: {problem}"
+                    else:
+                        reply, error = new, None
                 except ClientError as exc:
                     error = str(exc)
                 try:
                     screen = render(reply, socket, error)
                 except (TypeError, ValueError, AttributeError, KeyError, OverflowError) as exc:
-                    # a reply this watch cannot draw (another daemon version): say so, go on
-                    reply, error = {}, f"cannot show the daemon's reply: {type(exc).__name__}"
+                    # the last resort, should a checked reply still not draw: say so, go on
+                    reply, error = {}, f"cannot show the daemon's status: {type(exc).__name__}"
                     screen = render(reply, socket, error)
                 live.update(screen, refresh=True)
                 shown += 1

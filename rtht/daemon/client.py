@@ -1,4 +1,9 @@
-"""The client side of the control socket: one request, one reply (docs/daemon.md)."""
+"""The client side of the control socket: one request, one reply (docs/daemon.md).
+
+The e-stop's path: ``rtht estop`` imports this and the argument parser, nothing else, so this
+module imports the standard library only (no numpy, scipy, pydantic, hal or rtht.config;
+tests/test_cli.py checks it in a fresh process).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import socket
 from typing import Any
 
 DEFAULT_SOCKET = "/run/rtht/rtht.sock"
+MAX_REPLY = 1 << 22  # a status reply is a few kB; a peer that sends more is not the daemon
 
 
 class ClientError(Exception):
@@ -34,21 +40,25 @@ def request(path: str, req: dict[str, Any], timeout: float = 30.0) -> dict[str, 
             # daemon's one-line reason is queued for us to read.
             with contextlib.suppress(BrokenPipeError, ConnectionResetError):
                 sock.sendall(json.dumps(req).encode() + b"\n")
-            while b"\n" not in buf:
+            while True:
                 data = sock.recv(65536)
-                if not data:
-                    break
                 buf += data
+                if not data or b"\n" in data:
+                    break
+                if len(buf) > MAX_REPLY:
+                    raise ClientError(f"{path}: reply of over {MAX_REPLY} bytes, not the daemon's")
         except OSError as exc:
             if b"\n" not in buf:
                 raise ClientError(f"{path}: {exc.strerror or exc}") from None
     finally:
         sock.close()
     line = bytes(buf).split(b"\n", 1)[0]
+    if not line.strip():
+        raise ClientError(f"{path}: the daemon closed the connection without a reply")
     try:
         reply = json.loads(line)
-    except ValueError:
-        raise ClientError(f"{path}: the daemon closed the connection without a reply") from None
-    if not isinstance(reply, dict) or "ok" not in reply:
-        raise ClientError(f"{path}: reply is not the rtht protocol")
+    except (ValueError, RecursionError):  # RecursionError: nesting deeper than any reply's
+        raise ClientError(f"{path}: the reply is not one JSON line") from None
+    if not isinstance(reply, dict) or not isinstance(reply.get("ok"), bool):
+        raise ClientError(f"{path}: reply is not the rtht protocol (no true or false 'ok')")
     return reply
