@@ -28,6 +28,7 @@ from rtht.log.schema import (
     LEVEL_WARNING,
     LOG_SCHEMA,
     LOG_SCHEMA_NAME,
+    METADATA_CRC_KEY,
     METADATA_NAME,
     MODEL_SCHEMA_NAME,
     SIM_SCHEMA_NAME,
@@ -41,6 +42,7 @@ from rtht.log.schema import (
     decode_event,
     decode_event_details,
     encode_event,
+    metadata_crc,
     model_layout,
     sim_layout,
 )
@@ -207,7 +209,9 @@ def test_ros2_decoder_round_trips_every_field(full_log: tuple[Path, list, list])
             got[channel.topic].append((message, decoded))
         metadata = list(reader.iter_metadata())
 
-    assert [(m.name, m.metadata) for m in metadata] == [(METADATA_NAME, METADATA)]
+    # The record carries the CRC of its entries (replay checks the config it runs on).
+    signed = {**METADATA, METADATA_CRC_KEY: metadata_crc(METADATA)}
+    assert [(m.name, m.metadata) for m in metadata] == [(METADATA_NAME, signed)]
 
     assert len(got[TOPIC_CYCLE]) == len(cycles)
     for i, (message, decoded) in enumerate(got[TOPIC_CYCLE]):

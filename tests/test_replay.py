@@ -190,6 +190,11 @@ def test_the_v1_run_in_the_v2_layout_replays_to_the_same_metrics(tmp_path: Path)
     assert "model" not in a  # a version-1 log's JSON keeps version 1's keys
     model = b.pop("model")
     a.pop("file"), b.pop("file")
+    # What was checked differs with the writer: mcap's own (version 1) sets no DataEnd CRC,
+    # so the data section and the metadata were not checked; rtht's writer checks both.
+    checks_a, checks_b = a.pop("checks"), b.pop("checks")
+    assert checks_a["unchecked"] == ["data section (DataEnd CRC 0)", "metadata"]
+    assert checks_b["unchecked"] == [] and checks_b["data_crc"] == checks_b["metadata"] == "ok"
     assert a == b
     x = v1.cycles["x_num"]
     assert model == {

@@ -60,6 +60,7 @@ from mcap.records import Channel, Metadata, Schema
 
 from .schema import (
     CDR_HEADER,
+    METADATA_CRC_KEY,
     METADATA_NAME,
     SCHEMA_ENCODING,
     TOPIC_CYCLE,
@@ -70,6 +71,7 @@ from .schema import (
     cycle_layout,
     decode_event,
     decode_event_details,
+    metadata_crc,
 )
 
 try:
@@ -80,6 +82,7 @@ except ImportError:  # pragma: no cover - zstandard is a dependency
 __all__ = [
     "Damage",
     "LogData",
+    "ReadLimits",
     "SchemaError",
     "open_log",
     "read_cycles",
@@ -114,6 +117,31 @@ _PROBE = 8  # repetitions checked before trusting a pattern for the rest of the 
 _DAMAGE = (McapError, struct.error, ValueError, UnicodeDecodeError, EOFError)
 if zstandard is not None:
     _DAMAGE = (*_DAMAGE, zstandard.ZstdError)
+
+
+#: A chunk may declare at most this many bytes of records (rtht writes 1 MiB chunks, mcap's
+#: writer 1 MiB by default); a bigger one is damage, and is not decompressed.
+MAX_CHUNK_BYTES = 256 << 20
+#: All chunks together may decompress to at most ``max(MIN_DECODED_BYTES, MAX_EXPANSION x the
+#: file's size)``: rtht's records compress about 2:1 (sensor noise), a decompression bomb
+#: 1000:1 and more.
+MAX_EXPANSION = 64
+MIN_DECODED_BYTES = 256 << 20
+
+
+@dataclass(frozen=True)
+class ReadLimits:
+    """The reader's memory caps: nothing a file claims makes it allocate past them, and a
+    chunk that would is damage (reported, skipped, the rest read)."""
+
+    max_chunk_bytes: int = MAX_CHUNK_BYTES  #: one chunk's declared (and actual) records
+    #: Every chunk's records together; None: ``max(MIN_DECODED_BYTES, MAX_EXPANSION * size)``.
+    max_decoded_bytes: int | None = None
+
+    def resolved(self, file_size: int) -> ReadLimits:
+        if self.max_decoded_bytes is not None:
+            return self
+        return ReadLimits(self.max_chunk_bytes, max(MIN_DECODED_BYTES, MAX_EXPANSION * file_size))
 
 
 @dataclass(frozen=True)
@@ -160,6 +188,12 @@ class LogData:
     #: Topic -> the layout its schema record gives, for each fixed-size topic the file has:
     #: the fields it holds (``layouts[TOPIC_MODEL].fields[1:]`` are the DOF names).
     layouts: dict[str, MessageLayout] = field(default_factory=dict)
+    #: What was checked and how it came out (docs/replay.md, "What replay checks"):
+    #: ``footer``; ``data_crc`` and ``summary_crc`` (``ok``, ``mismatch``, ``absent``, ...);
+    #: ``chunks`` {verified, unchecked, damaged}; ``metadata`` (``ok``, ``unchecked``,
+    #: ``absent``, ``damaged: why``); ``unchecked`` (what its writer left without a CRC:
+    #: said, not damage); ``decoded_bytes`` (decompressed, all chunks).
+    checks: dict[str, Any] = field(default_factory=dict)
 
 
 class _Truncated(EOFError):
@@ -206,18 +240,15 @@ class _Topic:
                 )
             self.fields = tuple(dict.fromkeys(fields))
             self.out_dtype = np.dtype([(f, dtype[f]) for f in self.fields])
-        self.pieces: list[np.ndarray] = []
         self.count = 0
         self.t0_ns: int | None = None
         self.data_len = dtype.itemsize
         # Whole records are copied as opaque bytes: numpy's structured assignment goes field
         # by field, about 7 times slower for the same bytes.
         self._record = np.dtype(f"V{dtype.itemsize}")
-        # Sized from the summary when the file has one: each record is copied once, into place.
-        self.out: np.ndarray | None = None
-
-    def reserve(self, n: int) -> None:
-        self.out = np.empty(n, self.out_dtype)
+        # Grown from what was decoded, never from a count the file claims: resize() reallocs
+        # in place (mremap for large arrays, no copy), and each record is copied once, into it.
+        self.out = np.empty(0, self.out_dtype)
 
     def take(self, buf: bytes, start: int, stride: int, count: int) -> None:
         """Copy the chosen fields of ``count`` records at ``start + i*stride`` out of ``buf``."""
@@ -226,11 +257,10 @@ class _Topic:
         view = np.ndarray((count,), self.dtype, buf, start, (stride,))
         if (view["_cdr"].view("<u4") != _CDR_LE).any():
             raise SchemaError(f"{self.name}: messages without the little-endian CDR header")
-        reserved = self.out is not None and not self.pieces and self.count + count <= len(self.out)
-        target = self.out[self.count : self.count + count] if reserved else None
-        if target is None:
-            target = np.empty(count, self.out_dtype)
-            self.pieces.append(target)
+        need = self.count + count
+        if need > len(self.out):
+            self.out.resize(max(need, len(self.out) * 5 // 4, 4096), refcheck=False)
+        target = self.out[self.count : need]
         if self.out_dtype is self.dtype:
             target.view(self._record)[...] = np.ndarray(
                 (count,), self._record, buf, start, (stride,)
@@ -240,24 +270,17 @@ class _Topic:
                 target[f] = view[f]
         self.count += count
 
-    def mark(self) -> tuple[int, int, int | None]:
-        return self.count, len(self.pieces), self.t0_ns
+    def mark(self) -> tuple[int, int | None]:
+        return self.count, self.t0_ns
 
-    def restore(self, mark: tuple[int, int, int | None]) -> None:
+    def restore(self, mark: tuple[int, int | None]) -> None:
         """Forget everything taken since ``mark`` (a chunk that turned out damaged)."""
-        self.count, n_pieces, self.t0_ns = mark
-        del self.pieces[n_pieces:]
+        self.count, self.t0_ns = mark
 
     def array(self) -> np.ndarray:
-        if self.out is not None:
-            n_in = self.count - sum(len(p) for p in self.pieces)
-            head = self.out[:n_in]
-            return np.concatenate([head, *self.pieces]) if self.pieces else head
-        if not self.pieces:
-            return np.empty(0, self.out_dtype)
-        if len(self.pieces) == 1:
-            return self.pieces[0]
-        return np.concatenate(self.pieces)
+        """The records taken, trimmed to their count (the last call on this topic)."""
+        self.out.resize(self.count, refcheck=False)
+        return self.out
 
 
 class SchemaError(ValueError):
@@ -281,8 +304,11 @@ class _BadChunk(Exception):
 class _Scan:
     """State of the one pass over a file."""
 
-    def __init__(self, wanted: dict[str, Sequence[str] | None]) -> None:
+    def __init__(self, wanted: dict[str, Sequence[str] | None], limits: ReadLimits) -> None:
         self.wanted = wanted  # fixed-size topic -> fields to keep (None: all)
+        self.max_chunk = limits.max_chunk_bytes
+        self.budget = limits.max_decoded_bytes or 0  # decompressed bytes still allowed
+        self.decoded = 0  # decompressed bytes of the chunks read
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, str] = {}  # channel id -> topic
         self.topics: dict[int, _Topic] = {}  # channel id -> its fixed-size topic's decoder
@@ -292,6 +318,7 @@ class _Scan:
         self.n_messages = 0
         self.n_events = 0
         self.unverified = 0
+        self.verified = 0
         self._zstd = zstandard.ZstdDecompressor() if zstandard is not None else None
 
     # -- records -----------------------------------------------------------------------------
@@ -368,7 +395,8 @@ class _Scan:
         """The records of one chunk, decompressed and checked against the chunk's CRC.
 
         Raises :class:`_BadChunk` for anything wrong with them: nothing of a chunk is walked
-        before its CRC holds."""
+        before its CRC holds. What it decompresses is bounded by the chunk's declared size,
+        itself bounded by the caps (:class:`ReadLimits`), before any byte is decompressed."""
         try:
             _, _, size, crc, clen = _CHUNK_HEAD.unpack_from(content, 0)
             p = _CHUNK_HEAD.size
@@ -380,32 +408,52 @@ class _Scan:
         data = content[p + 8 : p + 8 + rlen]
         if p + 8 + rlen != len(content) or compression not in _COMPRESSIONS:
             raise _BadChunk("chunk header does not match its record length", framed=False)
+        if size > self.max_chunk:
+            raise _BadChunk(
+                f"chunk declares {size} bytes of records, over the cap of {self.max_chunk} "
+                "a chunk (max_chunk_bytes): not decompressed"
+            )
+        if size > self.budget:
+            raise _BadChunk(
+                f"chunk declares {size} bytes of records, past the memory cap: "
+                f"{self.decoded} bytes decoded already, at most {self.decoded + self.budget} "
+                "(max_decoded_bytes): not decompressed"
+            )
         try:
             if compression == b"zstd":
                 if self._zstd is None:  # pragma: no cover
                     raise McapError("zstd chunk but zstandard is not installed")
+                # A frame that states its own size is decompressed into that size, whatever
+                # max_output_size says: it must state the chunk's, or none.
+                frame = zstandard.frame_content_size(data)
+                if frame not in (size, -1):
+                    raise _BadChunk(f"chunk's zstd frame says {frame} bytes, its header {size}")
                 buf = self._zstd.decompress(data, max_output_size=size)
             elif compression == b"lz4":
-                import lz4.frame
-
-                buf = lz4.frame.decompress(data)
+                buf = _lz4_bounded(data, size)
             else:
                 buf = data
-        except McapError:
+        except (McapError, _BadChunk):
             raise
         except Exception as exc:  # noqa: BLE001 - each codec has its own errors for bad input
             raise _BadChunk(f"chunk does not decompress ({type(exc).__name__}: {exc})") from None
         if len(buf) != size:
-            raise _BadChunk(f"chunk decompressed to {len(buf)} bytes, its header says {size}")
+            more = " or more" if len(buf) > size else ""
+            raise _BadChunk(f"chunk decompressed to {len(buf)} bytes{more}, its header says {size}")
         if crc == 0:
             self.unverified += 1
         elif zlib.crc32(buf) != crc:
             raise _BadChunk("chunk CRC mismatch")
+        else:
+            self.verified += 1
         return buf
 
     def chunk(self, content: bytes) -> None:
         """One chunk, all or nothing: a chunk whose records do not parse leaves no trace."""
+        unverified, verified = self.unverified, self.verified
         buf = self.decompress(content)
+        self.budget -= len(buf)
+        self.decoded += len(buf)
         maps = (dict(self.schemas), dict(self.channels), dict(self.topics), dict(self.by_topic))
         marks = [(t, t.mark()) for t in self.by_topic.values()]
         counts = (len(self.events), self.n_messages, self.n_events)
@@ -419,6 +467,7 @@ class _Scan:
                 t.restore(m)
             n_ev, self.n_messages, self.n_events = counts
             del self.events[n_ev:]
+            self.unverified, self.verified = unverified, verified
             raise _BadChunk(f"chunk records do not parse ({type(exc).__name__}: {exc})") from None
 
     def records(self, buf: bytes) -> None:
@@ -507,42 +556,43 @@ class _Scan:
         return reps
 
 
-def _summary(f: Any, size: int) -> tuple[Any, bool | None]:
-    """The file's summary when its footer is in place and the footer's summary CRC holds
-    (or is 0, not set), and whether the CRC held (None: no footer at the end of the file)."""
+def _summary(f: Any, size: int) -> tuple[Any, str]:
+    """The file's summary when its footer is in place and the footer's summary CRC holds, and
+    the summary CRC's state: ``ok``, ``mismatch``, ``absent`` (CRC 0: not used, nothing in it
+    is trusted unchecked), ``no summary`` (the footer says none was written) or ``no footer``."""
     tail = 9 + _FOOTER.size + 8
     if size < 8 + tail:
-        return None, None
+        return None, "no footer"
     f.seek(size - tail)
     t = f.read(tail)
     if t[-8:] != MAGIC or t[0] != OP_FOOTER or _U64.unpack_from(t, 1)[0] != _FOOTER.size:
-        return None, None
+        return None, "no footer"
     start, _, crc = _FOOTER.unpack_from(t, 9)
+    if start == 0:
+        return None, "no summary"
     if not 8 <= start <= size - tail:
-        return None, start == 0 or None  # no summary written (0), or a damaged offset
-    if crc:
-        f.seek(start)
-        if zlib.crc32(t[:25], zlib.crc32(f.read(size - tail - start))) != crc:
-            return None, False
+        return None, "mismatch"  # a damaged offset
+    if crc == 0:
+        return None, "absent"
+    f.seek(start)
+    if zlib.crc32(t[:25], zlib.crc32(f.read(size - tail - start))) != crc:
+        return None, "mismatch"
     try:
         f.seek(0)
         summary = make_reader(f).get_summary()
     except Exception:  # noqa: BLE001 - the scan itself will say what is wrong
-        return None, False
-    return summary, True
+        return None, "mismatch"
+    return summary, "ok"
 
 
-def _summary_counts(summary: Any) -> dict[str, int]:
-    """Messages per topic from a (verified) summary; empty when there is none."""
-    if summary is None or summary.statistics is None:
-        return {}
-    counts = summary.statistics.channel_message_counts
-    # A count the chunks cannot hold is a damaged summary: trust it no further than that.
-    room = sum(ci.uncompressed_size for ci in summary.chunk_indexes) // _MSG_HEAD
-    out: dict[str, int] = {}
-    for cid, ch in summary.channels.items():
-        if 0 <= counts.get(cid, 0) <= room:
-            out[ch.topic] = out.get(ch.topic, 0) + counts.get(cid, 0)
+def _lz4_bounded(data: bytes, size: int) -> bytes:
+    """An lz4 frame decompressed to at most ``size + 1`` bytes (one more says it is bigger)."""
+    import lz4.frame
+
+    d = lz4.frame.LZ4FrameDecompressor()
+    out = d.decompress(data, max_length=size + 1)
+    if len(out) <= size and not d.eof and not d.needs_input:
+        out += d.decompress(b"", max_length=size + 1 - len(out))
     return out
 
 
@@ -565,10 +615,13 @@ def _chunk_at(scan: _Scan, mm: mmap.mmap, p: int, size: int) -> bool:
     (rlen,) = _U64.unpack_from(mm, q)
     if _CHUNK_HEAD.size + clen + 8 + rlen != ln:
         return False
+    counts = scan.verified, scan.unverified
     try:
         scan.decompress(mm[p + 9 : p + 9 + ln])
     except (_BadChunk, McapError):
         return False
+    finally:
+        scan.verified, scan.unverified = counts  # counted when the pass reads it
     return True
 
 
@@ -581,28 +634,67 @@ def _next_chunk(scan: _Scan, mm: mmap.mmap, p: int, size: int) -> int | None:
     return None
 
 
+@dataclass
+class _Meta:
+    """The ``rtht.config`` metadata record as found: where, its entries, its own CRC check."""
+
+    offset: int
+    length: int
+    entries: dict[str, str]
+    #: Why its own check fails, "" when it holds, None without a CRC of its own (a record
+    #: written before rtht wrote one: then the DataEnd CRC alone covers it).
+    broken: str | None
+
+    def state(self, data_crc: str) -> str:
+        """``ok``, ``unchecked`` (no CRC reached it: a truncated log of an older writer) or
+        ``damaged: why`` (then it is not used)."""
+        if self.broken is None:
+            if data_crc == "mismatch":
+                return "damaged: has no CRC of its own and the data section fails its DataEnd CRC"
+            return "ok" if data_crc == "ok" else "unchecked"
+        return f"damaged: {self.broken}" if self.broken else "ok"
+
+
+def _metadata(at: int, ln: int, content: bytes) -> _Meta | None:
+    """The ``rtht.config`` record in ``content`` (None: another metadata record); a record
+    that does not parse is one whose check fails."""
+    try:
+        md = Metadata.read(ReadDataStream(io.BytesIO(content)))
+    except _DAMAGE as exc:
+        return _Meta(at, 9 + ln, {}, f"a metadata record does not parse ({exc})")
+    if md.name != METADATA_NAME:
+        return None
+    entries = dict(md.metadata)
+    stored = entries.pop(METADATA_CRC_KEY, None)
+    broken = None if stored is None else "" if stored == metadata_crc(entries) else "fails its CRC"
+    return _Meta(at, 9 + ln, entries, broken)
+
+
 def _scan(
     path: str | Path,
     *,
     messages: bool = True,
     fields: dict[str, Sequence[str] | None] | None = None,
+    limits: ReadLimits | None = None,
 ) -> LogData:
     """The one pass: metadata, and (if ``messages``) the four topics; ``fields`` maps a
     fixed-size topic to the fields to keep (missing or None: all)."""
     wanted = {topic: (fields or {}).get(topic) for topic in FIXED_TOPICS}
-    scan = _Scan(wanted)
     expected_messages: int | None = None
     end_error: str | None = None
     footer = False
     good: list[tuple[int, int, int]] = []  # chunks read: offset, start and end log time
     bad: list[tuple[int, int, int, int, str]] = []  # skipped chunks: offset, length, times, why
     gaps: list[tuple[int, int, str]] = []  # damaged record stream: offset, resumed at, why
+    meta: _Meta | None = None
+    data_crc = "not reached"  # the DataEnd record's CRC of the data section
     with open(path, "rb") as f:
         magic = f.read(8)
         if magic != MAGIC:
             raise InvalidMagic(magic)
         size = os.fstat(f.fileno()).st_size
-        summary, summary_ok = _summary(f, size) if messages else (None, None)
+        scan = _Scan(wanted, (limits or ReadLimits()).resolved(size))
+        summary, summary_crc = _summary(f, size) if messages else (None, "not read")
         index = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         if summary is not None:
             # The schema and channel records live in the first chunk: a verified summary keeps
@@ -610,12 +702,10 @@ def _scan(
             scan.schemas.update(summary.schemas)
             for cid, ch in summary.channels.items():
                 scan.add_channel(cid, ch.topic, ch.schema_id)
-            for topic, n in _summary_counts(summary).items():
-                if topic in scan.by_topic:
-                    scan.by_topic[topic].reserve(n)
         f.seek(8)
         mm: mmap.mmap | None = None
         data_end = False  # past DataEnd: the summary's copies of schemas and channels follow
+        crc = zlib.crc32(MAGIC)  # of the data section up to ``at`` (when ``messages``)
         while True:
             at = f.tell()
             try:
@@ -635,16 +725,12 @@ def _scan(
                         raise _Truncated("bad magic after the footer")
                     footer = True
                     break
-                data_end = data_end or op == OP_DATA_END
-                if op in (OP_CHUNK, OP_MESSAGE, OP_METADATA, OP_STATISTICS) or (
-                    op in (OP_SCHEMA, OP_CHANNEL) and messages and not data_end
-                ):
-                    content = f.read(ln)
-                    if len(content) < ln:
-                        raise _Truncated("record cut off")
-                else:  # message indexes, the summary's copies, summary indexes: not needed
-                    f.seek(ln, 1)
+                if (data_end or not messages) and op not in (OP_METADATA, OP_STATISTICS):
+                    f.seek(ln, 1)  # the summary's other records (and, for metadata only, all)
                     continue
+                content = f.read(ln)
+                if len(content) < ln:
+                    raise _Truncated("record cut off")
                 if op == OP_CHUNK:
                     if messages:
                         try:
@@ -660,15 +746,20 @@ def _scan(
                 elif op == OP_SCHEMA:
                     scan.schema(content)
                 elif op == OP_MESSAGE:  # a message outside chunks (an unchunked file)
-                    if messages:
-                        buf = head + content
-                        scan.message(buf, 0, len(buf))
+                    buf = head + content
+                    scan.message(buf, 0, len(buf))
                 elif op == OP_METADATA:
-                    md = Metadata.read(ReadDataStream(io.BytesIO(content)))
-                    if md.name == METADATA_NAME:
-                        scan.metadata.update(md.metadata)
-                else:
+                    if not data_end:  # the data section's, not a copy
+                        meta = _metadata(at, ln, content) or meta
+                elif op == OP_DATA_END:
+                    (stored,) = _U32.unpack_from(content, 0)
+                    data_crc = "absent" if not stored else "ok" if stored == crc else "mismatch"
+                    data_end = True
+                    continue
+                elif op == OP_STATISTICS:
                     (expected_messages,) = _U64.unpack_from(content, 0)
+                if messages:
+                    crc = zlib.crc32(content, zlib.crc32(head, crc))
             except _NOT_DAMAGE:
                 raise
             except _DAMAGE as exc:
@@ -678,15 +769,24 @@ def _scan(
                 nxt = _next_chunk(scan, mm, at + 1, size) if messages else None
                 if nxt is None:  # a cut-off file, or damage with no good chunk after it
                     end_error = f"log ends early at byte {at} ({why})"
-                    if summary_ok is not None:  # the file has its footer: not cut off
+                    if summary_crc != "no footer":  # the file has its footer: not cut off
                         end_error = f"damaged record at byte {at} ({why}); no good chunk after it"
                     break
                 gaps.append((at, nxt, why))
+                crc = zlib.crc32(memoryview(mm)[at:nxt], crc)
                 f.seek(nxt)
         if mm is not None:
             mm.close()
     damaged = _damage(good, bad, gaps, index, end_error is not None)
     errors = []
+    metadata: dict[str, str] = {}
+    meta_state = "absent" if meta is None else meta.state(data_crc)
+    if meta is not None and meta_state.startswith("damaged"):
+        why = f"metadata {METADATA_NAME} {meta_state[9:]}: not used"
+        damaged = sorted([*damaged, Damage(meta.offset, meta.length, None, None, why)],
+                         key=lambda d: d.offset)  # fmt: skip
+    elif meta is not None:
+        metadata = meta.entries
     if damaged:
         errors.append(
             f"{len(damaged)} damaged region(s) skipped, the rest read: "
@@ -694,11 +794,17 @@ def _scan(
         )
     if end_error is not None:
         errors.append(end_error)
-    if summary_ok is False:
-        errors.append("the summary fails its CRC: message counts not checked")
+    if messages:
+        if data_crc == "mismatch":
+            errors.append("the data section fails its DataEnd CRC")
+        if summary_crc == "mismatch":
+            errors.append("the summary fails its CRC: message counts not checked")
+        if scan.unverified:
+            errors.append(f"{scan.unverified} chunk(s) without a CRC (0), read unchecked")
     if not errors and not footer:  # pragma: no cover - the loop only ends these two ways
         errors.append("no footer")
-    if not errors and messages and expected_messages not in (None, scan.n_messages):
+    counted = summary_crc in ("ok", "no summary")
+    if not errors and messages and counted and expected_messages not in (None, scan.n_messages):
         errors.append(f"summary counts {expected_messages} messages, read {scan.n_messages}")
     error = "; ".join(errors) or None
     topics = scan.by_topic
@@ -707,12 +813,32 @@ def _scan(
         for name in FIXED_TOPICS
     }
     counts = {name: topics[name].count if name in topics else 0 for name in FIXED_TOPICS}
+    # What its writer left without a CRC (mcap's own writer sets no DataEnd CRC by default):
+    # said, not damage. A chunk without one is another matter (above): its records are used.
+    unchecked = [
+        what
+        for what, absent in (
+            ("data section (DataEnd CRC 0)", data_crc == "absent"),
+            ("summary (CRC 0, not used)", summary_crc == "absent"),
+            ("metadata", meta_state == "unchecked" and messages),
+        )
+        if absent
+    ]
+    checks = {
+        "footer": footer,
+        "data_crc": data_crc if messages else "not read",
+        "summary_crc": summary_crc,
+        "chunks": {"verified": scan.verified, "unchecked": scan.unverified, "damaged": len(bad)},
+        "metadata": meta_state,
+        "unchecked": unchecked,
+        "decoded_bytes": scan.decoded,
+    }
     return LogData(
         cycles=arrays[TOPIC_CYCLE],
         sim=arrays[TOPIC_SIM],
         model=arrays[TOPIC_MODEL],
         events=scan.events,
-        metadata=scan.metadata,
+        metadata=metadata,
         complete=error is None,
         error=error,
         counts={**counts, TOPIC_EVENTS: scan.n_events},
@@ -720,6 +846,7 @@ def _scan(
         damaged=damaged,
         unverified_chunks=scan.unverified,
         layouts={name: topics[name].layout for name in FIXED_TOPICS if name in topics},
+        checks=checks,
     )
 
 
@@ -779,8 +906,10 @@ def open_log(
     cycle_fields: Sequence[str] | None = None,
     sim_fields: Sequence[str] | None = None,
     model_fields: Sequence[str] | None = None,
+    limits: ReadLimits | None = None,
 ) -> LogData:
-    """Read a log; ``complete`` says whether its writer finished it.
+    """Read a log; ``complete`` says whether its writer finished it and every check held
+    (``LogData.checks``); ``limits`` caps what decompression may allocate.
 
     Each topic is decoded by the file's own schema (``LogData.layouts``). ``cycle_fields`` /
     ``sim_fields`` / ``model_fields`` choose the fields to keep (default: every field, with the
@@ -790,11 +919,12 @@ def open_log(
     array of the fields asked for (all: the core cycle fields, or ``seq``).
     """
     fields = {TOPIC_CYCLE: cycle_fields, TOPIC_SIM: sim_fields, TOPIC_MODEL: model_fields}
-    return _scan(path, fields=fields)
+    return _scan(path, fields=fields, limits=limits)
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
-    """The ``rtht.config`` metadata record (without decompressing any chunk)."""
+    """The ``rtht.config`` metadata record (without decompressing any chunk); empty when
+    the record fails its own CRC."""
     return _scan(path, messages=False).metadata
 
 

@@ -21,7 +21,9 @@ Cycle, no Model) is read the same way.
 from __future__ import annotations
 
 import json
+import re
 import struct
+import zlib
 from collections.abc import Sequence
 from typing import Any
 
@@ -45,6 +47,8 @@ __all__ = [
     "LEVEL_WARNING",
     "LEVEL_ERROR",
     "LEVEL_FATAL",
+    "MAX_JSON_DEPTH",
+    "METADATA_CRC_KEY",
     "METADATA_NAME",
     "MODEL_SCHEMA_NAME",
     "SIM_SCHEMA_NAME",
@@ -59,6 +63,9 @@ __all__ = [
     "decode_event_details",
     "encode_event",
     "format_event_message",
+    "json_depth",
+    "loads_bounded",
+    "metadata_crc",
     "model_layout",
     "sim_layout",
 ]
@@ -68,6 +75,11 @@ TOPIC_SIM = "/rtht/sim"
 TOPIC_MODEL = "/rtht/model"
 TOPIC_EVENTS = "/rtht/events"
 METADATA_NAME = "rtht.config"
+#: The key of the ``rtht.config`` metadata record holding the CRC of its other entries
+#: (:func:`metadata_crc`): the record checks itself, whatever else in the file is damaged.
+METADATA_CRC_KEY = "rtht.crc32"
+#: JSON nested deeper than this (the config is ~6 deep) is refused before it is parsed.
+MAX_JSON_DEPTH = 64
 
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
@@ -361,9 +373,47 @@ def decode_event_details(message: str) -> tuple[str, dict[str, Any]]:
     head, sep, tail = message.rpartition("\n")
     if sep and tail.startswith("{"):
         try:
-            details = json.loads(tail)
+            details = loads_bounded(tail)
         except ValueError:
             return message, {}
         if isinstance(details, dict):
             return head, details
     return message, {}
+
+
+def metadata_crc(entries: dict[str, str]) -> str:
+    """The CRC a metadata record carries under :data:`METADATA_CRC_KEY`: zlib.crc32 over the
+    other entries in key order, each key and value UTF-8 with a 4-byte little-endian length
+    (as MCAP encodes them), as 8 hex digits."""
+    crc = 0
+    for key in sorted(k for k in entries if k != METADATA_CRC_KEY):
+        for text in (key, entries[key]):
+            raw = text.encode()
+            crc = zlib.crc32(raw, zlib.crc32(len(raw).to_bytes(4, "little"), crc))
+    return f"{crc:08x}"
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
+def json_depth(text: str | bytes) -> int:
+    """How deeply the arrays and objects of a JSON text nest (brackets inside strings do not
+    count); computed without recursion, so a hostile text cannot exhaust the stack."""
+    raw = text.encode() if isinstance(text, str) else bytes(text)
+    if b"[" not in raw and b"{" not in raw:
+        return 0
+    b = np.frombuffer(_JSON_STRING.sub(b'""', raw), np.uint8)
+    step = (b == 0x5B).astype(np.int32) + (b == 0x7B) - (b == 0x5D) - (b == 0x7D)
+    return int(np.cumsum(step).max(initial=0))
+
+
+def loads_bounded(text: str | bytes, what: str = "JSON") -> Any:
+    """``json.loads`` of a text from a file, refusing one nested deeper than
+    :data:`MAX_JSON_DEPTH` with a one-line ValueError (json itself would raise RecursionError)."""
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise ValueError(f"{what} nests {depth} levels deep, more than {MAX_JSON_DEPTH}")
+    try:
+        return json.loads(text)
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ValueError(f"{what} is not JSON ({exc})") from None

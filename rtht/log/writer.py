@@ -23,6 +23,7 @@ from .schema import (
     LOG_SCHEMA,
     LOG_SCHEMA_NAME,
     MESSAGE_ENCODING,
+    METADATA_CRC_KEY,
     METADATA_NAME,
     PROFILE,
     SCHEMA_ENCODING,
@@ -34,6 +35,7 @@ from .schema import (
     MessageLayout,
     encode_event,
     format_event_message,
+    metadata_crc,
 )
 
 __all__ = ["LogWriter", "log_bytes_bound"]
@@ -120,7 +122,9 @@ class LogWriter:
             self._sim_channel = 0
             if layout.sim is not None:
                 self._sim_channel = channel(TOPIC_SIM, layout.sim)
-            self._writer.add_metadata(METADATA_NAME, dict(metadata))
+            # The record carries its own CRC: replay checks the config it runs on.
+            meta = {**metadata, METADATA_CRC_KEY: metadata_crc(metadata)}
+            self._writer.add_metadata(METADATA_NAME, meta)
             self._file.flush()  # the header and the config on disk (schemas, channels: in chunk 1)
         except BaseException:
             self._file.close()

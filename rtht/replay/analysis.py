@@ -146,12 +146,15 @@ def analyse(rp: Replay) -> dict[str, Any]:
         if windowed and te is not None and not t_lo - rp.dt <= te <= t_hi + rp.dt:
             continue
         events.append({"t_s": _num(te), "level": e["level"], "name": e["name"], "text": e["text"]})
+    why = ([rp.log.error] if rp.log.error else []) + list(rp.config_problems)
+    complete = not why
     out: dict[str, Any] = {
         "format": FORMAT,
         "file": str(rp.path),
-        "complete": rp.log.complete,
-        "truncation": None if rp.log.complete else rp.log.error,
+        "complete": complete,
+        "truncation": None if complete else "; ".join(why),
         "damaged": damage_report(rp.log, rp.channels["t"]),
+        "checks": rp.log.checks,
         "test": {
             "name": test.name if test else None,
             "description": test.description if test else None,

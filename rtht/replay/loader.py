@@ -10,7 +10,6 @@ per cycle read, NaN where a topic lost the message of that cycle."""
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +18,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
-from rtht.log.reader import LogData, SchemaError, open_log
-from rtht.log.schema import CYCLE_CORE_FIELDS, TOPIC_CYCLE, TOPIC_MODEL, TOPIC_SIM
+from rtht.log.reader import LogData, ReadLimits, SchemaError, open_log
+from rtht.log.schema import CYCLE_CORE_FIELDS, TOPIC_CYCLE, TOPIC_MODEL, TOPIC_SIM, loads_bounded
 
 #: Channels that the emulated-system recomputation provides when the log has no /rtht/sim.
 EMULATED = ("x_r2", "emu_x1", "emu_x2", "emu_f")
@@ -56,6 +55,9 @@ class Replay:
     i1: int = 0
     #: The numerical model's DOF names, in /rtht/model order (empty: a version-1 log).
     dofs: tuple[str, ...] = ()
+    #: Why a config in the metadata is not used (not JSON, nested too deep, not valid): each
+    #: makes the replay not complete, and is said on stderr.
+    config_problems: tuple[str, ...] = ()
 
     def window(self, name: str) -> np.ndarray:
         return self.channels[name][self.i0 : self.i1]
@@ -89,26 +91,32 @@ def parse_window(text: str | None) -> tuple[float, float] | None:
     return t0, t1
 
 
-def _configs(log: LogData) -> tuple[TestConfig | None, RigConfig | None, str]:
+def _configs(log: LogData) -> tuple[TestConfig | None, RigConfig | None, list[str]]:
+    """The logged test and rig, each None (and a problem said) when its metadata entry does
+    not parse, nests too deep or is not a valid config: replay then runs on the cycles alone
+    (dt from their ``t``), never on a config it could not check."""
     md = log.metadata
     test = rig = None
-    notes = []
+    problems = []
     for key, model in (("test", TestConfig), ("rig", RigConfig)):
-        try:
-            value = None
-            if key in md:
-                data = json.loads(md[key])
-                if md.get("config_version") is None:  # a version-1 log's shapes
-                    data = (migrate_test_v1 if key == "test" else migrate_rig_v1)(data)
-                value = model.model_validate(data)
-        except (ValidationError, ValueError):
-            value = None
-            notes.append(f"metadata {key!r} is not a valid {model.__name__}")
+        value = None
+        if key in md:
+            try:
+                data = loads_bounded(md[key], f"metadata {key!r}")
+            except ValueError as exc:  # not JSON, or too deep (no RecursionError)
+                problems.append(f"{str(exc).splitlines()[0]}: not used")
+            else:
+                try:
+                    if md.get("config_version") is None:  # a version-1 log's shapes
+                        data = (migrate_test_v1 if key == "test" else migrate_rig_v1)(data)
+                    value = model.model_validate(data)
+                except (ValidationError, ValueError, TypeError, AttributeError):
+                    problems.append(f"metadata {key!r} is not a valid {model.__name__}: not used")
         if key == "test":
             test = value
         else:
             rig = value
-    return test, rig, "; ".join(notes)
+    return test, rig, problems
 
 
 def emulate(
@@ -210,16 +218,18 @@ def load(
     window: tuple[float, float] | None = None,
     specimen: SimRigConfig | None = None,
     extra: tuple[str, ...] = (),
+    limits: ReadLimits | None = None,
 ) -> Replay:
-    """Read a log and prepare its channels; ``specimen`` overrides the logged rig.sim."""
+    """Read a log and prepare its channels; ``specimen`` overrides the logged rig.sim;
+    ``limits`` caps the reader's memory (:class:`~rtht.log.reader.ReadLimits`)."""
     path = Path(path)
     if not path.is_file():
         raise ReplayError(f"{path}: no such log file")
     try:
-        log = open_log(path)
+        log = open_log(path, limits=limits)
     except SchemaError as exc:  # CRC-valid messages of another layout: not ours to analyse
         raise ReplayError(f"{path}: not an rtht log ({exc})") from None
-    test, rig, note = _configs(log)
+    test, rig, problems = _configs(log)
     c = log.cycles
     missing = [f for f in CYCLE_CORE_FIELDS if f not in (c.dtype.names or ())]
     if missing and TOPIC_CYCLE in log.layouts:  # every rtht log, v1 and v2, has the core
@@ -260,11 +270,11 @@ def load(
             )
         else:
             head = "/rtht/sim has no emulated system" if sim else "no /rtht/sim"
-            note = note or (f"{head}, {why}" if why else "no cycles")
+            note = f"{head}, {why}" if why else "no cycles"
     missing = [e for e in extra if e not in channels]
     if missing:
         raise ReplayError(f"channels {missing} are not in this log (and cannot be recomputed)")
-    rp = Replay(path, log, test, rig, dt, channels, source, note, 0, n, dofs)
+    rp = Replay(path, log, test, rig, dt, channels, source, note, 0, n, dofs, tuple(problems))
     if window is not None and n:
         t = c["t"]
         rp.i0 = int(np.searchsorted(t, window[0], "left"))

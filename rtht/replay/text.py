@@ -32,9 +32,12 @@ def _f(v: Any, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
 
 def _log_state(m: dict[str, Any]) -> str:
     if m["complete"]:
-        return "complete"
+        unchecked = m["checks"].get("unchecked")
+        return f"complete (no CRC: {', '.join(unchecked)})" if unchecked else "complete"
     if m["damaged"]:
         return f"DAMAGED, {len(m['damaged'])} region(s) skipped: {format_damage(m['damaged'])}"
+    if m["checks"].get("footer"):  # whole, but something in it fails or lacks its check
+        return f"NOT VERIFIED: {m['truncation']}"
     return f"TRUNCATED: {m['truncation']}"
 
 
