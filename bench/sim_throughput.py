@@ -147,7 +147,7 @@ def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
     c_r, d_r = rig.c, rig.d
     m, c, k, kr, cr, iota, idx = mck_matrices(test.substructure)
     dofs = dof_names(test.substructure)
-    ref = reference_system(specimen, m, c, k, kr, cr, iota, idx, dofs)
+    ref = reference_system(specimen, m, c, k, kr, cr, idx, dofs)
     phi_e, gam_e = zoh(ref.a, ref.b, dt)
     c_e, d_e = ref.c, ref.d
     assert rig.linear and ref.linear and not rig.held and not ref.held

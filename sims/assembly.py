@@ -6,14 +6,15 @@ displacement ``x1`` and the true force ``f`` on the numerical substructure (-R, 
 specimen's restoring force at its attachment, inertia included; the load cell is in series).
 
 The emulated reference (:func:`reference_system`): the whole structure the hybrid test stands
-for, with no actuator and no controller. The numerical substructure's DOFs, the specimen joined
-at the interface DOF (its attachment merged with it, its mass added there, its internal DOFs
-appended), driven by the same loads as the numerical substructure: k_r r1 + c_r r1' - M_n ι ẍg
-on the numerical DOFs (the specimen itself sits on the lab floor, so a ground motion reaches it
-only through what the partitioning put into ι: the RTHS benchmark's -M ι ẍg with the whole M
-is ``ground_influence`` M_n⁻¹ M ι on the numerical side). Its outputs: ``emu_x1`` and ``emu_f``
-(the interface DOF's displacement and the specimen's force on it, what fidelity is judged on),
-then ``emu_<dof>`` for every other numerical DOF.
+for, with no actuator and no controller, and none of the test's modelling choices. The
+numerical substructure's DOFs, the specimen joined at the interface DOF (its attachment merged
+with it, its mass added there, its internal DOFs appended), driven by the numerical
+substructure's base loads k_r r1 + c_r r1' and by the ground motion on every physical mass:
+-M ι ẍg with the assembled M and ι = 1 on every DOF (the lateral chains and frames rtht models
+translate with the ground), whatever ``ground_influence`` the test's model uses (a partition
+that leaves the specimen's inertia out is an error of the test, which fidelity must see). Its
+outputs: ``emu_x1`` and ``emu_f`` (the interface DOF's displacement and the specimen's force on
+it, what fidelity is judged on), then ``emu_<dof>`` for every other numerical DOF.
 
 Both integrate at configure-time-generated cost (:mod:`sims.system`): exactly when linear, RK4
 at ``dt / substeps`` when a specimen or a saturation is nonlinear.
@@ -113,13 +114,12 @@ def reference_system(
     k: np.ndarray,
     base_stiffness: np.ndarray,
     base_damping: np.ndarray,
-    ground_influence: np.ndarray,
     interface: int,
     dofs: tuple[str, ...],
 ) -> System:
     """The emulated whole system (module docstring) for a numerical substructure given as
-    M, C, K, its base vectors and ground influence: inputs ``r1``, ``r1_dot``, ``xg``;
-    outputs ``emu_x1``, ``emu_f`` and ``emu_<dof>`` for the other numerical DOFs."""
+    M, C, K and its base vectors: inputs ``r1``, ``r1_dot``, ``xg``; outputs ``emu_x1``,
+    ``emu_f`` and ``emu_<dof>`` for the other numerical DOFs."""
     ms, cs, ks = specimen.matrices()
     n, ns = len(m), len(ms)
     where = [interface, *range(n, n + ns - 1)]  # specimen DOF -> assembled DOF
@@ -135,14 +135,17 @@ def reference_system(
         raise ValueError("the assembled reference's mass matrix is not positive definite")
     b = Builder()
     r1, r1d, xg = b.input("r1"), b.input("r1_dot"), b.input("xg")
-    ground = -(np.asarray(m) @ np.asarray(ground_influence))
+    accel = {xg: 1.0}
+    ground = -(mt @ np.ones(size))  # every physical mass moves with the ground
     xs = [b.state(f"ref_x{i}") for i in range(size)]
     vs = [b.state(f"ref_v{i}") for i in range(size)]
     element = specimen.element(b, {xs[interface]: 1.0}, {vs[interface]: 1.0})
     load = [
-        lin_add((1.0, {r1: base_stiffness[i], r1d: base_damping[i], xg: ground[i]}),
-                (-1.0, element if i == interface else {}))
-        if i < n else {}
+        lin_add(
+            (1.0, {r1: base_stiffness[i], r1d: base_damping[i]} if i < n else {}),
+            (ground[i], accel),
+            (-1.0, element if i == interface else {}),
+        )
         for i in range(size)
     ]  # fmt: skip
     acc = _dynamics(b, mt, ct, kt, xs, vs, load)
@@ -257,6 +260,7 @@ def _same(x: float) -> float:
     """The reading of a channel without a sensor: the true value."""
     return x
 
+
 ACTUATORS = {
     "first_order": actuators.FirstOrder,
     "transfer_function": actuators.TransferFunction,
@@ -301,10 +305,10 @@ def build_assembled(settings: Mapping[str, Any], dt: float) -> AssembledRig:
 def numerical_reference(specimen: Specimen, part: Any) -> System:
     """:func:`reference_system` for a numerical part given as plain numbers (the fields of
     ``hal.NumericalPart``: dofs, m, c, k, base_stiffness, base_damping, ground_influence,
-    interface)."""
+    interface; its ground_influence is the test's model's, not the structure's)."""
     arr = np.asarray
     return reference_system(
         specimen, arr(part.m, float), arr(part.c, float), arr(part.k, float),
-        arr(part.base_stiffness, float), arr(part.base_damping, float),
-        arr(part.ground_influence, float), int(part.interface), tuple(part.dofs),
+        arr(part.base_stiffness, float), arr(part.base_damping, float), int(part.interface),
+        tuple(part.dofs),
     )  # fmt: skip

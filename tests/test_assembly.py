@@ -43,12 +43,11 @@ def frame(m: float = 1000.0, zeta: float = 0.05):
 
 
 def partitioned():
-    """The benchmark's numerical substructure: the frame less the first-story specimen, with
-    the ground load of the whole frame (ι = M_n⁻¹ M 1)."""
+    """The benchmark's numerical substructure: the frame less the first-story specimen (the
+    reference loads every mass with the ground, whatever the test's ground influence)."""
     m, c, k = frame()
     e = np.diag([1.0, 0.0, 0.0])
-    mn, cn, kn = m - M_E * e, c - C_E * e, k - K_E * e
-    return mn, cn, kn, np.linalg.solve(mn, m @ np.ones(3))
+    return m - M_E * e, c - C_E * e, k - K_E * e
 
 
 def run(system, inputs, substeps: int = 10, dt: float = DT) -> np.ndarray:
@@ -178,7 +177,7 @@ def test_the_paper_specimen_is_one_linear_specimen():
     rig = AssembledRig(lin, FirstOrder(bandwidth=20.0), dt)
     chain = reference_system(
         lin, np.array([[em.m_b]]), np.array([[em.c_b]]), np.array([[em.k_b]]),
-        np.array([em.k_b]), np.array([em.c_b]), np.ones(1), 0, ("b",),
+        np.array([em.k_b]), np.array([em.c_b]), 0, ("b",),
     )  # fmt: skip
     rig.set_reference(chain)
     rng = np.random.default_rng(3)
@@ -203,10 +202,10 @@ def test_the_paper_specimen_is_one_linear_specimen():
 
 def test_assembled_reference_is_the_whole_frame_by_modal_closed_form():
     """The benchmark frame split into numerical part and first-story specimen, reassembled, under
-    a held ground acceleration: exactly the modal step response of the whole frame."""
-    mn, cn, kn, iota = partitioned()
+    a constant ground acceleration: exactly the modal step response of the whole frame."""
+    mn, cn, kn = partitioned()
     ref = reference_system(
-        Linear(M_E, C_E, K_E), mn, cn, kn, np.zeros(3), np.zeros(3), iota, 0, ("f1", "f2", "f3")
+        Linear(M_E, C_E, K_E), mn, cn, kn, np.zeros(3), np.zeros(3), 0, ("f1", "f2", "f3")
     )
     assert ref.outputs == ("emu_x1", "emu_f", "emu_f2", "emu_f3")
     a0, n = 0.5, 4096
@@ -242,16 +241,16 @@ def test_assembled_reference_is_the_whole_frame_by_modal_closed_form():
 def test_reference_of_a_nonlinear_specimen_converges_at_fourth_order():
     """RK4's order on a smooth right-hand side (beta = 0, n = 2: ż = ẋ (A - gamma z²), no
     |ẋ| kink, whose reversals cost RK4 its order, as any fixed-step method's)."""
-    mn, cn, kn, iota = partitioned()
+    mn, cn, kn = partitioned()
     sp = BoucWen(k=K_E, alpha=0.2, beta=0.0, gamma=4e3, A=1.0, n=2.0, c=C_E, m=M_E)
-    ref = reference_system(sp, mn, cn, kn, np.zeros(3), np.zeros(3), iota, 0, ("a", "b", "c"))
+    ref = reference_system(sp, mn, cn, kn, np.zeros(3), np.zeros(3), 0, ("a", "b", "c"))
     t = np.arange(1024) * DT
     xg = [(0.0, 0.0, 30.0 * math.sin(2 * math.pi * 3.0 * tk)) for tk in t]
     fine = run(ref, xg, substeps=32)[:, 0]
     errs = [np.max(np.abs(run(ref, xg, substeps=s)[:, 0] - fine)) for s in (1, 2)]
     assert 12.0 < errs[0] / errs[1] < 20.0  # 2^4 = 16 for fourth order
     linear = BoucWen(k=K_E, alpha=0.2, beta=0.0, gamma=1e-9, A=1.0, n=2.0, c=C_E, m=M_E)
-    ref_lin = reference_system(linear, mn, cn, kn, np.zeros(3), np.zeros(3), iota, 0, "abc")
+    ref_lin = reference_system(linear, mn, cn, kn, np.zeros(3), np.zeros(3), 0, "abc")
     # the hysteresis matters here: the peak moves by more than 10 %
     assert np.max(np.abs(fine)) > 1.1 * np.max(np.abs(run(ref_lin, xg, substeps=1)[:, 0]))
 

@@ -212,3 +212,103 @@ def test_an_assembled_rig_runs_in_the_real_time_loop(tmp_path, rtht_cli):
     assert log.layouts["/rtht/sim"].fields == ("seq", "x1", "f", "emu_x1", "emu_f")
     assert log.sim.size == log.cycles.size > 100
     assert np.abs(log.sim["emu_x1"]).max() > 0.0  # the record's first motion (2 s of zeros)
+
+
+# --- the reference is the physical structure, whatever the test's model ----------------------
+
+
+def _assembled_scenario(tmp_path: Path, record: np.ndarray, dt_record: float, **parts):
+    """A small assembled test under a recorded ground acceleration (m/s², one value per row,
+    from t = 0): parts override test/rig sections; no sensors, the direct command."""
+    csv = tmp_path / "record.csv"
+    csv.write_text("acc\n" + "\n".join(repr(float(a)) for a in record) + "\n")
+    data = {
+        "test": {
+            "name": "reference-check",
+            "duration": parts.pop("duration", 1.0),
+            "substructure": parts.pop("substructure"),
+            "controller": {"kind": "direct"},
+            "excitation": {"ground_acceleration": {
+                "kind": "record", "path": str(csv), "unit": "m/s^2", "dt": dt_record}},
+        },
+        "rig": {
+            "name": "reference-check-sim", "backend": "sim", "loop": {"rate_hz": 1000.0},
+            "sim": parts.pop("sim"), "limits": {"stroke": 1.0, "velocity": 100.0, "force": 1e9},
+        },
+    }  # fmt: skip
+    assert not parts
+    path = tmp_path / "reference-check.yaml"
+    path.write_text(json.dumps(data))
+    return load_scenario(path)
+
+
+def _paper_chain(m_a: float = 1.0) -> dict:
+    """The paper's c-A-a chain as a linear specimen: a massless attachment, mass A inside."""
+    kc, ka, cc = 235.0, 100.0, 0.15
+    return {"kind": "linear", "m": [[0.0, 0.0], [0.0, m_a]],
+            "c": [[cc, -cc], [-cc, 2 * cc]], "k": [[kc, -kc], [-kc, kc + ka]]}  # fmt: skip
+
+
+FRAME3 = {"kind": "mck", "dofs": ["floor1", "floor2", "floor3"], "interface": "floor1",
+          "m": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+          "c": [[0.8, -0.4, 0.0], [-0.4, 0.8, -0.4], [0.0, -0.4, 0.4]],
+          "k": [[400.0, -200.0, 0.0], [-200.0, 400.0, -200.0], [0.0, -200.0, 200.0]]}  # fmt: skip
+
+
+def test_the_reference_loads_every_physical_mass_whatever_the_tests_ground_influence(tmp_path):
+    """A 3-storey frame with the paper's chain (mass A inside the specimen) at floor 1 under a
+    constant ground acceleration: the reference is the whole 5-DOF structure with -M 1 ẍg on
+    every mass, the modal step response, though the test's model (ground_influence: the
+    default ones on its own M_n) leaves mass A's inertia load out."""
+    a0 = 0.5
+    sc = _assembled_scenario(
+        tmp_path, np.full(200, a0), 0.01, duration=1.5, substructure=FRAME3,
+        sim={"specimen": _paper_chain(), "interface_actuator": {"kind": "first_order"}},
+    )  # fmt: skip
+    res = run_fast(sc, tmp_path / "mass.mcap")
+    assert res.completed
+    sim = open_log(res.log).sim
+    got = np.column_stack([sim["emu_x1"], sim["emu_floor2"], sim["emu_floor3"]])
+    # the whole structure: floors 1-3, then mass A (chained to floor 1 by c, to the floor by a)
+    ch = _paper_chain()
+    m = np.zeros((4, 4))
+    c, k = np.zeros((4, 4)), np.zeros((4, 4))
+    m[:3, :3], c[:3, :3], k[:3, :3] = FRAME3["m"], FRAME3["c"], FRAME3["k"]
+    for full, part in ((m, ch["m"]), (c, ch["c"]), (k, ch["k"])):
+        full[np.ix_([0, 3], [0, 3])] += part
+    n = 4
+    a = np.zeros((2 * n, 2 * n))
+    a[:n, n:] = np.eye(n)
+    a[n:, :n], a[n:, n:] = -np.linalg.solve(m, k), -np.linalg.solve(m, c)
+    g = np.concatenate([np.zeros(n), -np.ones(n) * a0])  # M⁻¹ (-M 1 a0)
+    t = np.arange(got.shape[0]) * 1e-3
+    from scipy.linalg import expm
+
+    # z(t) = (e^{At} - I) A⁻¹ g from rest, exactly
+    ainv_g = np.linalg.solve(a, g)
+    want = np.array([(expm(a * tk) @ ainv_g - ainv_g)[:3] for tk in t])
+    scale = np.abs(want).max()
+    assert np.abs(got - want).max() < 1e-9 * scale
+    # mass A's share of the load is what the test's own ground_influence left out
+    assert np.abs(want[:, 0]).max() > 1.2 * np.abs(got[:, 0] - want[:, 0]).max() + 1e-3 * scale
+
+
+def test_replay_shows_the_partition_error_of_a_ground_influence_that_misses_a_mass(tmp_path):
+    """The same rig on an ideal actuator with the direct command: the test's only errors are
+    the one-sample force delay and its model's ground load, which leaves the specimen's mass A
+    out. Fidelity (replay, against the reference) must show the second: with mass A 10x
+    lighter the error falls with it."""
+    t = np.arange(0, 6.0, 0.01)
+    rec = 0.3 * np.sin(2 * math.pi * 0.9 * t) * np.minimum(t / 2.0, 1.0)
+    fid = []
+    for m_a in (1.0, 0.1):
+        sc = _assembled_scenario(
+            tmp_path, rec, 0.01, duration=5.0, substructure=FRAME3,
+            sim={"specimen": _paper_chain(m_a),
+                 "interface_actuator": {"kind": "first_order", "ideal": True}},
+        )  # fmt: skip
+        res = run_fast(sc, tmp_path / f"partition-{m_a}.mcap")
+        assert res.completed
+        fid.append(analyse(load(res.log))["fidelity"]["nrms_pct"])
+    assert fid[0] > 5.0  # a 1 kg mass left out of a 3 kg frame's load: tens of per cent
+    assert fid[0] > 4.0 * fid[1]
