@@ -157,6 +157,45 @@ def test_watch_only_asks_for_status_and_ctrl_c_ends_it_with_0():
         w.watch("/s", 0.0, ask=lambda: REPLY)
 
 
+def test_a_later_reply_of_the_wrong_shape_is_said_above_the_last_good_one():
+    """Mid-watch, a reply it cannot show (a daemon of another version restarted by systemd)
+    is an error line on the screen; the last good reply stays shown, and the next good one
+    is drawn again (was: the screen emptied, naming only an exception class)."""
+    from rich.console import Console
+
+    later = {**REPLY, "test_time": 15.0}
+    replies = iter([REPLY, {**REPLY, "counters": [1, 2]}, later])
+    out = io.StringIO()
+    con = Console(file=out, force_terminal=True, width=120, color_system=None)
+    assert w.watch("/s", 0.05, ask=lambda: next(replies), console=con, frames=3) == 0
+    frames = ANSI.sub("", out.getvalue())
+    bad = frames.index("cannot show the daemon's status: counters is a list")
+    assert "10.0 / 20.0 s" in frames[bad:]  # the last good reply, under the error
+    assert "15.0 / 20.0 s" in frames[bad:] and "15.0 / 20.0 s" not in frames[:bad]
+
+
+def test_the_shapes_the_daemon_sends_pass_the_check_and_wrong_ones_do_not():
+    assert w.status_problem(REPLY) == ""
+    idle = {"ok": True, "state": "hold", "counters": {}, "test_time": None, "live": None}
+    assert w.status_problem(idle) == "" and w.status_problem({"state": "hold"}) == ""
+    assert w.status_problem({}) == "it has no state"
+    assert w.status_problem({**REPLY, "heartbeat_age": True}) == (
+        "heartbeat_age is a boolean, not a number or null"
+    )
+    rt = {**REPLY["rt"], "fifo": 1}
+    assert w.status_problem({**REPLY, "rt": rt}) == "rt.fifo is a number, not a boolean"
+    bad_event = [*REPLY["events"], {"t": 1.0, "level": 3, "name": "x", "text": ""}]
+    assert w.status_problem({**REPLY, "events": bad_event}) == (
+        "events[2].level is a number, not a string"
+    )
+
+
+def test_an_event_time_beyond_the_clock_is_drawn_as_dashes():
+    far = {**REPLY["events"][0], "t": 1e300}
+    text = frame_text({**REPLY, "events": [far, {**far, "t": float("nan")}]})
+    assert text.count("--") >= 2 and "running X" in text
+
+
 def test_watch_without_a_daemon_is_one_line_and_exit_2(tmp_path):
     r = subprocess.run(
         [str(RTHT), "watch", "--socket", str(tmp_path / "none.sock")],
@@ -312,8 +351,10 @@ def test_rtht_watch_in_a_pty_shows_state_and_progress_and_leaves_the_test_alone(
         assert "Traceback" not in tail
         st = d.status()
         assert st["state"] == "running" and st["testing"], st  # the test goes on
+        assert w.status_problem(st) == ""  # the real daemon's reply has the checked shape
         st = d.wait_ended()
         assert st["state"] == "hold" and st["reason"] == "complete", st
+        assert w.status_problem(st) == ""
         names = [e["name"] for e in log_of(st).events]
         assert not [n for n in names if n.startswith("command.")], names
     finally:
