@@ -27,6 +27,7 @@ import ast
 import contextlib
 import copy
 import csv
+import io
 import itertools
 import json
 import keyword
@@ -35,10 +36,12 @@ import operator
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +66,8 @@ from rtht.config import (
 MAX_RUNS = 100_000  # a typo in runs or a grid must not queue a week of simulation
 MAX_EXPR_CHARS = 1_000
 MAX_DRAW_TRIES = 1_000  # a truncated draw is redrawn; so many misses means a bad bound
+SPAN = 10  # sd: a random variable is refused unless mean ± SPAN sd is a finite float
+LOG_MAX = math.log(sys.float_info.max)
 
 
 class SweepError(ConfigError):
@@ -111,7 +116,7 @@ class Expr:
     def __init__(self, text: str | float | int, names: Iterable[str]) -> None:
         if isinstance(text, bool) or not isinstance(text, str | int | float):
             raise ExprError(f"{text!r}: not a number or an expression")
-        self.text = text if isinstance(text, str) else repr(float(text))
+        self.text = text if isinstance(text, str) else repr(as_float(text))
         if len(self.text) > MAX_EXPR_CHARS:
             raise ExprError(f"expression longer than {MAX_EXPR_CHARS} characters")
         try:
@@ -139,8 +144,10 @@ class Expr:
             v = node.value
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise self._refuse(f"the constant {v!r}")
-            if not math.isfinite(float(v)):
-                raise ExprError(f"{self.text!r}: {v!r} is not a finite number")
+            try:
+                as_float(v)
+            except ExprError as exc:
+                raise ExprError(f"{_clip(self.text)}: {exc}") from None
         elif isinstance(node, ast.Name):
             if node.id in FUNCTIONS:
                 raise ExprError(f"{self.text!r}: {node.id} is a function: call it, {node.id}(x)")
@@ -206,6 +213,27 @@ class Expr:
             return float(FUNCTIONS[node.func.id](*args))
         except ValueError:
             raise ValueError(f"math domain error in {node.func.id}{tuple(args)}") from None
+
+
+def as_float(v: int | float) -> float:
+    """A literal as the evaluator's float, or an ExprError saying why not: a 400-digit integer
+    does not fit one (float() raises OverflowError), 1e999 is inf."""
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        if isinstance(v, float):
+            raise ExprError(f"{v!r} is not a finite number")
+        digits = int(v.bit_length() * math.log10(2)) + 1  # str() refuses over 4300 digits
+        raise ExprError(f"an integer of {digits} digits is too large a number")
+    return x
+
+
+def _clip(text: str, width: int = 60) -> str:
+    """An expression for a message: quoted, on one line, at most ``width`` characters."""
+    r = repr(text)
+    return r if len(r) <= width else r[: width - 4] + "'..."
 
 
 def env_text(env: Mapping[str, float]) -> str:
@@ -311,6 +339,17 @@ class Parameter(Model):
             raise ValueError(f"min {self.min} must be below max {self.max}")
         if kind == "uniform" and not self.uniform[0] < self.uniform[1]:
             raise ValueError(f"uniform: [lo, hi] needs lo < hi, got {list(self.uniform)}")
+        # Every draw and grid value a finite float: numpy's uniform raises OverflowError on an
+        # infinite width (hi - lo of [-1e308, 1e308]), linspace gives nan, and normal and
+        # lognormal draws overflow to inf.
+        if kind in ("uniform", "linspace") and not math.isfinite(
+            getattr(self, kind)[1] - getattr(self, kind)[0]
+        ):
+            raise ValueError(f"{kind}: the width of {list(getattr(self, kind)[:2])} overflows")
+        if kind == "normal" and not math.isfinite(abs(self.normal[0]) + SPAN * self.normal[1]):
+            raise ValueError(f"normal: {list(self.normal)}: mean ± {SPAN} sd overflows")
+        if kind == "lognormal" and not (self.lognormal[0] + SPAN * self.lognormal[1] < LOG_MAX):
+            raise ValueError(f"lognormal: {list(self.lognormal)}: exp(mu + {SPAN} sigma) overflows")
         return self
 
     @property
@@ -342,6 +381,8 @@ class Parameter(Model):
             else:
                 assert self.lognormal is not None
                 v = rng.lognormal(*self.lognormal)
+            if not math.isfinite(v):  # beyond SPAN sd: practically never
+                raise ExprError(f"a draw of {v!r} is not a finite number")
             if lo <= v <= hi:
                 return float(v)
         raise ExprError(f"no draw within [{lo:g}, {hi:g}] in {MAX_DRAW_TRIES} tries")
@@ -369,6 +410,11 @@ class SweepConfig(Model):
                 for k, v in section.items() if isinstance(section, dict) else ():
                     if isinstance(v, bool) or v is None:
                         raise ValueError(f"{key}.{k}: {v!r} is not a number or an expression")
+                    if isinstance(v, int):
+                        try:
+                            as_float(v)
+                        except ExprError as exc:
+                            raise ValueError(f"{key}.{k}: {exc}") from None
         return data
 
     @model_validator(mode="after")
@@ -668,8 +714,16 @@ def task_row(task: RunTask) -> dict[str, Any]:
     return row
 
 
-def run_task(task: RunTask) -> dict[str, Any]:
-    """Run one task and return its row; never raises (an error is the row's ``error``)."""
+#: The temporary folder of the run in progress in this process: a pool worker told to exit
+#: (SIGTERM, or its parent's death through PR_SET_PDEATHSIG) removes it before it goes.
+_RUN_TMP: str | None = None
+
+
+def run_task(task: RunTask, tmp_dir: str | None = None) -> dict[str, Any]:
+    """Run one task and return its row; never raises (an error is the row's ``error``). A
+    log not kept goes to a folder ``run-N-*`` made in ``tmp_dir`` (default: the system's),
+    removed when the run is done."""
+    global _RUN_TMP
     from rtht.replay.analysis import analyse
     from rtht.replay.loader import load
     from rtht.runner import run_fast
@@ -687,7 +741,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
             if out.exists():
                 raise FileExistsError(f"{out}: exists; logs are never overwritten")
         else:
-            tmp = tempfile.mkdtemp(prefix="rtht-sweep-")
+            tmp = _RUN_TMP = tempfile.mkdtemp(prefix=f"run-{task.run}-", dir=tmp_dir)
             out = Path(tmp) / f"run-{task.run}.mcap"
         res = run_fast(task.scenario, out)
         row.update(
@@ -709,6 +763,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+            _RUN_TMP = None
     row["wall_s"] = time.perf_counter() - t0
     return row
 
@@ -720,6 +775,64 @@ def failed_row(task: RunTask, exc: BaseException) -> dict[str, Any]:
 
 
 # --- executing --------------------------------------------------------------------------------
+
+#: Seconds the runs in progress get to stop cleanly (their logs closed, their rows sent) after
+#: a SIGINT or SIGTERM, and a worker told to exit gets to do so, before they are killed.
+STOP_GRACE_S = 10.0
+EXIT_GRACE_S = 5.0
+_WAIT_S = 0.5  # the executors look at the stop flag at least this often
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+class WorkerDied(RuntimeError):
+    """The pool process running a run died under it (a signal, the OOM killer, a crash)."""
+
+
+class RowsNotSaved(OSError):
+    """A row could not be written (a full disk): the sweep stops; ``safe`` rows are in
+    ``path``."""
+
+    def __init__(self, path: Path, exc: OSError, safe: int) -> None:
+        super().__init__(exc.errno, exc.strerror or str(exc))
+        self.path, self.safe = path, safe
+
+
+class StopSignals:
+    """SIGINT and SIGTERM during a sweep set a flag that the executors check between waits,
+    so no exception lands in the middle of writing a row. With ``forward`` (the runs go in
+    this process) a SIGTERM is passed on as a SIGINT, which :func:`rtht.runner.run_fast` takes
+    to stop its run cleanly. Outside the main thread it installs nothing."""
+
+    def __init__(self, forward: bool = False) -> None:
+        self.forward = forward
+        self.signum: int | None = None
+        self.count = 0
+        self._old: dict[int, Any] = {}
+
+    @property
+    def name(self) -> str | None:
+        return signal.Signals(self.signum).name if self.signum is not None else None
+
+    def request(self, signum: int) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.request(signum)
+        if self.forward and signum == signal.SIGTERM:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
 
 
 def _pool_context():
@@ -735,31 +848,30 @@ def execute(
     on_row: Callable[[dict[str, Any]], None],
     workers: int | None = None,
     scheduler: str | None = None,
+    *,
+    stop: StopSignals | None = None,
+    tmp_dir: str | None = None,
 ) -> None:
     """Run every task, calling ``on_row`` with each row as it is done (in the order they
     finish): on a Dask scheduler at ``scheduler``, in this process (``workers`` 1), or on a
-    local process pool of ``workers`` (default: every CPU)."""
+    local pool of ``workers`` processes (default: every CPU). It returns early, with the rows
+    done, once ``stop`` has a signal; an exception from ``on_row`` stops it and propagates.
+    Temporary logs go to ``tmp_dir``."""
+    stop = stop or StopSignals()
     if scheduler is not None:
-        _execute_dask(tasks, on_row, scheduler)
+        _execute_dask(tasks, on_row, scheduler, stop)
         return
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(tasks) <= 1:
         for t in tasks:
-            row = run_task(t)
+            if stop.signum is not None:
+                return
+            row = run_task(t, tmp_dir)
+            if row.get("fault") == "command.stop":  # a SIGINT, which run_fast took for its run
+                stop.request(signal.SIGINT)
             on_row(row)
-            if row.get("fault") == "command.stop":  # Ctrl-C, which run_fast took for its run
-                raise KeyboardInterrupt
         return
-    _execute_pool(tasks, on_row, workers)
-
-
-def _worker_init() -> None:
-    """A pool worker ignores Ctrl-C (the terminal sends it to every process) between runs; a
-    run in progress stops cleanly on it (run_fast's own handler: the log is closed), and the
-    parent, interrupted too, stops the sweep and writes the rows it has."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _execute_pool(tasks, on_row, workers, stop, tmp_dir)
 
 
 #: One BLAS/OpenMP thread a worker (unless the environment says otherwise), as Dask's nanny
@@ -773,11 +885,7 @@ def _starting_workers():
     """The conditions a worker process (and the forkserver) is started in, for the block: the
     :data:`WORKER_ENV` threads, and SIGINT ignored. A process started meanwhile inherits SIG_IGN
     and keeps it from its first instruction (Python installs its own handler only over SIG_DFL),
-    so a Ctrl-C while a worker is still importing cannot kill it; between runs it ignores
-    Ctrl-C anyway (:func:`_worker_init`)."""
-    import signal
-    import threading
-
+    so a Ctrl-C while a worker is still importing cannot kill it."""
     env = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
     os.environ.update(env)
     main = threading.current_thread() is threading.main_thread()
@@ -791,46 +899,222 @@ def _starting_workers():
             os.environ.pop(k, None)
 
 
-def _execute_pool(tasks: Sequence[RunTask], on_row: Callable, workers: int) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
+def _exit_now(signum: int, frame: object) -> None:
+    """A worker's SIGTERM (its parent's stop, or the parent's death via PR_SET_PDEATHSIG):
+    remove the run's temporary log, then go at once."""
+    if _RUN_TMP is not None:
+        shutil.rmtree(_RUN_TMP, ignore_errors=True)
+    os._exit(128 + signum)
 
-    pending, died = list(tasks), Counter[int]()
-    while pending:  # a worker that dies (a crash, the OOM killer) breaks the pool: retry once
-        retry: list[RunTask] = []
-        with _starting_workers():
-            pool = ProcessPoolExecutor(
-                min(workers, len(pending)), mp_context=_pool_context(), initializer=_worker_init
-            )
+
+def _worker_setup() -> None:
+    """A pool worker: its own process group (the parent decides what a terminal's Ctrl-C does
+    to a run, and kills the group at the end); SIGINT ignored between runs (run_fast's own
+    handler stops a run on it, cleanly); SIGTERM exits at once, removing the run's temporary
+    log; and the kernel sends that SIGTERM when the process that started this one dies
+    (PR_SET_PDEATHSIG), so a SIGKILLed sweep leaves no worker running."""
+    import ctypes
+
+    with contextlib.suppress(OSError):
+        os.setpgid(0, 0)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_now)
+    with contextlib.suppress(OSError, AttributeError):  # Linux only
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
+def _worker_main(conn: Any, tmp_dir: str | None) -> None:
+    """A pool worker's loop: a task from the pipe, its row back; it ends on None or when the
+    parent's end of the pipe closes (the parent is gone)."""
+    _worker_setup()
+    while True:
         try:
-            with _starting_workers():
-                futures = {pool.submit(run_task, t): t for t in pending}
-            for fut in as_completed(futures):
-                task = futures[fut]
-                try:
-                    row = fut.result()
-                except BrokenProcessPool as exc:
-                    died[task.run] += 1
-                    if died[task.run] < 2:
-                        retry.append(task)
-                        continue
-                    row = failed_row(task, RuntimeError(f"the worker process died ({exc})"))
-                except Exception as exc:  # pragma: no cover - run_task catches its own
-                    row = failed_row(task, exc)
-                on_row(row)
-        except BaseException:
-            # Ctrl-C: cancel the runs not started here. shutdown(cancel_futures=True) would
-            # not: its manager thread skips the cancelling once the executor object has been
-            # collected, as it is as soon as this frame is gone, and every run would go on.
-            for fut in futures:
-                fut.cancel()
-            pool.shutdown(wait=False)
-            raise
-        pool.shutdown()
-        pending = sorted(retry, key=lambda t: t.run)
+            task = conn.recv()
+        except (EOFError, OSError):
+            break
+        if task is None:
+            break
+        row = run_task(task, tmp_dir)
+        try:
+            conn.send(row)
+        except OSError:
+            break
 
 
-def _execute_dask(tasks: Sequence[RunTask], on_row: Callable, scheduler: str) -> None:
+def death_text(exitcode: int | None) -> str:
+    """Why a worker process ended, for its run's error."""
+    if exitcode is None:
+        return "the worker process running it closed its pipe and did not exit"
+    if exitcode < 0:
+        name = signal.Signals(-exitcode).name if -exitcode in signal.valid_signals() else ""
+        why = " (the OOM killer, or kill -9)" if exitcode == -signal.SIGKILL else ""
+        return f"the worker process running it was killed by {name or -exitcode}{why}"
+    return f"the worker process running it exited with code {exitcode}"
+
+
+@dataclass(eq=False)
+class _Worker:
+    proc: Any
+    conn: Any
+    task: RunTask | None = None
+
+
+class _Pool:
+    """``rtht sweep``'s local processes: each takes one run at a time over its own pipe, so
+    the parent knows which run a dead worker had (concurrent.futures' pool fails every run in
+    flight and stops every worker when one dies), can stop or kill any of them, and makes no
+    POSIX semaphore (a killed parent leaves none in /dev/shm)."""
+
+    def __init__(self, tmp_dir: str | None) -> None:
+        self.ctx = _pool_context()
+        self.tmp_dir = tmp_dir
+        self.workers: list[_Worker] = []
+
+    def start(self) -> _Worker:
+        parent, child = self.ctx.Pipe(duplex=True)
+        with _starting_workers():
+            proc = self.ctx.Process(
+                target=_worker_main, args=(child, self.tmp_dir), name="rtht-sweep-worker"
+            )
+            proc.daemon = True
+            proc.start()
+        child.close()
+        w = _Worker(proc, parent)
+        self.workers.append(w)
+        return w
+
+    def busy(self) -> list[_Worker]:
+        return [w for w in self.workers if w.task is not None]
+
+    def give(self, w: _Worker, task: RunTask) -> bool:
+        try:
+            w.conn.send(task)
+        except OSError:  # died before taking it: the run stays queued, the sentinel tells
+            return False
+        w.task = task
+        return True
+
+    def events(self, timeout: float) -> list[tuple[_Worker, dict[str, Any] | None]]:
+        """(worker, its row) for each worker that sent a row, (worker, None) for each that
+        died, within ``timeout`` s. A dead worker is removed from the pool (its run's
+        temporary folder too)."""
+        from multiprocessing.connection import wait
+
+        handles = [h for w in self.workers for h in (w.conn, w.proc.sentinel)]
+        ready = set(wait(handles, timeout)) if handles else set()
+        out: list[tuple[_Worker, dict[str, Any] | None]] = []
+        for w in list(self.workers):
+            if w.conn not in ready and w.proc.sentinel not in ready:
+                continue
+            row = None
+            with contextlib.suppress(EOFError, OSError):
+                if w.conn.poll():
+                    row = w.conn.recv()
+            if row is not None:
+                out.append((w, row))
+                continue
+            self._bury(w)
+            out.append((w, None))
+        return out
+
+    def _bury(self, w: _Worker) -> None:
+        w.proc.join(EXIT_GRACE_S)
+        if w.proc.exitcode is None:
+            self._kill(w)
+        w.conn.close()
+        self.workers.remove(w)
+        if w.task is not None and w.task.log is None:
+            self.remove_tmp(w.task)
+
+    def remove_tmp(self, task: RunTask) -> None:
+        root = Path(self.tmp_dir or tempfile.gettempdir())
+        for d in root.glob(f"run-{task.run}-*"):
+            shutil.rmtree(d, ignore_errors=True)
+
+    @staticmethod
+    def _kill(w: _Worker) -> None:
+        for kill in (os.killpg, os.kill):  # its group: anything it started goes with it
+            with contextlib.suppress(OSError):
+                kill(w.proc.pid, signal.SIGKILL)
+        w.proc.join(EXIT_GRACE_S)
+
+    def interrupt(self) -> None:
+        """Ask each run in progress to stop cleanly (run_fast's SIGINT handler)."""
+        for w in self.busy():
+            with contextlib.suppress(OSError):
+                os.kill(w.proc.pid, signal.SIGINT)
+
+    def close(self) -> None:
+        """Every worker gone: SIGTERM (it removes its run's temporary log), then SIGKILL to
+        its process group after :data:`EXIT_GRACE_S`."""
+        for w in self.workers:
+            with contextlib.suppress(OSError):
+                os.kill(w.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + EXIT_GRACE_S
+        for w in self.workers:
+            w.proc.join(max(0.0, deadline - time.monotonic()))
+            if w.proc.exitcode is None:
+                self._kill(w)
+            with contextlib.suppress(OSError):  # a grandchild left in its group
+                os.killpg(w.proc.pid, signal.SIGKILL)
+            w.conn.close()
+            if w.task is not None and w.task.log is None:
+                self.remove_tmp(w.task)
+        self.workers.clear()
+
+
+def _execute_pool(
+    tasks: Sequence[RunTask],
+    on_row: Callable,
+    workers: int,
+    stop: StopSignals,
+    tmp_dir: str | None,
+) -> None:
+    """The runs on a :class:`_Pool`. A worker that dies loses only its own run, which is an
+    error row naming the cause; a new worker takes its place and the sweep goes on. A signal
+    stops the runs in progress cleanly (their rows are written), within
+    :data:`STOP_GRACE_S`; a second signal, or an error, kills them at once."""
+    queue = deque(tasks)
+    pool = _Pool(tmp_dir)
+    idle_deaths = 0
+    try:
+        for _ in range(min(workers, len(tasks))):
+            pool.start()
+        while stop.signum is None and (queue or pool.busy()):
+            for w in pool.workers:
+                if w.task is None and queue and pool.give(w, queue[0]):
+                    queue.popleft()
+            for w, row in pool.events(_WAIT_S):
+                task, w.task = w.task, None
+                if row is None:  # the worker died
+                    if task is None:
+                        idle_deaths += 1
+                        if idle_deaths > 2 * workers + 2:
+                            raise SweepError(
+                                f"the sweep's worker processes keep dying before a run "
+                                f"({death_text(w.proc.exitcode)})"
+                            )
+                    else:
+                        row = failed_row(task, WorkerDied(death_text(w.proc.exitcode)))
+                    if queue:
+                        pool.start()
+                if row is not None:
+                    on_row(row)
+        if stop.signum is not None and pool.busy():
+            pool.interrupt()
+            deadline = time.monotonic() + STOP_GRACE_S
+            while pool.busy() and stop.count < 2 and time.monotonic() < deadline:
+                for w, row in pool.events(_WAIT_S):
+                    w.task = None
+                    if row is not None:
+                        on_row(row)
+    finally:
+        pool.close()
+
+
+def _execute_dask(
+    tasks: Sequence[RunTask], on_row: Callable, scheduler: str, stop: StopSignals
+) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:  # pragma: no cover - a dependency
@@ -844,17 +1128,21 @@ def _execute_dask(tasks: Sequence[RunTask], on_row: Callable, scheduler: str) ->
             run_task, list(tasks), pure=False, key=[f"rtht-run-{t.run}-{id(t)}" for t in tasks]
         )
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+        done = as_completed(futures)
         try:
-            for fut in as_completed(futures):
-                try:
-                    row = fut.result()
-                except Exception as exc:  # KilledWorker, a worker without rtht, ...
-                    row = failed_row(by_key[fut.key], exc)
-                on_row(row)
-                fut.release()
-        except BaseException:
+            while not done.is_empty() and stop.signum is None:
+                if not done.has_ready():
+                    time.sleep(0.05)
+                    continue
+                for fut in done.next_batch(block=False):
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # KilledWorker, a worker without rtht, ...
+                        row = failed_row(by_key[fut.key], exc)
+                    on_row(row)
+                    fut.release()
+        finally:
             client.cancel(futures)
-            raise
 
 
 # --- outputs ----------------------------------------------------------------------------------
@@ -873,17 +1161,96 @@ def columns_of(rows: Sequence[Mapping[str, Any]], tasks: Sequence[RunTask] = ())
         for k in r:
             if k not in seen and k not in tail:
                 seen[k] = None
-    if not any("log" in r for r in rows):
+    if not any(t.log for t in tasks) and not any("log" in r for r in rows):
         tail.remove("log")
     return [*seen, *tail]
 
 
-def write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
-    with open(path, "x", newline="") as fh:  # never overwrite
-        w = csv.writer(fh)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow(["" if r.get(c) is None else r.get(c) for c in columns])
+def csv_bytes(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> bytes:
+    """Rows as CSV lines (floats in full: repr), None as an empty field."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    for r in rows:
+        w.writerow(["" if r.get(c) is None else r.get(c) for c in columns])
+    return buf.getvalue().encode()
+
+
+class RowTable:
+    """The sweep's CSV, written as the runs finish: each row appended and fsynced as it
+    comes, so a full disk, a signal or a crash loses no finished run. A row that brings new
+    columns (the first run's metrics) rewrites the file with the wider header through a
+    temporary file renamed over it, so the file is one valid table at every moment; a write
+    that fails is cut back to the rows before it. The file is created exclusively (never
+    overwritten)."""
+
+    def __init__(self, path: Path, columns: Sequence[str]) -> None:
+        self.path = path
+        self.columns = list(columns)
+        self._known = set(self.columns)
+        self.rows: list[Mapping[str, Any]] = []  # the rows in the file, in its order
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+        self._size = 0
+        try:
+            self._append(csv_bytes([dict(zip(columns, columns, strict=True))], columns))
+        except BaseException:
+            self.close()
+            path.unlink()
+            raise
+
+    def _append(self, data: bytes) -> None:
+        try:
+            _write_all(self._fd, data)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self._size)
+            raise
+        self._size += len(data)
+
+    def add(self, row: Mapping[str, Any], columns: Callable[[], list[str]]) -> None:
+        """Append ``row``; ``columns()`` gives the table's columns with it when it has a
+        column the file has not."""
+        if any(k not in self._known for k in row):
+            self.rewrite([*self.rows, row], columns())
+        else:
+            self._append(csv_bytes([row], self.columns))
+            self.rows.append(row)
+
+    def rewrite(self, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
+        """The file replaced, atomically, by ``rows`` under ``columns``."""
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            data = csv_bytes([dict(zip(columns, columns, strict=True)), *rows], columns)
+            _write_all(fd, data)
+            os.replace(tmp, self.path)
+        except BaseException:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise
+        os.close(self._fd)
+        self._fd = fd  # the same file, now at self.path
+        os.lseek(fd, 0, os.SEEK_END)
+        self._size = len(data)
+        with contextlib.suppress(OSError):  # the rename itself durable
+            dfd = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        self.columns, self._known, self.rows = list(columns), set(columns), list(rows)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+    os.fsync(fd)
 
 
 def write_parquet(
@@ -911,8 +1278,16 @@ def write_parquet(
             typ = pa.float64()
         arrays[c] = pa.array(vals, type=typ)
     table = pa.table(arrays).replace_schema_metadata(meta)
-    with open(path, "xb") as fh:
-        pq.write_table(table, fh)
+    try:
+        with open(path, "xb") as fh:  # never overwrite
+            pq.write_table(table, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except FileExistsError:
+        raise
+    except BaseException:  # a full disk: no half-written file left
+        path.unlink(missing_ok=True)
+        raise
 
 
 NO_SUMMARY = frozenset({"run", "point", "draw", "cycles", "planned"})
@@ -1000,6 +1375,10 @@ class SweepResult:
     wall_s: float = 0.0
     planned: int = 0
     interrupted: bool = False
+    signal: str | None = None  # SIGINT or SIGTERM: what stopped the sweep
+    disk_error: str | None = None  # one line: a row or output that could not be written
+    safe: int = 0  # rows in the CSV
+    notes: list[str] = field(default_factory=list)
     tasks: list[RunTask] = field(default_factory=list, repr=False)
 
     @property
@@ -1018,6 +1397,97 @@ def output_paths(prefix: str | Path) -> tuple[Path, Path]:
     return Path(f"{p}.csv"), Path(f"{p}.parquet")
 
 
+#: What a row may take on disk: 300-600 B of CSV for the benchmark's 60-odd columns
+#: (floats in full), doubled for metrics a case adds. The table is written up to three
+#: times over (the CSV, its run-order rewrite beside it, the Parquet), plus a margin.
+ROW_BYTES = 1024
+TABLE_COPIES = 3
+TABLE_MARGIN = 64 << 10
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} TB"  # pragma: no cover
+
+
+def _log_bounds(tasks: Sequence[RunTask]) -> tuple[list[int], int]:
+    """Each run's log records' bytes (uncompressed, as the daemon bounds a log) and the fixed
+    part of one log (schemas, metadata, summary)."""
+    from rtht.cycle import cycle_count, rig_layout
+    from rtht.log.writer import log_bytes_bound
+
+    layouts: dict[str, Any] = {}
+    per: list[int] = []
+    fixed = 0
+    for t in tasks:
+        if t.scenario is None:
+            continue
+        test, rig = t.scenario.test, t.scenario.rig
+        if t.case not in layouts:
+            try:
+                layouts[t.case] = rig_layout(test, rig)
+            except ConfigError:
+                layouts[t.case] = None  # the run fails with its own message
+        layout = layouts[t.case]
+        if layout is None:
+            continue
+        fixed = max(fixed, log_bytes_bound(0, layout))
+        n = cycle_count(test.duration, 1.0 / rig.loop.rate_hz)
+        per.append(log_bytes_bound(n, layout) - log_bytes_bound(0, layout))
+    return per, fixed
+
+
+def space_needed(
+    tasks: Sequence[RunTask],
+    out_dir: Path,
+    keep_logs: Path | None,
+    parallel: int,
+    local: bool = True,
+) -> dict[Path, list[tuple[str, int]]]:
+    """What the sweep will write, by folder: the rows (in ``out_dir``), the kept logs, or,
+    on the local pool, the temporary logs of the ``parallel`` runs in progress."""
+    need: dict[Path, list[tuple[str, int]]] = {
+        out_dir: [("rows", len(tasks) * ROW_BYTES * TABLE_COPIES + TABLE_MARGIN)]
+    }
+    if not local:  # the logs are on the cluster's workers
+        return need
+    per, fixed = _log_bounds(tasks)
+    if not per:
+        return need
+    if keep_logs is not None:
+        need.setdefault(keep_logs, []).append(("kept logs", sum(per) + fixed))
+    else:
+        temp = Path(tempfile.gettempdir())
+        top = sorted(per, reverse=True)[: max(1, parallel)]
+        need.setdefault(temp, []).append(("temporary logs", sum(top) + fixed * len(top)))
+    return need
+
+
+def check_space(need: Mapping[Path, list[tuple[str, int]]]) -> None:
+    """A :class:`SweepError` unless each file system has the free space (os.statvfs: the
+    blocks an unprivileged writer may use) for what goes on it."""
+    by_fs: dict[int, tuple[Path, list[tuple[str, int]]]] = {}
+    for where, parts in need.items():
+        try:
+            dev = os.stat(where).st_dev
+        except OSError as exc:
+            raise SweepError(f"{where}: {exc.strerror or exc}") from None
+        by_fs.setdefault(dev, (where, []))[1].extend(parts)
+    for where, parts in by_fs.values():
+        st = os.statvfs(where)
+        free = st.f_bavail * st.f_frsize
+        total = sum(n for _, n in parts)
+        if free < total:
+            what = ", ".join(f"{name} {_size(n)}" for name, n in parts)
+            raise SweepError(
+                f"{where}: {_size(free)} free, the sweep needs about {_size(total)} there "
+                f"({what}): not started"
+            )
+
+
 def run_sweep(
     sweep: Sweep | str | Path,
     out: str | Path | None = None,
@@ -1028,7 +1498,10 @@ def run_sweep(
     progress: bool = False,
 ) -> SweepResult:
     """Plan, run and write a sweep: ``out`` is the prefix of ``out.csv`` and ``out.parquet``
-    (None: nothing written). Ctrl-C stops it with the rows done so far written."""
+    (None: nothing written). The CSV takes each row as its run finishes; the Parquet is
+    written at the end from the same rows. SIGINT or SIGTERM stops the sweep with the rows
+    done written (``interrupted``); a row that cannot be written (a full disk) stops it with
+    the rows before it safe in the CSV (``disk_error``)."""
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
     paths = output_paths(out) if out is not None else None
@@ -1038,33 +1511,91 @@ def run_sweep(
     if workers is not None and workers < 1:
         raise SweepError(f"--workers {workers}: must be at least 1")
     tasks = plan(sweep, keep_logs)
-    rows: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
-    result = SweepResult(rows, [], planned=len(tasks), tasks=tasks)
-    with _progress_bar(progress, len(tasks), sweep.name) as advance:
-
-        def on_row(row: dict[str, Any]) -> None:
-            rows.append(row)
-            advance(row)
-
+    n_workers = 1 if scheduler is None and len(tasks) <= 1 else (workers or os.cpu_count() or 1)
+    table: RowTable | None = None
+    if paths is not None:
         try:
-            execute(tasks, on_row, workers, scheduler)
-        except KeyboardInterrupt:
-            result.interrupted = True
+            paths[0].parent.mkdir(parents=True, exist_ok=True)
+            keep = Path(keep_logs).resolve() if keep_logs is not None else None
+            if keep is not None:
+                keep.mkdir(parents=True, exist_ok=True)
+            check_space(
+                space_needed(tasks, paths[0].parent, keep, n_workers, local=scheduler is None)
+            )
+            table = RowTable(paths[0], columns_of([], tasks))
+        except FileExistsError:
+            raise SweepError(f"{paths[0]}: exists; give another --out") from None
+        except OSError as exc:
+            raise SweepError(f"{paths[0]}: cannot be written ({exc.strerror or exc})") from None
+    result = SweepResult([], [], planned=len(tasks), tasks=tasks)
+    rows = result.rows
+    tmp_dir = tempfile.mkdtemp(prefix="rtht-sweep-") if scheduler is None else None
+    stop = StopSignals(forward=scheduler is None and n_workers == 1)
+    t0 = time.perf_counter()
+    try:
+        with stop, _progress_bar(progress, len(tasks), sweep.name) as advance:
+
+            def on_row(row: dict[str, Any]) -> None:
+                rows.append(row)
+                if table is not None:
+                    try:
+                        table.add(row, lambda: columns_of(rows, tasks))
+                    except OSError as exc:
+                        raise RowsNotSaved(table.path, exc, len(table.rows)) from None
+                advance(row)
+
+            try:
+                execute(tasks, on_row, workers, scheduler, stop=stop, tmp_dir=tmp_dir)
+            except RowsNotSaved as exc:
+                result.disk_error = (
+                    f"{exc.path}: {exc.strerror}: the sweep stopped; {exc.safe} of "
+                    f"{len(tasks)} runs are safe in {exc.path}"
+                )
+    finally:
+        if tmp_dir is not None:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
     result.wall_s = time.perf_counter() - t0
+    result.interrupted, result.signal = stop.signum is not None, stop.name
     rows.sort(key=lambda r: r["run"])
     result.columns = columns_of(rows, tasks)
     rows[:] = [{c: r.get(c) for c in result.columns} for r in rows]  # every row every column
-    if paths is not None:
-        paths[0].parent.mkdir(parents=True, exist_ok=True)
-        meta = {
-            "rtht.sweep": json.dumps(sweep.config.model_dump(mode="json", by_alias=True)),
-            "rtht.sweep_file": str(sweep.origin.resolve()),
-        }
-        write_csv(paths[0], rows, result.columns)
-        write_parquet(paths[1], rows, result.columns, meta)
-        result.csv, result.parquet = paths
+    if table is None or paths is None:
+        return result
+    try:
+        result.csv = paths[0]
+        if result.disk_error is None:
+            _finish_outputs(sweep, result, table, paths[1])
+        result.safe = len(table.rows)
+    finally:
+        table.close()
     return result
+
+
+def _finish_outputs(sweep: Sweep, result: SweepResult, table: RowTable, parquet: Path) -> None:
+    """The CSV rewritten in run order, then the Parquet: either may fail on a full disk,
+    and then the CSV still holds every row (in the order the runs finished)."""
+    if [r["run"] for r in table.rows] != [r["run"] for r in result.rows] or (
+        table.columns != result.columns
+    ):
+        try:
+            table.rewrite(result.rows, result.columns)
+        except OSError as exc:
+            result.notes.append(
+                f"{table.path}: left in the order the runs finished ({exc.strerror or exc})"
+            )
+    meta = {
+        "rtht.sweep": json.dumps(sweep.config.model_dump(mode="json", by_alias=True)),
+        "rtht.sweep_file": str(sweep.origin.resolve()),
+    }
+    try:
+        write_parquet(parquet, result.rows, result.columns, meta)
+    except OSError as exc:
+        result.disk_error = (
+            f"{parquet}: not written ({exc.strerror or exc}); all {len(table.rows)} rows are "
+            f"in {table.path}"
+        )
+    else:
+        result.parquet = parquet
 
 
 class _progress_bar:
@@ -1148,12 +1679,6 @@ def cli(args: Any) -> int:
     for path in output_paths(out):
         if path.exists():
             raise SweepError(f"{path}: exists; give another --out")
-        try:  # before hours of runs: the directory exists and takes a file
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryFile(dir=path.parent):
-                pass
-        except OSError as exc:
-            raise SweepError(f"{path}: cannot be written ({exc.strerror or exc})") from None
     print(f"rtht sweep: {sweep.name}: {total} runs ({shape or '1 run'}) on {where}", flush=True)
     res = run_sweep(
         sweep,
@@ -1165,7 +1690,8 @@ def cli(args: Any) -> int:
     )
     rate = len(res.rows) / res.wall_s if res.wall_s > 0 else math.nan
     print(f"ran {len(res.rows)}/{res.planned} runs in {res.wall_s:.1f} s ({rate:.2f} runs/s)")
-    print(f"wrote {res.csv} and {res.parquet}")
+    wrote = f"wrote {res.csv} ({res.safe} rows)" + (f" and {res.parquet}" if res.parquet else "")
+    print(wrote)
     shown = [c for c in res.columns if c not in redundant_inputs(cfg)]
     print(format_summary(res.rows, shown))
     if args.by_case and n_cases > 1:
@@ -1173,9 +1699,16 @@ def cli(args: Any) -> int:
             sub = [r for r in res.rows if r["case"] == case]
             print()
             print(format_summary(sub, shown, title=f"case {case}"))
+    for note in res.notes:
+        print(f"rtht sweep: {note}", file=sys.stderr)
+    if res.disk_error:
+        print(f"rtht sweep: {res.disk_error}", file=sys.stderr)
+        return 1
     if res.interrupted:
         print(
-            f"rtht sweep: interrupted: {len(res.rows)}/{res.planned} runs written", file=sys.stderr
+            f"rtht sweep: interrupted ({res.signal}): {res.safe}/{res.planned} runs written "
+            f"to {res.csv}",
+            file=sys.stderr,
         )
         return 1
     return 0 if res.all_stable else 1

@@ -4,13 +4,22 @@ perturbed-plant sweep, and a tiny real sweep on the local process pool and on a 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pyarrow.parquet as pq
 import pytest
+import yaml
 
 from rtht.cli import main
 from rtht.config import load_scenario
@@ -161,6 +170,20 @@ def sweep(**kw) -> dict:
         (sweep(scenarios=["a.yaml"]), "either scenario"),
         (sweep(scenario="nowhere.yaml"), "case nowhere"),
         (sweep(bogus=1), "bogus"),
+        # numbers no float holds: tracebacks on af4ecec (OverflowError), one line here
+        (sweep(set={"test.duration": "1" * 400}), "set.test.duration: '111"),
+        (sweep(set={"test.duration": "2 * " + "1" * 400}), "an integer of 400 digits"),
+        (sweep(set={"test.duration": 10**400}), "set.test.duration: an integer of 401 digits"),
+        (sweep(derived={"d": "1" * 400}, set={"test.duration": "d"}), "derived.d: "),
+        (sweep(seed=1, runs=2, parameters={"d": {"uniform": [-1e308, 1e308]}},
+               set={"test.duration": "d"}), "parameters.d: uniform: the width of "
+         "[-1e+308, 1e+308] overflows"),
+        (sweep(parameters={"d": {"linspace": [-1e308, 1e308, 3]}}, set={"test.duration": "d"}),
+         "parameters.d: linspace: the width"),
+        (sweep(seed=1, runs=2, parameters={"d": {"normal": [0.0, 1e308]}},
+               set={"test.duration": "d"}), "parameters.d: normal: [0.0, 1e+308]: mean ± 10 sd"),
+        (sweep(seed=1, runs=2, parameters={"d": {"lognormal": [800.0, 1.0]}},
+               set={"test.duration": "d"}), "parameters.d: lognormal: [800.0, 1.0]: exp(mu"),
     ],
 )  # fmt: skip
 def test_a_bad_sweep_file_is_one_line_naming_its_field(data, why):
@@ -169,6 +192,20 @@ def test_a_bad_sweep_file_is_one_line_naming_its_field(data, why):
     assert why in str(exc.value)
     assert str(exc.value).startswith(str(ORIGIN))
     assert "\n" not in str(exc.value)
+
+
+def test_rtht_sweep_on_an_infinite_range_is_one_line_and_no_warning(tmp_path, capsys):
+    """``uniform: [-1e308, 1e308]`` was an OverflowError traceback from numpy; a linspace of
+    it printed numpy's RuntimeWarnings before its error."""
+    for param in ({"uniform": [-1e308, 1e308]}, {"linspace": [-1e308, 1e308, 3]}):
+        path = tmp_path / "inf.yaml"
+        data = {**sweep(seed=1, runs=2, parameters={"d": param}, set={"test.duration": "d"}),
+                "scenario": str(CASE1)}  # fmt: skip
+        path.write_text(yaml.safe_dump(data))
+        assert main(["sweep", str(path), "--dry-run"]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "Warning" not in err, err
+        assert err.startswith(f"rtht: error: {path}: parameters.d: ") and "overflows" in err
 
 
 def test_a_value_the_scenario_refuses_is_that_runs_error_not_the_sweeps():
@@ -342,8 +379,6 @@ def test_the_command_line_writes_the_table_prints_the_summary_and_exits_1_on_a_t
     path = tmp_path / "tiny.yaml"
     scenario = str(CASE1)
     small = {**TINY, "scenario": scenario, "runs": 1}
-    import yaml
-
     path.write_text(yaml.safe_dump(small))
     out = tmp_path / "res" / "tiny"
     logs = tmp_path / "logs"
@@ -369,54 +404,304 @@ def test_the_command_line_writes_the_table_prints_the_summary_and_exits_1_on_a_t
     assert "3 runs" in dry and "refused: 1" in dry
 
 
-@pytest.mark.parametrize("workers", ["2", "1"])  # 1: the runs go in the rtht process itself
-def test_ctrl_c_stops_the_sweep_soon_and_writes_the_rows_done(tmp_path, workers):
-    """SIGINT to the process group, as a terminal's Ctrl-C: the runs in progress stop, the
-    runs not started are cancelled, the rows done are written, exit 1, no process left."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
+# --- real processes, real signals, a real full disk -------------------------------------------
 
-    import yaml
+RTHT = Path(sys.executable).with_name("rtht")
 
-    path = tmp_path / "long.yaml"
-    data = {**TINY, "scenario": str(CASE1), "runs": 40, "parameters": {
-        "k_e": TINY["parameters"]["k_e"]}, "set": {"test.duration": 8.0,
-        "rig.sim.specimen.k": "k_e"}}  # fmt: skip
-    data.pop("derived")
+
+def sem_entries() -> set[str]:
+    """POSIX semaphores in /dev/shm (multiprocessing's are sem.mp-*)."""
+    return {p.name for p in Path("/dev/shm").glob("sem.*")}
+
+
+def long_sweep(tmp_path: Path, runs: int, duration: float, name: str = "long") -> Path:
+    """A Monte Carlo of ``runs`` runs of case 1, ``duration`` s simulated each."""
+    path = tmp_path / f"{name}.yaml"
+    data = {"name": name, "scenario": str(CASE1), "seed": 5, "runs": runs,
+            "parameters": {"k_e": {"normal": [1.19e6, 5.0e4]}},
+            "set": {"test.duration": duration, "rig.sim.specimen.k": "k_e"}}  # fmt: skip
     path.write_text(yaml.safe_dump(data))
-    logs, out = tmp_path / "logs", tmp_path / "out"
-    exe = Path(sys.executable).with_name("rtht")
-    argv = [str(exe), "sweep", str(path), "--out", str(out), "--workers", workers, "--quiet",
-            "--keep-logs", str(logs)]  # fmt: skip
-    proc = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )  # fmt: skip
-    try:
-        for _ in range(600):  # until the third run has started: one or two are done
-            if len(list(logs.glob("*.mcap"))) >= 3:
-                break
+    return path
+
+
+class Sweeper:
+    """``rtht sweep`` as a real process in a session of its own, with TMPDIR a folder of the
+    test's; every descendant it has is noted while it runs (psutil), so that once it has gone
+    the test can check that none is left, wherever it was reparented."""
+
+    def __init__(self, tmp_path: Path, *args: str) -> None:
+        self.tmp = tmp_path / "tmp"
+        self.tmp.mkdir(exist_ok=True)
+        env = {**os.environ, "TMPDIR": str(self.tmp)}
+        self.proc = subprocess.Popen(
+            [str(RTHT), "sweep", *args, "--quiet"], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+        )  # fmt: skip
+        self.ps = psutil.Process(self.proc.pid)
+        self.seen: dict[int, psutil.Process] = {}
+
+    def track(self) -> None:
+        with contextlib.suppress(psutil.Error):
+            for c in self.ps.children(recursive=True):
+                self.seen.setdefault(c.pid, c)
+
+    def until(self, cond, timeout: float = 180.0) -> bool:
+        """Track until ``cond()`` holds (True), or the sweep ends or the time is up (False)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            self.track()
+            if cond():
+                return True
+            time.sleep(0.05)
+        return False
+
+    def temp_logs(self) -> list[Path]:
+        return sorted(self.tmp.rglob("*.mcap"))
+
+    def finish(self, timeout: float = 300.0) -> tuple[str, str]:
+        return self.proc.communicate(timeout=timeout)
+
+    def survivors(self, timeout: float = 30.0) -> list[str]:
+        """The descendants still running once they have had ``timeout`` s to go."""
+
+        def alive(p: psutil.Process) -> bool:
+            try:
+                return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+            except psutil.Error:
+                return False
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            left = [p for p in self.seen.values() if alive(p)]
+            if not left:
+                return []
             time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 1
-    assert "Traceback" not in stderr
-    assert "rtht sweep: interrupted:" in stderr
-    rows = pq.read_table(out.with_suffix(".parquet")).to_pylist()
-    assert 1 <= len(rows) < 40
-    assert all(Path(r["log"]).is_file() for r in rows if r["stable"])
-    for _ in range(100):  # the workers are gone with the parent
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
+        return [f"{p.pid} {' '.join(p.cmdline())[:80]}" for p in left if alive(p)]
+
+    def kill(self) -> None:
+        for p in [self.ps, *self.seen.values()]:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.communicate(timeout=30)
+
+
+@pytest.fixture
+def sweeper(tmp_path):
+    made: list[Sweeper] = []
+
+    def start(*args: str) -> Sweeper:
+        made.append(Sweeper(tmp_path, *args))
+        return made[-1]
+
+    yield start
+    for s in made:
+        s.kill()
+
+
+def csv_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = list(reader)
+    assert all(len(r) == len(header) for r in rows), "a row cut short"
+    return header, [dict(zip(header, r, strict=True)) for r in rows]
+
+
+@pytest.mark.parametrize(("sig", "workers"), [
+    ("SIGINT", "2"), ("SIGINT", "1"), ("SIGTERM", "2"), ("SIGTERM", "1")])  # fmt: skip
+def test_a_signal_stops_the_sweep_its_workers_and_temp_logs_and_writes_the_rows_done(
+    tmp_path, sweeper, sig, workers
+):
+    """SIGINT to the process group, as a terminal's Ctrl-C, or SIGTERM to the parent alone,
+    as a batch system's stop (on af4ecec SIGTERM killed the parent alone: the forkserver and
+    the workers ran on, the rows and the temporary logs were lost, semaphores stayed in
+    /dev/shm). --workers 1: the runs go in the rtht process itself. The runs in progress stop,
+    the rows done are in the CSV and the Parquet, exit 1, no process and no temporary log
+    left."""
+    sems = sem_entries()
+    out = tmp_path / "out"
+    sw = sweeper(str(long_sweep(tmp_path, 40, 8.0)), "--out", str(out), "--workers", workers)
+    names: set[str] = set()
+
+    def third_run_started() -> bool:  # one or two are done
+        names.update(p.name for p in sw.temp_logs())
+        return len(names) >= 3
+
+    assert sw.until(third_run_started), sw.finish()
+    if sig == "SIGINT":
+        os.killpg(sw.proc.pid, signal.SIGINT)
     else:
-        pytest.fail("a worker of the interrupted sweep is still running")
+        sw.proc.send_signal(signal.SIGTERM)
+    stdout, stderr = sw.finish()
+    assert sw.proc.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    last = stderr.splitlines()[-1]
+    assert last.startswith(f"rtht sweep: interrupted ({sig}): ") and str(out) in last, stderr
+    written = int(last.split(": ")[2].split("/")[0])
+    assert 1 <= written < 40
+    header, rows = csv_rows(out.with_suffix(".csv"))
+    assert len(rows) == written and [int(r["run"]) for r in rows] == sorted(
+        int(r["run"]) for r in rows
+    )
+    assert any(r["stable"] == "True" for r in rows)
+    assert pq.read_table(out.with_suffix(".parquet")).num_rows == written
+    assert sw.survivors() == []
+    assert sem_entries() - sems == set()
+    assert sw.temp_logs() == [] and not list(sw.tmp.glob("rtht-sweep-*"))
+
+
+def test_a_sigkilled_sweep_leaves_no_worker_and_no_temporary_log(tmp_path, sweeper):
+    """SIGKILL to the parent: nothing can run in it, so the workers go by themselves (the
+    parent's death closes the forkserver, whose death sends each worker the SIGTERM of
+    PR_SET_PDEATHSIG; a worker removes its run's temporary log and exits). On af4ecec the
+    workers ran their runs on after the parent had gone."""
+    sems = sem_entries()
+    sw = sweeper(str(long_sweep(tmp_path, 4, 60.0)), "--out", str(tmp_path / "out"),
+                 "--workers", "2")  # fmt: skip
+    assert sw.until(lambda: len(sw.temp_logs()) >= 2), sw.finish()  # both workers in a run
+    sw.track()
+    assert len(sw.seen) >= 3  # the forkserver and two workers (and the resource tracker)
+    sw.proc.kill()
+    sw.finish()
+    assert sw.survivors(timeout=15.0) == []
+    assert sw.temp_logs() == []
+    assert sem_entries() - sems == set()
+
+
+def test_a_worker_killed_mid_run_is_that_runs_error_row_and_its_log_is_removed(tmp_path, sweeper):
+    """A worker SIGKILLed (as by the OOM killer) during a run: that run is an error row naming
+    the signal, its temporary log is removed at once, a new worker takes the rest and every
+    other run is done. On af4ecec the broken pool re-ran it (and the other run in flight),
+    recorded no error, and left the dead run's temporary log behind."""
+    sems = sem_entries()
+    out = tmp_path / "out"
+    sw = sweeper(str(long_sweep(tmp_path, 6, 6.0)), "--out", str(out), "--workers", "2")
+    victim: list[tuple[psutil.Process, Path]] = []
+
+    def a_worker_writing_a_log() -> bool:
+        for p in list(sw.seen.values()):
+            with contextlib.suppress(psutil.Error):
+                for f in p.open_files():
+                    if f.path.endswith(".mcap") and Path(f.path).is_relative_to(sw.tmp):
+                        victim.append((p, Path(f.path)))
+                        return True
+        return False
+
+    assert sw.until(a_worker_writing_a_log), sw.finish()
+    proc, log = victim[0]
+    run = int(log.stem.split("-")[1])
+    proc.send_signal(signal.SIGKILL)
+    assert sw.until(lambda: not log.exists(), timeout=60) or not log.exists()
+    stdout, stderr = sw.finish()
+    assert sw.proc.returncode == 1 and "Traceback" not in stderr, stderr
+    header, rows = csv_rows(out.with_suffix(".csv"))
+    assert [int(r["run"]) for r in rows] == list(range(6))
+    dead = rows[run]
+    assert "WorkerDied" in dead["error"] and "killed by SIGKILL" in dead["error"], dead
+    assert dead["stable"] == "False"
+    assert all(r["stable"] == "True" and r["error"] == "" for i, r in enumerate(rows) if i != run)
+    assert f"errors: 1 (first, run {run}: WorkerDied" in stdout
+    assert sw.survivors() == [] and sw.temp_logs() == []
+    assert sem_entries() - sems == set()
+
+
+@contextlib.contextmanager
+def small_disk(where: Path, size: str):
+    """A real tmpfs of ``size`` mounted at ``where`` (root only), unmounted after."""
+    where.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                          capture_output=True, text=True)  # fmt: skip
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs for a real full disk: {done.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def fill(disk: Path) -> None:
+    """Write a file until the disk has no byte left."""
+    with open(disk / "filler", "ab", buffering=0) as fh:
+        block = b"\0" * 4096
+        with contextlib.suppress(OSError):
+            while True:
+                fh.write(block)
+        with contextlib.suppress(OSError):
+            while True:
+                fh.write(b"\0")
+
+
+def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
+    """The rows are in the CSV as the runs finish: a disk that fills under the sweep stops it
+    with one line saying how many rows are safe, and the CSV holds exactly those, whole. On
+    af4ecec the CSV was written only at the end, and a full disk lost every row."""
+    sems = sem_entries()
+    with small_disk(tmp_path / "disk", "1m") as disk:
+        out = disk / "out"
+        sw = sweeper(str(long_sweep(tmp_path, 30, 1.0)), "--out", str(out), "--workers", "2")
+        path = out.with_suffix(".csv")
+
+        def rows_written() -> bool:
+            with contextlib.suppress(OSError):
+                return len(path.read_text().splitlines()) >= 3
+            return False
+
+        assert sw.until(rows_written, timeout=240), "no row in the CSV while the sweep runs"
+        fill(disk)
+        stdout, stderr = sw.finish()
+        assert sw.proc.returncode == 1 and "Traceback" not in stderr, stderr
+        lines = stderr.splitlines()
+        assert len(lines) == 1, stderr
+        want = re.compile(
+            rf"rtht sweep: {re.escape(str(path))}: No space left on device: the "
+            rf"sweep stopped; (\d+) of 30 runs are safe in {re.escape(str(path))}"
+        )
+        m = want.fullmatch(lines[0])
+        assert m, lines[0]
+        header, rows = csv_rows(path)
+        assert len(rows) == int(m.group(1)) >= 2
+        assert len({r["run"] for r in rows}) == len(rows) and int(m.group(1)) < 30
+        assert all(r["stable"] == "True" and r["tracking.nrms_pct"] for r in rows)
+        assert not out.with_suffix(".parquet").exists()
+        assert [p.name for p in disk.iterdir()] == ["out.csv", "filler"] or sorted(
+            p.name for p in disk.iterdir()
+        ) == ["filler", "out.csv"]
+        assert sw.survivors() == [] and sw.temp_logs() == []
+    assert sem_entries() - sems == set()
+
+
+def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper, capsys):
+    """Before any run: the free bytes (statvfs) against the rows and the logs the sweep will
+    write. On af4ecec the check only created a file, which a full tmpfs still allows; the
+    rows were then lost at the end."""
+    with small_disk(tmp_path / "disk", "200k") as disk:
+        fill(disk)
+        out = disk / "out"
+        one = long_sweep(tmp_path, 1, 1.0, "one")
+        assert main(["sweep", str(one), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert re.fullmatch(
+            rf"rtht: error: {re.escape(str(disk))}: 0 B free, the sweep needs "
+            r"about \S+ kB there \(rows \S+ kB\): not started\n",
+            err,
+        ), err
+        assert not out.with_suffix(".csv").exists()
+        (disk / "filler").unlink()
+        # 100 rows: 100 x 3 x 1 kB and the margin, over the 200 kB disk
+        many = long_sweep(tmp_path, 100, 1.0, "many")
+        assert main(["sweep", str(many), "--out", str(out), "--dry-run"]) == 0
+        capsys.readouterr()
+        assert main(["sweep", str(many), "--out", str(out), "--quiet"]) == 2
+        assert "the sweep needs about 373 kB there (rows 373 kB)" in capsys.readouterr().err
+        # kept logs: one 41.2 s run at 4096 Hz, up to 55.5 MB uncompressed and the margin
+        full_run = tmp_path / "full.yaml"
+        full_run.write_text(
+            yaml.safe_dump({"scenario": str(CASE1), "set": {"test.duration": 41.2}})
+        )
+        logs = disk / "logs"
+        argv = ["sweep", str(full_run), "--out", str(tmp_path / "o"), "--keep-logs", str(logs)]
+        assert main([*argv, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"rtht: error: {logs}: " in err and "(kept logs 72.3 MB)" in err, err
+        assert not (tmp_path / "o.csv").exists()
