@@ -19,6 +19,7 @@ A backend class declares what rtht needs to know without instantiating it:
 - ``section``: the name of that section, by default the backend's own registry name; two
   backends may share one (``can`` and ``can-emulated`` both read ``can``);
 - ``uses``: other sections it needs (``can-emulated`` plays the ``sim`` rig);
+- ``check_settings``: what configuring would refuse, checked without opening anything;
 - ``provides_truth``: whether :meth:`truth` gives the simulated rig's truth every cycle (the
   log's ``/rtht/sim`` topic is written exactly when this is true, in every mode; its fields
   are :meth:`truth_fields`); such a backend reads the test's boundary inputs from ``drive``
@@ -325,6 +326,15 @@ class HardwareInterface(ABC):
     def health_text(self) -> str:
         """Which sensor or frame made the health bad, for the fault event; "" if unknown."""
         return ""
+
+    @classmethod  # noqa: B027 - optional hook
+    def check_settings(
+        cls, settings: dict[str, Any], dt: float, part: NumericalPart | None = None
+    ) -> None:
+        """Refuse (HalError) what :meth:`configure` at this ``dt``, and :meth:`prepare` for a
+        test with this numerical part (None: the rig alone), would refuse beyond the schema,
+        without opening anything: ``rtht check``, ``rtht sim`` and a daemon START call it
+        (rtht.config.check_run), so none of them accepts what another refuses."""
 
     @classmethod
     def check_report(cls, settings: dict[str, Any], dt: float) -> list[str]:

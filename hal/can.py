@@ -666,6 +666,13 @@ class CanBackend(HardwareInterface):
     # --- rtht check --------------------------------------------------------------------------
 
     @classmethod
+    def check_settings(
+        cls, settings: dict[str, Any], dt: float, part: NumericalPart | None = None
+    ) -> None:
+        """The DBC and the map, resolved as configure resolves them (no bus opened)."""
+        cls(settings, dt)._build()
+
+    @classmethod
     def check_report(cls, settings: dict[str, Any], dt: float) -> list[str]:
         """Validate the DBC and map, and report the bus load at this rate."""
         backend = cls(settings, dt)
@@ -781,6 +788,16 @@ class EmulatedCanBackend(CanBackend):
         super().write(commands)
         d = self.drive
         self.emulator.step(d.r1, d.r1_dot, d.xg_ddot)
+
+    @classmethod
+    def check_settings(
+        cls, settings: dict[str, Any], dt: float, part: NumericalPart | None = None
+    ) -> None:
+        """The map, and the sim rig the emulator plays (and its reference) built at ``dt``."""
+        from hal.sim import check_sim_rig
+
+        super().check_settings(settings, dt, part)
+        check_sim_rig(settings["sim"], dt, part, "can-emulated: the sim rig")
 
     @classmethod
     def truth_fields(

@@ -472,9 +472,29 @@ def prepare_reference(rig: Any, settings: dict[str, Any], part: NumericalPart) -
             raise HalError(f"sim: cannot assemble the emulated reference: {exc}") from None
 
 
+def check_sim_rig(
+    settings: dict[str, Any], dt: float, part: NumericalPart | None, who: str = "sim"
+) -> None:
+    """Build the simulated rig at ``dt`` (and its reference for ``part``) as configure and
+    prepare do, and throw it away: a model the loop rate cannot integrate, or whose derived
+    coefficients are not finite, is a HalError now (shared with ``can-emulated``)."""
+    try:
+        rig = build_rig(settings, dt)
+    except ValueError as exc:
+        raise HalError(f"{who}: {exc}") from None
+    if part is not None:
+        prepare_reference(rig, settings, part)
+
+
 class SimBackend(HardwareInterface):
     settings_model = SimRigConfig
     provides_truth = True
+
+    @classmethod
+    def check_settings(
+        cls, settings: dict[str, Any], dt: float, part: NumericalPart | None = None
+    ) -> None:
+        check_sim_rig(settings, dt, part)
 
     @classmethod
     def channels(cls, settings: dict[str, Any]) -> Channels:

@@ -25,15 +25,11 @@ def _progress(k: int, n: int) -> None:
 
 
 def check_layout(path: str | Path, scenario) -> None:
-    """The test on its rig: channels, inputs and the log record (a ConfigError naming the
-    file, before anything runs)."""
-    from rtht.config import ConfigError
-    from rtht.cycle import rig_layout
+    """The test on its rig: all that ``rtht sim`` and START refuse, checked by the one
+    validation path (rtht.config.check_run: a ConfigError naming the file, nothing run)."""
+    from rtht.config import check_run
 
-    try:
-        rig_layout(scenario.test, scenario.rig)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    check_run(scenario.test, scenario.rig, path)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ unit is not SI spells it (``rate_hz``).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -36,6 +37,12 @@ from rtht.yamlsafe import read_regular as read_regular
 # The excitation is precomputed for the whole test (24 B a cycle) and every cycle is logged
 # (about 0.65 GiB an hour at 1 kHz): these bounds keep a typo from exhausting memory or disk.
 MAX_TEST_DURATION = 86_400.0  # s, one day
+# The loop rate (docs/user-guide.md, "The loop rate"): real-time hybrid tests run at hundreds
+# of Hz to a few kHz (the RTHS benchmark at 4096 Hz). Above 20 kHz one Python cycle (tens of
+# µs) no longer fits the period. Below 10 Hz a command is held for more than 100 ms (no
+# actuator is driven in real time like that), an interlock sees a fault a whole period late,
+# and the loop's heartbeat, beaten once a cycle, goes stale for the daemon's watchdog.
+MIN_RATE_HZ = 10.0
 MAX_RATE_HZ = 20_000.0
 
 MAX_HISTORY_BYTES = 64 << 20  # a recorded motion: a day at 100 Hz is ~20 MB of CSV
@@ -341,11 +348,22 @@ class NoExcitation(Model):
     kind: Literal["none"] = "none"
 
 
+def _finite_rate(amplitude: float, rate: float, what: str) -> None:
+    """The signal's derivative (r1' drives the model) must be finite: amplitude x rate."""
+    if not math.isfinite(abs(amplitude) * rate):
+        raise ValueError(f"{what} overflows (amplitude {amplitude:g}): the derivative is inf")
+
+
 class Sine(Model):
     kind: Literal["sine"]
     amplitude: Finite
     frequency_hz: PositiveFloat
     phase: Finite = 0.0
+
+    @model_validator(mode="after")
+    def _rate(self) -> Sine:
+        _finite_rate(self.amplitude, 2.0 * math.pi * self.frequency_hz, "amplitude x 2 pi f")
+        return self
 
 
 class RampedSine(Model):
@@ -357,6 +375,12 @@ class RampedSine(Model):
     ramp: PositiveFloat
     phase: Finite = 0.0
 
+    @model_validator(mode="after")
+    def _rate(self) -> RampedSine:
+        w = 2.0 * math.pi * self.frequency_hz
+        _finite_rate(self.amplitude, w + 1.0 / self.ramp, "amplitude x (2 pi f + 1/ramp)")
+        return self
+
 
 class Sweep(Model):
     """Linear sweep from f0_hz to f1_hz over ``sweep_time`` seconds (then constant at f1)."""
@@ -366,6 +390,14 @@ class Sweep(Model):
     f0_hz: PositiveFloat
     f1_hz: PositiveFloat
     sweep_time: PositiveFloat
+
+    @model_validator(mode="after")
+    def _rate(self) -> Sweep:
+        w = 2.0 * math.pi * max(self.f0_hz, self.f1_hz)
+        _finite_rate(self.amplitude, w, "amplitude x 2 pi max(f0, f1)")
+        if not math.isfinite(self.f1_hz - self.f0_hz):
+            raise ValueError("f1_hz - f0_hz overflows")
+        return self
 
 
 class TimeHistory(Model):
@@ -480,7 +512,7 @@ class LoopConfig(Model):
     sleeps: a spin costs a whole CPU, which only an isolated one can give. Measured on a VM
     without an idle driver: a long sleep makes the next cycle about twice as slow."""
 
-    rate_hz: Annotated[float, Field(gt=0.0, le=MAX_RATE_HZ)] = 1000.0
+    rate_hz: Annotated[float, Field(ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] = 1000.0
     priority: int = Field(default=80, ge=1, le=99)
     cpu: int | None = None
     spin: NonNegFloat | Literal["auto"] = "auto"
@@ -618,6 +650,11 @@ class RigConfig(Model):
             rig = handler(data)
         except ValidationError as exc:
             errors = exc.errors() + errors
+        else:
+            period, beat = 1.0 / rig.loop.rate_hz, rig.daemon.heartbeat_timeout
+            if 2.0 * period > beat:  # one late cycle must not look like a hung loop
+                why = f"the loop period ({period:g} s) must be at most half daemon.heartbeat"
+                errors.append(_error(("loop", "rate_hz"), f"{why}_timeout ({beat:g} s)"))
         if errors:
             raise ValidationError.from_exception_data(cls.__name__, errors)
         return rig
@@ -719,8 +756,11 @@ def check_duration(value: Any, what: str = "duration") -> float:
 
 
 def validate(model: type[Model], data: Any, origin: str | Path) -> Any:
+    import numpy as np  # validators compute (eigenvalues of M): no RuntimeWarning lines
+
     try:
-        return model.model_validate(data)
+        with np.errstate(all="ignore"):
+            return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(_format_error(origin, exc, data)) from None
     except (TypeError, ValueError, RecursionError) as exc:  # pragma: no cover - defensive
@@ -734,7 +774,86 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def load_rig(path: str | Path) -> RigConfig:
-    return resolve_rig(validate(RigConfig, load_yaml(path), path), Path(path).parent)
+    rig = resolve_rig(validate(RigConfig, load_yaml(path), path), Path(path).parent)
+    check_rig(rig, path, "")
+    return rig
+
+
+def check_rig(rig: RigConfig, origin: str | Path, at: str = "rig.") -> None:
+    """The rig's backend as configuring it at the loop rate would find it, nothing opened:
+    its model built (finite at this rate), its CAN map and DBC resolved (``check_settings``).
+    ``at``: the rig's place in the file, for the message."""
+    _backend_check(rig, None, origin, at)
+
+
+def _backend_check(rig: RigConfig, part: Any, origin: str | Path, at: str) -> None:
+    import numpy as np
+
+    settings = backend_settings(rig)
+    try:
+        with np.errstate(all="ignore"):
+            hal.backend_class(rig.backend).check_settings(settings, 1.0 / rig.loop.rate_hz, part)
+    except (hal.HalError, ValueError) as exc:
+        raise ConfigError(f"{origin}: {at}{_one_line(exc)}") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 400 else text[:397] + "..."
+
+
+def check_run(
+    test: TestConfig,
+    rig: RigConfig,
+    origin: str | Path,
+    duration: float | None = None,
+    at: str = "rig.",
+) -> Any:
+    """Everything ``rtht sim`` and a daemon START would refuse for this test on this rig,
+    built at configure time and thrown away, with no hardware opened and nothing written:
+    the log record's layout (channels, inputs) and its fit in the log ring, the rig's backend
+    and the reference it assembles for the test (:func:`check_rig`), the numerical model,
+    the controller's law and stages (every derived coefficient finite), the interlocks, the
+    excitation's first block, and the duration. ``rtht check``, ``rtht sim`` and START call
+    this one function, so they cannot diverge. Returns the log layout; a ConfigError of one
+    line naming ``origin`` otherwise, with numpy's floating-point warnings silenced."""
+    import numpy as np
+
+    from rtht.control import make_compensator
+    from rtht.cycle import cycle_count, rig_layout
+    from rtht.excitation import ExcitationTable
+    from rtht.model import NumericalModel, numerical_part
+    from rtht.rt.ring import check_fits
+    from rtht.safety import Interlocks
+
+    if duration is not None:
+        duration = check_duration(duration)
+    try:
+        with np.errstate(all="ignore"):
+            layout = rig_layout(test, rig)
+            check_fits(layout)
+    except (ConfigError, hal.HalError) as exc:
+        raise ConfigError(f"{origin}: {_one_line(exc)}") from None
+    _backend_check(rig, numerical_part(test), origin, at)
+    dt = 1.0 / rig.loop.rate_hz
+    try:
+        with np.errstate(all="ignore"):
+            NumericalModel(test.substructure, dt)
+            law = make_compensator(test.controller, dt).law
+            Interlocks(rig.limits, dt, adaptive=bool(law.adaptive))
+            n = cycle_count(duration if duration is not None else test.duration, dt)
+            ex = test.excitation
+            table = ExcitationTable(ex.r1, ex.r2, dt, n, xg=ex.ground_acceleration)
+    except (ConfigError, hal.HalError) as exc:
+        raise ConfigError(f"{origin}: {_one_line(exc)}") from None
+    except (ValueError, ArithmeticError) as exc:  # numpy/scipy on a model they cannot take
+        raise ConfigError(f"{origin}: test: cannot be built: {_one_line(exc)}") from None
+    for name, values in (("r1", table.r1), ("r2", table.r2), ("ground_acceleration", table.xg)):
+        if not all(map(math.isfinite, values)):
+            raise ConfigError(f"{origin}: test.excitation.{name}: not finite")
+    if not all(map(math.isfinite, table.r1_dot)):
+        raise ConfigError(f"{origin}: test.excitation.r1: its derivative is not finite")
+    return layout
 
 
 def resolve_rig(rig: RigConfig, base: Path) -> RigConfig:

@@ -281,9 +281,27 @@ CONTROLLERS: dict[str, type[Controller]] = {
 
 def make_controller(cfg: ControllerConfig, dt: float) -> Controller:
     try:
-        return CONTROLLERS[cfg.kind](cfg, dt)
+        law = CONTROLLERS[cfg.kind](cfg, dt)
     except ValueError as exc:  # a block refusing its parameters (bounds, a pole at 2/dt)
         raise ConfigError(f"test.controller ({cfg.kind}): {exc}") from None
+    _check_derived(law)
+    return law
+
+
+#: the logged values a law may leave NaN (a field it does not have), not derived parameters
+_LOGGED = frozenset(Controller.field_docs)
+
+
+def _check_derived(law: Controller) -> None:
+    """Every number a law precomputed at configure time finite (1 / b_m of a b_m of 1e-320,
+    c2 / b0 of a feedforward plant): the hot path must never see inf or nan."""
+    skip = _LOGGED | set(type(law).fields)
+    for name, value in vars(law).items():
+        if isinstance(value, float) and name not in skip and not math.isfinite(value):
+            raise ConfigError(
+                f"test.controller ({law.cfg.kind}): a derived parameter is not finite "
+                f"({name.lstrip('_')} = {value}): a parameter far too large or too small?"
+            )
 
 
 def make_compensator(cfg: ControllerConfig, dt: float) -> Compensator:

@@ -133,6 +133,13 @@ def continuous_state_space(
     b[n:, 1] = minv @ cr
     b[n:, 2] = -iota  # M^-1 (-M ι ẍg), exactly
     b[n:, 3] = minv @ e
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):  # M^-1 K of a tiny mass
+        from rtht.config import ConfigError
+
+        raise ConfigError(
+            "test.substructure: its model is not finite (M^-1 K, M^-1 C or M^-1 overflows: a "
+            "mass far too small for its stiffness or damping?)"
+        )
     return a, b, idx
 
 

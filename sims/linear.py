@@ -42,8 +42,31 @@ def define(name: str, lines: list[str], origin: str, namespace: dict | None = No
     """Compile generated source ``lines`` that define function ``name``; its globals are
     ``namespace`` (the objects the generated code works on)."""
     namespace = {} if namespace is None else namespace
-    exec(compile("\n".join(lines), f"<{origin}.{name}>", "exec"), namespace)  # noqa: S102
+    code = compile("\n".join(lines), f"<{origin}.{name}>", "exec")
+    check_constants(code, f"{origin}.{name}", namespace)
+    exec(code, namespace)  # noqa: S102
     return namespace[name]
+
+
+#: the reprs of non-finite floats: folded into source, they are names no namespace defines
+NONFINITE_REPRS = frozenset({"inf", "nan"})
+
+
+def check_constants(code, what: str, namespace: dict | None = None) -> None:
+    """Refuse generated code into which a non-finite coefficient was folded (``repr(inf)`` is
+    ``inf``: a NameError at the first call, in the hot loop): a ValueError now, at configure
+    time, for the caller to name the configuration field."""
+    stack, names = [code], set()
+    while stack:
+        c = stack.pop()
+        names.update(c.co_names)
+        stack += [k for k in c.co_consts if hasattr(k, "co_names")]
+    bad = (names & NONFINITE_REPRS) - set(namespace or ())
+    if bad:
+        raise ValueError(
+            f"a derived coefficient of {what} is not finite ({', '.join(sorted(bad))}): a "
+            "parameter far too large or too small for this loop rate?"
+        )
 
 
 def compile_update(phi: np.ndarray, gamma: np.ndarray, name: str = "update"):

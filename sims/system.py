@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sims.linear import affine_source, define, zoh
+from sims.linear import affine_source, check_constants, define, zoh
 
 Lin = dict[str, float]  # an affine combination of symbols: {name: coefficient}
 
@@ -170,6 +170,25 @@ class Builder:
         )  # fmt: skip
 
 
+def check_finite(system: System) -> None:
+    """Every coefficient the stepper folds into its code finite, or a ValueError that names
+    the state, output or term whose coefficient is not (a parameter whose product with
+    another, or with 1/dt, overflows): generated code must never see ``inf``."""
+    rows = (
+        (system.states, (system.a, system.b, system.e), "the derivative of"),
+        (system.outputs, (system.c, system.d, system.f), "output"),
+    )
+    for names, mats, what in rows:
+        for r, name in enumerate(names):
+            if not all(np.all(np.isfinite(m[r])) for m in mats):
+                raise ValueError(f"the rig's model is not finite: {what} {name!r} has inf or nan")
+    for name, src in (*system.held, *system.terms):
+        try:
+            check_constants(compile(src, "<term>", "eval"), f"the rig's term {name!r}")
+        except ValueError as exc:
+            raise ValueError(f"the rig's model is not finite: {exc}") from None
+
+
 def compile_stepper(system: System, dt: float, substeps: int, y: list[float], offset: int = 0):
     """``step(s, *inputs)``: advance the state list ``s`` one cycle of ``dt`` with the inputs
     held, then write the outputs at the cycle's end to ``y[offset:]`` (the held symbols and
@@ -185,9 +204,7 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
     lines += [f"    {name} = {src}" for name, src in system.held]
     terms = [f"    {name} = {src}" for name, src in system.terms]
     t_names = [t for t, _ in system.terms]
-    for name, mat in (("A", system.a), ("B", system.b), ("E", system.e)):
-        if not np.all(np.isfinite(mat)):
-            raise ValueError(f"the rig's model is not finite ({name} has inf or nan)")
+    check_finite(system)
     if system.linear:
         phi, gamma = zoh(system.a, system.b, dt)
         if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):

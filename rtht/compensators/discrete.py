@@ -151,8 +151,12 @@ def _source(b: Sequence[float], a: Sequence[float]) -> str:
 
 def _compile(src: str, filename: str) -> tuple:
     """Execute generated factory source and call its factory."""
+    from sims.linear import check_constants
+
     ns: dict = {}
-    exec(compile(src, filename, "exec"), ns)  # noqa: S102 - our own generated source
+    code = compile(src, filename, "exec")
+    check_constants(code, filename.strip("<>"))
+    exec(code, ns)  # noqa: S102 - our own generated source
     return ns["_factory"]()
 
 
@@ -199,6 +203,11 @@ class DiscreteTF:
     def __init__(self, num_z: Coeffs, den_z: Coeffs) -> None:
         b, a = _proper(num_z, den_z, "discrete")
         b, a = [v / a[0] for v in b], [v / a[0] for v in a]
+        if not all(math.isfinite(v) for v in (*b, *a)):  # a tiny a0: the step would see inf
+            raise ValueError(
+                f"discrete transfer function: its coefficients divided by den[0] are not "
+                f"finite: num {b}, den {a}"
+            )
         self.num, self.den = tuple(b), tuple(a)
         self.order = len(a) - 1
         if self.order <= UNROLL_MAX:
