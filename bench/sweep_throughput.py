@@ -5,7 +5,8 @@ the perturbed benchmark sweep does) of the RTHS benchmark's CSI rig under its sa
 controller (``sims/scenarios/rths-benchmark-case1.yaml``: the 3-DOF frame under El Centro x0.4
 at 4096 Hz, the servo-hydraulic actuator with control-structure interaction, the benchmark's
 sensors), each ``--seconds`` of simulated time, through :func:`rtht.sweep.run_sweep` exactly as
-``rtht sweep`` runs it: log written, replayed and analysed, the row collected. First with one
+``rtht sweep`` runs it: log written, replayed and analysed, the row appended and fsynced to the
+CSV as the run finishes, the Parquet at the end (in a temporary folder). First with one
 worker (in this process), then on a local process pool of ``--workers`` (default: every CPU),
 with the same inputs; each rate is runs over the sweep's whole wall time, the pool's start-up
 included. The rows of the two are checked equal (the same runs, whoever ran them).
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,6 +48,21 @@ def sweep(runs: int, seconds: float):
     )
 
 
+def one(sw, out: Path, workers: int, cycles: int) -> tuple[float, list[dict]]:
+    """One sweep with ``workers``: its rate (runs/s over its whole wall time) and its rows."""
+    res = run_sweep(sw, out, workers=workers)
+    bad = [r for r in res.rows if not r["stable"]]
+    rate = len(res.rows) / res.wall_s
+    per_run = sum(r["wall_s"] for r in res.rows) / len(res.rows)
+    print(
+        f"  {workers:>2} worker{'s' if workers > 1 else ' '}: {len(res.rows)} runs in "
+        f"{res.wall_s:6.2f} s = {rate:5.2f} runs/s "
+        f"({per_run:.2f} s a run in its worker, {cycles * rate:,.0f} cycles/s)"
+        + (f"; {len(bad)} not stable" if bad else "")
+    )
+    return rate, [{k: v for k, v in r.items() if k != "wall_s"} for r in res.rows]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=8)
@@ -59,18 +76,9 @@ def main() -> int:
         f"of {SCENARIO.name}, {os.cpu_count()} CPUs"
     )
     rates, rows = {}, {}
-    for workers in dict.fromkeys([1, args.workers]):
-        res = run_sweep(sw, workers=workers)
-        bad = [r for r in res.rows if not r["stable"]]
-        rates[workers] = len(res.rows) / res.wall_s
-        rows[workers] = [{k: v for k, v in r.items() if k != "wall_s"} for r in res.rows]
-        per_run = sum(r["wall_s"] for r in res.rows) / len(res.rows)
-        print(
-            f"  {workers:>2} worker{'s' if workers > 1 else ' '}: {len(res.rows)} runs in "
-            f"{res.wall_s:6.2f} s = {rates[workers]:5.2f} runs/s "
-            f"({per_run:.2f} s a run in its worker, {cycles * rates[workers]:,.0f} cycles/s)"
-            + (f"; {len(bad)} not stable" if bad else "")
-        )
+    with tempfile.TemporaryDirectory(prefix="sweep-bench-") as out:
+        for workers in dict.fromkeys([1, args.workers]):
+            rates[workers], rows[workers] = one(sw, Path(out) / f"w{workers}", workers, cycles)
     if len(rates) == 2:
         ratio = rates[args.workers] / rates[1]
         same = rows[1] == rows[args.workers]

@@ -1203,6 +1203,7 @@ class RowTable:
         except BaseException:
             with contextlib.suppress(OSError):
                 os.ftruncate(self._fd, self._size)
+                os.lseek(self._fd, self._size, os.SEEK_SET)
             raise
         self._size += len(data)
 
@@ -1218,7 +1219,7 @@ class RowTable:
     def rewrite(self, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
         """The file replaced, atomically, by ``rows`` under ``columns``."""
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
         try:
             data = csv_bytes([dict(zip(columns, columns, strict=True)), *rows], columns)
             _write_all(fd, data)
@@ -1230,7 +1231,6 @@ class RowTable:
             raise
         os.close(self._fd)
         self._fd = fd  # the same file, now at self.path
-        os.lseek(fd, 0, os.SEEK_END)
         self._size = len(data)
         with contextlib.suppress(OSError):  # the rename itself durable
             dfd = os.open(self.path.parent, os.O_RDONLY)
