@@ -17,10 +17,12 @@ wait. A client that dies is dropped by the server's threads.
 from __future__ import annotations
 
 import contextlib
-import json
+import logging
 import math
-from collections.abc import Mapping
-from typing import Any
+import sys
+import time
+from collections.abc import Callable, Mapping
+from typing import Any, TextIO
 
 from rtht.config import LiveConfig
 from rtht.log.schema import (
@@ -35,6 +37,7 @@ from rtht.log.schema import (
     LogLayout,
     encode_event,
     format_event_message,
+    loads_bounded,
 )
 
 __all__ = ["EVENT_STARTED", "EVENT_WARNING", "LiveError", "LiveStream", "decimation", "live_config"]
@@ -48,6 +51,78 @@ SERVER_NAME = "rtht"
 BACKLOG_S = 1.0  # each client's queue holds at least this long of the stream (or 1024 messages)
 _MIN_BACKLOG = 1024  # foxglove-sdk's default
 
+#: foxglove-sdk logs through Python logging under this name (a client's every bad message, every
+#: failed handshake: one line each, 1500 a second from one misbehaving client).
+SDK_LOGGER = "foxglove"
+SDK_LINES = 5  #: lines shown per kind (logger and level) per interval; the rest are counted
+SDK_INTERVAL_S = 10.0
+
+
+class RateLimitedLines(logging.Handler):
+    """The SDK's log lines, to ``stream``, at most ``lines`` per kind (logger name and level)
+    per ``interval_s``: the others are counted and said once, ``N similar messages
+    suppressed``, with the last of them, when the interval is over (at the kind's next line,
+    or at :meth:`flush`). A flooding client costs the journal a few lines per interval."""
+
+    def __init__(
+        self,
+        stream: TextIO | None = None,
+        lines: int = SDK_LINES,
+        interval_s: float = SDK_INTERVAL_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__(logging.WARNING)
+        self.stream, self.lines, self.interval_s, self.clock = stream, lines, interval_s, clock
+        self._kinds: dict[tuple[str, int], list[Any]] = {}  # [start, shown, suppressed, last]
+
+    def _write(self, text: str) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            stream = self.stream or sys.stderr
+            stream.write(text + "\n")
+            stream.flush()
+
+    def _suppressed(self, kind: tuple[str, int], state: list[Any]) -> None:
+        if state[2]:
+            span = self.clock() - state[0]
+            self._write(
+                f"rtht logger: {kind[0]}: {state[2]} similar messages suppressed in {span:.0f} s "
+                f"(last: {state[3]})"
+            )
+
+    def emit(self, record: logging.LogRecord) -> None:
+        kind, now = (record.name, record.levelno), self.clock()
+        state = self._kinds.get(kind)
+        if state is None or now - state[0] >= self.interval_s:
+            if state is not None:
+                self._suppressed(kind, state)
+            state = self._kinds[kind] = [now, 0, 0, ""]
+        text = record.getMessage().replace("\n", " ")
+        if state[1] < self.lines:
+            state[1] += 1
+            self._write(f"rtht logger: {record.name} {record.levelname.lower()}: {text}")
+        else:
+            state[2] += 1
+            state[3] = text
+
+    def flush(self) -> None:
+        """Say what is suppressed so far (the stream is closing)."""
+        for kind, state in self._kinds.items():
+            self._suppressed(kind, state)
+            state[:] = [self.clock(), 0, 0, ""]
+
+
+def _sdk_lines() -> RateLimitedLines:
+    """The one rate-limited handler of the SDK's logger in this process (installed once)."""
+    sdk = logging.getLogger(SDK_LOGGER)
+    for h in sdk.handlers:
+        if isinstance(h, RateLimitedLines):
+            return h
+    handler = RateLimitedLines()
+    sdk.addHandler(handler)
+    sdk.setLevel(logging.WARNING)
+    sdk.propagate = False  # not also through the root logger (or logging's last resort)
+    return handler
+
 
 class LiveError(Exception):
     """The live stream could not start (port in use, foxglove-sdk missing); the test goes on."""
@@ -57,7 +132,7 @@ def live_config(metadata: Mapping[str, str]) -> LiveConfig | None:
     """The rig's ``live`` section, from the log metadata the logger is given (the resolved rig
     file: ``rtht sim --realtime`` and ``rtht serve`` both pass it), or None when it has none."""
     try:
-        section = json.loads(metadata["rig"]).get("live")
+        section = loads_bounded(metadata["rig"], "metadata 'rig'").get("live")
     except (KeyError, TypeError, ValueError, AttributeError):
         return None
     return None if section is None else LiveConfig.model_validate(section)
@@ -78,6 +153,7 @@ class LiveStream:
         import foxglove  # only a logger with a live section pays for the import
 
         self.cfg = cfg
+        self._lines = _sdk_lines()
         self.every = decimation(loop_rate_hz, cfg.rate_hz)
         self.rate_hz = loop_rate_hz / self.every
         per_s = self.rate_hz * (3 if layout.sim is not None else 2)
@@ -185,6 +261,7 @@ class LiveStream:
                     ch.close()
         with contextlib.suppress(Exception):
             self._server.stop()
+        self._lines.flush()
 
 
 def _ignore(*args: Any, **kw: Any) -> None:

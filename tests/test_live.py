@@ -449,3 +449,58 @@ def test_rtht_serve_streams_each_test_on_the_rig_files_port(tmp_path, monkeypatc
             assert st["ok"]
     finally:
         assert d.close() == 0, d.stderr()
+
+
+SERVER = r"""
+import sys
+from rtht.config import LiveConfig
+from rtht.live import LiveStream
+from rtht.log.schema import LogLayout, cycle_layout, model_layout
+layout = LogLayout(cycle_layout([]), model_layout(["x"]), None)
+live = LiveStream.start(LiveConfig(host="127.0.0.1", port=0, rate_hz=100), layout, 100.0)
+print(live.url, flush=True)
+sys.stdin.readline()  # the test is done
+live.close()
+"""
+
+
+def test_a_flooding_client_costs_the_journal_a_few_lines(tmp_path):
+    """foxglove-sdk logs one error line per bad client message (the issue: 176 405 lines in
+    2 min in the daemon's journal). The logger's stderr gets at most SDK_LINES of a kind per
+    interval and one "N similar messages suppressed" line, and the count is exact: the lines
+    shown and the ones counted add up to the bad messages sent (each one answered with a
+    status, so the server has handled them all before it is closed)."""
+    bad, batch = 2000, 100
+    per_interval, interval_s = 5 + 1, 10.0  # docs/live.md: 5 lines of a kind, 1 summary, 10 s
+    journal = tmp_path / "stderr"  # a file, as the journal: a flood never blocks on a pipe
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SERVER], cwd=REPO, text=True,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=journal.open("w"),
+    )  # fmt: skip
+    t0 = time.monotonic()
+    try:
+        url = proc.stdout.readline().strip()
+        assert url.startswith("ws://"), journal.read_text()
+        with Client(url) as client:
+            client.wait_channels([TOPIC_CYCLE])
+            ask = json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 99999}]})
+            for _ in range(bad // batch):  # a client that keeps asking for a missing channel
+                for _ in range(batch):
+                    client.ws.send(ask)
+                answered = 0
+                while answered < batch:
+                    msg = json.loads(client.ws.recv(timeout=LIMIT_S))
+                    answered += msg["op"] == "status" and "99999" in msg["message"]
+        proc.communicate("close\n", timeout=LIMIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    intervals = 1 + int((time.monotonic() - t0) // interval_s)
+    err = journal.read_text()
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err, err
+    shown = [ln for ln in lines if "unknown channel: 99999" in ln and "suppressed" not in ln]
+    counted = [int(m.group(1)) for ln in lines if (m := re.search(r"(\d+) similar messages", ln))]
+    assert len(shown) + sum(counted) == bad, err
+    assert len(lines) <= intervals * per_interval and counted, err
