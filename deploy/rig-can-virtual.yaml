@@ -17,7 +17,11 @@ can:
     # once the model moves away.
     x1: {signal: IF_Feedback.Position, frozen_cycles: 2000}
     x_r2: {signal: EX_Feedback.Position}
-    f: {signal: LC_Force.Force, sign: -1}    # the load cell reads compression positive
+    # A stuck load cell repeats its last frame's value. The emulated cell may be noise-free,
+    # and then repeats too whenever the rig rests (the zero-gain scenarios for seconds), so
+    # a repeat counts only while the interface rod moves: FROZEN after 200 cycles unchanged
+    # during which x1 travelled 1 mm (0.24 N, 235 LSB, on the paper's 235 N/m specimen).
+    f: {signal: LC_Force.Force, sign: -1, frozen_cycles: 200, frozen_motion: 0.001}
   commands:
     u: {signal: IF_Command.Position}
     u_r2: {signal: EX_Command.Position}

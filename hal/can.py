@@ -59,6 +59,8 @@ COMMAND_CHANNELS = {
     "u_r2": Channel("u_r2", "excitation", "m", "excitation actuator command, plays r2"),
 }
 STATE_FAULT = 3  # device State values >= this are a fault (3 fault, 4 estop)
+ROD_CHANNELS = ("x1", "x_r2")  # the actuators' rods, whose motion gates frozen_motion
+_INF, _NINF = math.inf, -math.inf
 MAX_DRAIN = 256  # frames handled per read; a babbling node cannot stall the cycle
 
 # --- settings: the rig file's ``can`` section --------------------------------------------------
@@ -70,6 +72,10 @@ class CanSignalMap(Settings):
     The load cell's sign convention lives here (``sign: -1`` for a compression-positive cell).
     ``frozen_cycles`` flags a sensor whose value stops changing for that many cycles (a stuck
     transducer); leave it unset for noise-free simulated sensors, which repeat at rest.
+    ``frozen_motion`` (m) flags it only once an actuator rod (x1, or x_r2 where mapped) has
+    also moved that far (max - min) while the value stood still: a load cell on the specimen
+    must change as a rod moves it, while a noise-free emulated one repeats at rest
+    (docs/can.md, "A stuck load cell").
     """
 
     signal: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
@@ -77,11 +83,14 @@ class CanSignalMap(Settings):
     offset: Finite = 0.0
     sign: Literal[1, -1] = 1
     frozen_cycles: int | None = Field(default=None, ge=2)
+    frozen_motion: PositiveFloat | None = None
 
     @model_validator(mode="after")
     def _nonzero(self) -> CanSignalMap:
         if self.scale == 0.0:
             raise ValueError("scale must not be zero")
+        if self.frozen_motion is not None and self.frozen_cycles is None:
+            raise ValueError("frozen_motion needs frozen_cycles")
         return self
 
 
@@ -152,6 +161,12 @@ class CanConfig(Settings):
         missing += [c for c in ("u",) if c not in self.commands]
         if missing:
             raise ValueError(f"map needs channels {missing}")
+        rods = [c for c in ROD_CHANNELS if c in self.sensors]
+        if any(self.sensors[c].frozen_motion is not None for c in rods):
+            raise ValueError(
+                f"frozen_motion is the rods' ({', '.join(rods)}) motion: it gates the channels "
+                "they drive (f, x2), not the rods themselves"
+            )
         if "u_r2" not in self.commands and not self.sync:
             raise ValueError(
                 "a map without u_r2 (one actuator) needs sync: true: without SYNC the devices "
@@ -350,7 +365,8 @@ class CanBackend(HardwareInterface):
         self.values = self.sensors.values = [math.nan] * len(names)
         rx: dict[int, _Rx] = {}
         slots: dict[int, list] = {}
-        self.frozen: list[tuple[int, int]] = []
+        self.frozen: list[tuple[int, int, float]] = []  # (sensor, cycles, rods' motion)
+        self.rods = tuple(c for c in ROD_CHANNELS if c in st["sensors"])
         for ch, cal in st["sensors"].items():
             c, sig = field(cal["signal"])
             entry = rx.setdefault(c.frame_id, _Rx(c, status=False))
@@ -361,7 +377,8 @@ class CanBackend(HardwareInterface):
             if "Counter" in c.index:
                 entry.counter = (c.fields[c.index["Counter"]][1], 0xFF)
             if cal.get("frozen_cycles"):
-                self.frozen.append((i, int(cal["frozen_cycles"])))
+                motion = float(cal.get("frozen_motion") or 0.0)
+                self.frozen.append((i, int(cal["frozen_cycles"]), motion))
         self.status_slots: list[tuple[_Rx, int, int]] = []
         for name in st["status"]:
             c = codec(name)
@@ -438,6 +455,12 @@ class CanBackend(HardwareInterface):
         self._estop = 0
         self._same = [0] * len(self.sensors.names)
         self._prev = [math.nan] * len(self.sensors.names)
+        # each rod's range while a frozen_motion channel's value stood still, and the largest
+        n = len(self.sensors.names)
+        self._rod_slots = tuple(enumerate(self.sensors.names.index(c) for c in self.rods))
+        self._lo = [[math.inf] * len(self.rods) for _ in range(n)]
+        self._hi = [[-math.inf] * len(self.rods) for _ in range(n)]
+        self._moved = [0.0] * n
         self._power_on_devices()
         self._await_devices()
 
@@ -568,15 +591,32 @@ class CanBackend(HardwareInterface):
             health |= Health.MALFORMED
         if c["bus_errors"] or c["send_errors"]:
             health |= Health.BUS_ERROR
-        for i, limit in self.frozen:
+        same, prev, slots = self._same, self._prev, self._rod_slots
+        for i, limit, motion in self.frozen:
             v = values[i]
-            if v == self._prev[i]:
-                self._same[i] += 1
-                if self._same[i] >= limit:
-                    health |= Health.FROZEN
+            if v == prev[i]:
+                same[i] += 1
             else:
-                self._same[i] = 0
-                self._prev[i] = v
+                same[i] = 0
+                prev[i] = v
+            if not motion:
+                if same[i] >= limit:
+                    health |= Health.FROZEN
+                continue
+            lo, hi, reset, moved = self._lo[i], self._hi[i], same[i] == 0, 0.0
+            for j, r in slots:  # each rod's range since the value last changed
+                if reset:
+                    lo[j], hi[j] = _INF, _NINF
+                x = values[r]
+                if x < lo[j]:  # a NaN (no frame yet) leaves the range as it was
+                    lo[j] = x
+                if x > hi[j]:
+                    hi[j] = x
+                if hi[j] - lo[j] > moved:
+                    moved = hi[j] - lo[j]
+            self._moved[i] = moved
+            if same[i] >= limit and moved >= motion:
+                health |= Health.FROZEN
         self.sensors.health = health
         if health and not self._detail:  # only on the way into a fault: off the normal path
             self._detail = self._explain()
@@ -658,9 +698,14 @@ class CanBackend(HardwareInterface):
             parts.append(
                 f"bus error ({c['bus_errors']} error frames, {c['send_errors']} failed sends)"
             )
-        for i, limit in self.frozen:
-            if self._same[i] >= limit:
-                parts.append(f"{self.sensors.names[i]} frozen for {self._same[i]} cycles")
+        for i, limit, motion in self.frozen:
+            moved = self._moved[i]
+            if self._same[i] >= limit and (not motion or moved >= motion):
+                rods = "/".join(self.rods)
+                while_moving = f" while a rod ({rods}) moved {moved * 1e3:.3g} mm" if motion else ""
+                parts.append(
+                    f"{self.sensors.names[i]} frozen for {self._same[i]} cycles{while_moving}"
+                )
         return "; ".join(parts)
 
     # --- rtht check --------------------------------------------------------------------------

@@ -375,6 +375,39 @@ def test_the_shipped_virtual_rig_trips_a_stuck_interface_sensor(tmp_path) -> Non
     assert log.cycles.size < 4000 and log.cycles["state"][-1] == 5  # of 10 000
 
 
+FIG11 = SCEN / "fig11-mcsmd-case1-zero-gains.yaml"
+
+
+@pytest.mark.parametrize(
+    "scenario", [FIG12, FIG16, FIG11], ids=["noisy", "noise-free-rest", "driven-from-r2"]
+)
+def test_the_shipped_virtual_rig_trips_a_stuck_load_cell(tmp_path, scenario) -> None:
+    """deploy/rig-can-virtual.yaml as shipped, the emulator's load cell stuck at 0.5 s (it
+    repeats its last frame's value): FROZEN trips once a rod has moved 1 mm with the force
+    standing still, whether the cell is noisy (fig12), noise-free and at rest for seconds
+    (fig16) or the rod that moves is the excitation actuator's (fig11). A stuck force
+    misleads the model but not the tracking: nothing else would stop the test."""
+    faults = {"stuck_signal": "LC_Force.Force", "stuck_after": 0.5}
+    code, log, events = run_cli(tmp_path, rig_data(emulator={"faults": faults}), scenario, 10.0)
+    assert code == 1 and len(events) == 1, events
+    ev = events[0]
+    assert ev["name"] == "fault.sensor_health" and "frozen" in ev["text"], ev
+    assert "f frozen for" in ev["text"] and "moved" in ev["text"], ev
+    assert log.cycles.size < 7000 and log.cycles["state"][-1] == 5  # of 10 000
+    f = log.cycles["f_meas"]
+    assert np.all(f[-150:] == f[-1])  # what tripped was a value standing still
+
+
+@pytest.mark.parametrize("scenario", [FIG16, SCEN / "fig13-mcs-case2.yaml"], ids=["fig16", "fig13"])
+def test_a_noise_free_load_cell_at_rest_does_not_trip(tmp_path, scenario) -> None:
+    """The emulated cell is noise-free: at rest (the zero-gain lead-ins, seconds long) its
+    value repeats exactly, which the motion gate does not count as stuck."""
+    code, log, events = run_cli(tmp_path, rig_data(), scenario, 10.0)
+    assert code == 0 and not events and log.cycles.size == 10_000
+    f = log.cycles["f_meas"]
+    assert np.max(np.diff(np.flatnonzero(np.diff(f)))) > 200  # it did stand still that long
+
+
 @pytest.mark.parametrize("faults", [{"latency_cycles": 3}, {"frame_loss_pct": 2.0, "seed": 1}])
 def test_tolerable_faults_run_to_the_end(tmp_path, faults) -> None:
     code, log, events = run_cli(tmp_path, rig_data(emulator={"faults": faults}))
