@@ -37,7 +37,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from rtht.log.reader import open_log
     from rtht.logfiles import new_log_path
     from rtht.report import format_metrics, test_metrics
+    from rtht.shipped import resolve_scenario
 
+    args.scenario = resolve_scenario(args.scenario)  # a path, or a shipped scenario's name
     scenario = load_scenario(args.scenario)
     if args.rig:
         scenario = with_rig(scenario, args.rig)
@@ -249,6 +251,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return cli(args)
 
 
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """The scenarios shipped with rtht, by the name ``rtht sim NAME`` takes."""
+    from rtht.shipped import data_root, scenarios
+
+    found = scenarios()
+    width = max((len(s.name) for s in found), default=0)
+    for s in found:
+        print(f"{s.name:<{width}}  {s.description}".rstrip())
+    root = data_root()
+    print(f"({len(found)} in {root}; ground motions in motions/, sweeps in sweeps/)")
+    return EXIT_OK
+
+
 def cmd_client(args: argparse.Namespace) -> int:
     """status | start | stop | abort | estop | reset: one request to the daemon."""
     import json
@@ -304,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtht", description="Real-time hybrid testing controller")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("sim", help="run a test on the simulated rig and print its metrics")
-    s.add_argument("scenario", help="scenario YAML (test + simulated rig)")
+    s.add_argument("scenario", help="scenario YAML (test + simulated rig) or a shipped name")
     s.add_argument("--out", help="MCAP log to write (default: rig log_dir, named by time)")
     s.add_argument("--duration", type=float, help="override the test duration (s)")
     s.add_argument("--rig", help="rig file to run on instead of the scenario's rig")
@@ -360,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--dry-run", action="store_true", help="plan and validate, run nothing")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+    sc = sub.add_parser("scenarios", help="list the shipped scenarios (rtht sim NAME runs one)")
+    sc.set_defaults(func=cmd_scenarios)
     for name, text in (
         ("status", "show the daemon's state, test, log, fault and counters"),
         ("start", "start a test on the daemon"),
