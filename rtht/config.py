@@ -877,13 +877,16 @@ def load_test(path: str | Path) -> TestConfig:
 
 def check_inputs(test: TestConfig, origin: str | Path) -> None:
     """Read the files a test refers to (recorded motions) now, so a bad one stops the start."""
+    import numpy as np  # a scale that overflows is a ConfigError, not a RuntimeWarning first
+
     from rtht.excitation import load_record, read_time_history
 
     for name in EXCITATION_INPUTS:
         sig = getattr(test.excitation, name)
         if isinstance(sig, TimeHistory | RecordedMotion):
             try:
-                read_time_history(sig) if isinstance(sig, TimeHistory) else load_record(sig)
+                with np.errstate(all="ignore"):
+                    read_time_history(sig) if isinstance(sig, TimeHistory) else load_record(sig)
             except ConfigError as exc:
                 raise ConfigError(f"{origin}: test.excitation.{name}: {exc}") from None
 

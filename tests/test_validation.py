@@ -182,6 +182,11 @@ WARNED = [  # at af4ecec, `rtht sim` printed numpy RuntimeWarnings before its on
         "test.controller (pi_lead)",
     ),
     ("tiny_mass", edited(boucwen(), "test.substructure.m", [[1.0e-308]]), "rig.sim"),
+    (
+        "record_scale",
+        edited(boucwen(), "test.excitation.ground_acceleration.scale", 1.0e308),
+        "test.excitation.ground_acceleration",
+    ),
 ]
 
 
