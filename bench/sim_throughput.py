@@ -141,7 +141,8 @@ def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
     sim = rig_cfg.sim
     specimen = Linear(sim.specimen.m, sim.specimen.c, sim.specimen.k)
     actuator = ServoHydraulic(**sim.interface_actuator.model_dump(exclude={"kind"}))
-    # the rig: u -> [x1, f], 5 states; the reference: [r1, r1', xg] -> [emu_x1, emu_f, ...]
+    # the rig: u -> [x1, f], 5 states; the reference: [r1, r1', xg, xg's slope] and its ramp
+    # state at the cycle's start (held) -> [emu_x1, emu_f, ...]
     rig = rig_system(actuator, specimen, dt)
     phi_r, gam_r = zoh(rig.a, rig.b, dt)
     c_r, d_r = rig.c, rig.d
@@ -150,8 +151,9 @@ def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
     ref = reference_system(specimen, m, c, k, kr, cr, idx, dofs)
     phi_e, gam_e = zoh(ref.a, ref.b, dt)
     c_e, d_e = ref.c, ref.d
-    assert rig.linear and ref.linear and not rig.held and not ref.held
-    assert rig.outputs == ("x1", "f") and len(rig.states) == 5 and len(ref.states) == 6
+    assert rig.linear and ref.linear and not rig.held and ref.held == (("ref_ramp0", "ref_ramp"),)
+    assert rig.outputs == ("x1", "f") and len(rig.states) == 5 and len(ref.states) == 7
+    ramp = ref.states.index("ref_ramp")
     # the numerical model: z = [x, x'], inputs [r1, r1', xg, f]
     a_m, b_m, _ = continuous_state_space(test.substructure)
     nz = a_m.shape[0]
@@ -197,7 +199,7 @@ def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
         w = np.array([u])
         s = phi_r @ s + gam_r @ w
         y = c_r @ s + d_r @ w
-        wr = np.array([r1[k], r1d[k], xg[k]])
+        wr = np.array([r1[k], r1d[k], xg[k], (xg[k + 1] - xg[k]) / dt, rs[ramp]])
         rs = phi_e @ rs + gam_e @ wr
         yr = c_e @ rs + d_e @ wr
         writer.write_cycle(

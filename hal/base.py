@@ -187,14 +187,15 @@ class CommandFrame(_Frame):
 
 class ReferenceDrive:
     """The test's boundary inputs at this cycle (base motion r1 and its rate, ground
-    acceleration), set by the cycle before each write for a backend with ``provides_truth``:
-    a simulated rig runs the emulated whole system beside the rig from them. Not part of the
-    hardware contract; a real backend never reads it."""
+    acceleration, and the ground acceleration's next sample: the reference interpolates the
+    record over the cycle), set by the cycle before each write for a backend with
+    ``provides_truth``: a simulated rig runs the emulated whole system beside the rig from them.
+    Not part of the hardware contract; a real backend never reads it."""
 
-    __slots__ = ("r1", "r1_dot", "xg_ddot")
+    __slots__ = ("r1", "r1_dot", "xg_ddot", "xg_ddot_next")
 
     def __init__(self) -> None:
-        self.r1 = self.r1_dot = self.xg_ddot = 0.0
+        self.r1 = self.r1_dot = self.xg_ddot = self.xg_ddot_next = 0.0
 
 
 @dataclass(frozen=True)

@@ -832,7 +832,7 @@ class EmulatedCanBackend(CanBackend):
     def write(self, commands: CommandFrame) -> None:
         super().write(commands)
         d = self.drive
-        self.emulator.step(d.r1, d.r1_dot, d.xg_ddot)
+        self.emulator.step(d.r1, d.r1_dot, d.xg_ddot, d.xg_ddot_next)
 
     @classmethod
     def check_settings(

@@ -594,7 +594,9 @@ class SimBackend(HardwareInterface):
 
     def write(self, commands: CommandFrame) -> None:
         c, d = commands.values, self.drive
-        self.rig.step(c[0], c[1] if self._two else 0.0, d.r1, d.r1_dot, d.xg_ddot)
+        self.rig.step(
+            c[0], c[1] if self._two else 0.0, d.r1, d.r1_dot, d.xg_ddot, d.xg_ddot_next
+        )
         self._sample()
         self._k += 1
 

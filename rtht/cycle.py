@@ -273,6 +273,7 @@ class Cycle:
         i = exc.index(k)
         drive, cv = self.drive, self._cv
         drive.r1, drive.r1_dot, drive.xg_ddot = exc.r1[i], 0.0, 0.0
+        drive.xg_ddot_next = 0.0
         cv[0] = u
         if self._je:
             cv[self._je] = u_r2
@@ -316,6 +317,7 @@ class Cycle:
             flags |= Flag.LATE
         drive, cv = self.drive, self._cv
         drive.r1, drive.r1_dot, drive.xg_ddot = r1, exc.r1_dot[i], xg
+        drive.xg_ddot_next = exc.xg[i + 1]  # the reference's record runs on within the cycle
         cv[0] = u
         if self._je:
             cv[self._je] = u_r2

@@ -12,7 +12,9 @@ with it, its mass added there, its internal DOFs appended), driven by the numeri
 substructure's base loads k_r r1 + c_r r1' and by the ground motion on every physical mass:
 -M ι ẍg with the assembled M and ι = 1 on every DOF (the lateral chains and frames rtht models
 translate with the ground), whatever ``ground_influence`` the test's model uses (a partition
-that leaves the specimen's inertia out is an error of the test, which fidelity must see). Its
+that leaves the specimen's inertia out is an error of the test, which fidelity must see). The
+ground acceleration is the continuous record: linear between the cycle's samples (first-order
+hold, integrated exactly when linear), where the test's model holds it over the cycle. Its
 outputs: ``emu_x1`` and ``emu_f`` (the interface DOF's displacement and the specimen's force on
 it, what fidelity is judged on), then ``emu_<dof>`` for every other numerical DOF.
 
@@ -118,8 +120,10 @@ def reference_system(
     dofs: tuple[str, ...],
 ) -> System:
     """The emulated whole system (module docstring) for a numerical substructure given as
-    M, C, K and its base vectors: inputs ``r1``, ``r1_dot``, ``xg``; outputs ``emu_x1``,
-    ``emu_f`` and ``emu_<dof>`` for the other numerical DOFs."""
+    M, C, K and its base vectors: inputs ``r1``, ``r1_dot`` (held over the cycle), ``xg`` (the
+    ground acceleration at the cycle's start) and ``xg_rate`` (its slope over the cycle:
+    (ẍg(t_k+1) - ẍg(t_k)) / dt); outputs ``emu_x1``, ``emu_f`` and ``emu_<dof>`` for the other
+    numerical DOFs."""
     ms, cs, ks = specimen.matrices()
     n, ns = len(m), len(ms)
     where = [interface, *range(n, n + ns - 1)]  # specimen DOF -> assembled DOF
@@ -134,8 +138,13 @@ def reference_system(
     if np.any(np.linalg.eigvalsh(mt) <= 0.0):
         raise ValueError("the assembled reference's mass matrix is not positive definite")
     b = Builder()
-    r1, r1d, xg = b.input("r1"), b.input("r1_dot"), b.input("xg")
-    accel = {xg: 1.0}
+    r1, r1d, xg, rate = b.input("r1"), b.input("r1_dot"), b.input("xg"), b.input("xg_rate")
+    # ẍg(t) = xg + rate (t - t_k) over the cycle: a ramp state whose rise since the cycle's
+    # start is that second term (bounded: it sums the record's increments)
+    ramp = b.state("ref_ramp")
+    b.deriv(ramp, {rate: 1.0})
+    start = b.held_value("ref_ramp0", ramp)
+    accel = {xg: 1.0, ramp: 1.0, start: -1.0}
     ground = -(mt @ np.ones(size))  # every physical mass moves with the ground
     xs = [b.state(f"ref_x{i}") for i in range(size)]
     vs = [b.state(f"ref_v{i}") for i in range(size)]
@@ -189,6 +198,7 @@ class AssembledRig:
         if dt <= 0.0 or substeps < 1:
             raise ValueError("dt must be positive and substeps at least 1")
         self.specimen, self.actuator, self.dt, self.substeps = specimen, actuator, dt, substeps
+        self._inv_dt = 1.0 / dt
         self.system = rig_system(actuator, specimen, dt)
         self.reference: System | None = None
         self.truth_values: list[float] = [0.0, 0.0]
@@ -239,14 +249,18 @@ class AssembledRig:
         frozen: a locked rod holds its specimen, and a servo loop left running would not)."""
         self._stuck = True
 
-    def step(self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0) -> None:
-        """Advance one cycle with the command u and the test's inputs held over it."""
+    def step(
+        self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0,
+        xg_next: float = 0.0,
+    ) -> None:  # fmt: skip
+        """Advance one cycle with the command u held over it; the reference's r1, r1' held,
+        its ground acceleration linear from ``xg`` (this sample) to ``xg_next`` (the next)."""
         if self._dac is not None:  # the command's D/A, fed even while the rig is locked
             u = self._dac(u)
         if not self._stuck:  # locked: the rig's state stays where it is
             self._step(self._s, u)
         if self._ref_step is not None:
-            self._ref_step(self._rs, r1, r1_dot, xg)
+            self._ref_step(self._rs, r1, r1_dot, xg, (xg_next - xg) * self._inv_dt)
         self._sample()
 
     def _sample(self) -> None:

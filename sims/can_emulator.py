@@ -195,8 +195,11 @@ class CanRigEmulator:
                 f"{d}_Status", {"State": self.state[d], "Fault": self.fault_bits[d], "Counter": c}
             )
 
-    def advance(self, r1: float = 0.0, r1_dot: float = 0.0, xg: float = 0.0) -> None:
-        """Advance the rig one cycle on the held commands and send that cycle's frames."""
+    def advance(
+        self, r1: float = 0.0, r1_dot: float = 0.0, xg: float = 0.0, xg_next: float = 0.0
+    ) -> None:
+        """Advance the rig one cycle on the held commands and send that cycle's frames (xg,
+        xg_next: the ground acceleration now and at the next sample, for the reference)."""
         t = self.steps * self.dt
         if self.bus_off_after is not None and t >= float(self.bus_off_after) and not self.bus_off:
             self.bus.send(
@@ -213,7 +216,7 @@ class CanRigEmulator:
         rig = self.rig
         u_if = self.u["IF"] if self.enabled["IF"] else rig.x1
         u_ex = self.u["EX"] if self.enabled["EX"] else rig.x_r2
-        rig.step(u_if, u_ex, r1, r1_dot, xg)
+        rig.step(u_if, u_ex, r1, r1_dot, xg, xg_next)
         self.steps += 1
         if (
             self.stuck_signal
@@ -232,7 +235,9 @@ class CanRigEmulator:
         if not self.steps % self.hb_cycles:
             self._heartbeat()
 
-    def step(self, r1: float = 0.0, r1_dot: float = 0.0, xg: float = 0.0) -> None:
+    def step(
+        self, r1: float = 0.0, r1_dot: float = 0.0, xg: float = 0.0, xg_next: float = 0.0
+    ) -> None:
         """In-process cycle: take every frame the controller sent, then advance once."""
         recv = self.bus.recv
         while True:
@@ -240,7 +245,7 @@ class CanRigEmulator:
             if msg is None:
                 break
             self.handle(msg)
-        self.advance(r1, r1_dot, xg)
+        self.advance(r1, r1_dot, xg, xg_next)
 
     def run(self, duration: float | None = None, idle_period: float = 0.01) -> None:
         """Standalone: answer the controller until ``duration`` s pass (forever if None)."""

@@ -221,9 +221,13 @@ class SimulatedRig:
         """E-stop: pressure off, the servo valves closed, both rods locked where they are."""
         self._stuck = self._stuck_excitation = True
 
-    def step(self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0) -> None:
+    def step(
+        self, u: float, u_r2: float, r1: float, r1_dot: float, xg: float = 0.0,
+        xg_next: float = 0.0,
+    ) -> None:  # fmt: skip
         """Advance one cycle with the actuator commands and the r1 demand held over it (the
-        emulated system's input; this rig's emulated part takes no ground motion ``xg``).
+        emulated system's input; this rig's emulated part takes no ground motion ``xg``,
+        ``xg_next``: the config refuses one).
         Without an excitation actuator ``u_r2`` is ignored: spring a stays anchored whatever a
         caller (the CAN emulator, say) passes."""
         s, w = self._s, self._w

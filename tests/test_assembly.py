@@ -209,7 +209,7 @@ def test_assembled_reference_is_the_whole_frame_by_modal_closed_form():
     )
     assert ref.outputs == ("emu_x1", "emu_f", "emu_f2", "emu_f3")
     a0, n = 0.5, 4096
-    out = run(ref, [(0.0, 0.0, a0)] * n)
+    out = run(ref, [(0.0, 0.0, a0, 0.0)] * n)
     m, c, k = frame()
     lam, phi = eigh(k, m)  # mass-normalized modes
     w = np.sqrt(lam)
@@ -244,8 +244,9 @@ def test_reference_of_a_nonlinear_specimen_converges_at_fourth_order():
     mn, cn, kn = partitioned()
     sp = BoucWen(k=K_E, alpha=0.2, beta=0.0, gamma=4e3, A=1.0, n=2.0, c=C_E, m=M_E)
     ref = reference_system(sp, mn, cn, kn, np.zeros(3), np.zeros(3), 0, ("a", "b", "c"))
-    t = np.arange(1024) * DT
-    xg = [(0.0, 0.0, 30.0 * math.sin(2 * math.pi * 3.0 * tk)) for tk in t]
+    t = np.arange(1025) * DT
+    acc = 30.0 * np.sin(2 * math.pi * 3.0 * t)
+    xg = [(0.0, 0.0, acc[i], (acc[i + 1] - acc[i]) / DT) for i in range(1024)]
     fine = run(ref, xg, substeps=32)[:, 0]
     errs = [np.max(np.abs(run(ref, xg, substeps=s)[:, 0] - fine)) for s in (1, 2)]
     assert 12.0 < errs[0] / errs[1] < 20.0  # 2^4 = 16 for fourth order

@@ -87,10 +87,11 @@ def test_the_bouc_wen_specimen_yields_and_mcsmd_runs_the_record(ran):
     x, f = sim["x1"], -sim["f"]
     i = int(np.argmax(np.abs(x)))
     assert abs(x[i]) > 0.02 and abs(f[i] / x[i]) < 0.8 * 20.0 * 2
-    # pinned (2026-12-18): tracking NRMS 13.1 %, fidelity NRMS 60.3 %, peak 23.3 %
+    # pinned (2026-12-18): tracking NRMS 13.1 %; fidelity (2026-12-20, the reference taking the
+    # record linear within the cycle: was 60.29, 23.29 held) NRMS 60.3 %, peak 23.4 %
     assert m["tracking"]["nrms_pct"] == pytest.approx(13.08, abs=0.5)
-    assert m["fidelity"]["nrms_pct"] == pytest.approx(60.29, abs=2.0)
-    assert m["fidelity"]["peak_pct"] == pytest.approx(23.29, abs=1.0)
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(60.35, abs=2.0)
+    assert m["fidelity"]["peak_pct"] == pytest.approx(23.36, abs=1.0)
 
 
 def test_an_ideal_transfer_system_reproduces_the_assembled_reference(tmp_path):
@@ -113,9 +114,10 @@ def test_the_mr_damper_frame_runs_on_the_csi_actuator(ran):
     sim = log.sim
     assert np.abs(sim["f"]).max() < 2000.0  # a small damper: about 1 kN
     assert np.abs(sim["emu_f"]).max() > 300.0
-    # pinned (2026-12-18): fidelity NRMS 20.2 %, peak 8.5 %; tracking peak 10.5 %
-    assert m["fidelity"]["nrms_pct"] == pytest.approx(20.18, abs=1.5)
-    assert m["fidelity"]["peak_pct"] == pytest.approx(8.51, abs=1.0)
+    # pinned (2026-12-18): tracking peak 10.5 %; fidelity (2026-12-20, the reference taking the
+    # record linear within the cycle: was 20.18, 8.51 held) NRMS 20.2 %, peak 8.5 %
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(20.17, abs=1.5)
+    assert m["fidelity"]["peak_pct"] == pytest.approx(8.53, abs=1.0)
     assert m["tracking"]["peak_pct"] == pytest.approx(10.51, abs=1.0)
     assert set(m["fidelity"]["dofs"]) == {"floor2", "floor3"}
 
@@ -240,6 +242,36 @@ def _assembled_scenario(tmp_path: Path, record: np.ndarray, dt_record: float, **
     path = tmp_path / "reference-check.yaml"
     path.write_text(json.dumps(data))
     return load_scenario(path)
+
+
+def test_the_reference_takes_the_ground_motion_as_the_continuous_record(tmp_path):
+    """A linear SDOF under a linearly increasing ẍg = a t has a closed form. The test's model
+    holds ẍg over each cycle; the reference must not: it interpolates the record within the
+    cycle (exact for this ramp), so its response is the closed form to rounding. Held, it
+    would lag by dt/2 (here a relative error of ~3e-3)."""
+    m, c, k, ks, a = 2.0, 0.8, 150.0, 50.0, 0.3  # kg, N s/m, N/m (model, specimen), m/s³
+    sc = _assembled_scenario(
+        tmp_path, a * np.arange(301) * 0.01, 0.01, duration=2.0,
+        substructure={"kind": "mck", "dofs": ["x"], "interface": "x",
+                      "m": [[m]], "c": [[c]], "k": [[k]]},
+        sim={"specimen": {"kind": "linear", "k": ks},
+             "interface_actuator": {"kind": "first_order", "ideal": True}},
+    )  # fmt: skip
+    res = run_fast(sc, tmp_path / "ramp.mcap")
+    assert res.completed
+    x = open_log(res.log).sim["emu_x1"]  # sample j: the state at t_j
+    t = np.arange(x.size) * 1e-3
+    kt = k + ks
+    w = math.sqrt(kt / m)
+    zeta = c / (2.0 * m * w)
+    wd = w * math.sqrt(1.0 - zeta**2)
+    a1, a0 = -m * a / kt, c * m * a / kt**2  # m x'' + c x' + kt x = -m a t: x_p = a1 t + a0
+    c1 = -a0
+    c2 = (zeta * w * c1 - a1) / wd
+    want = a1 * t + a0 + np.exp(-zeta * w * t) * (c1 * np.cos(wd * t) + c2 * np.sin(wd * t))
+    scale = np.abs(want).max()
+    assert scale > 1e-3
+    assert np.abs(x - want).max() < 1e-9 * scale
 
 
 def _paper_chain(m_a: float = 1.0) -> dict:
