@@ -24,8 +24,10 @@ import pytest
 import yaml
 from daemon_util import LIMIT_S, LIMITS, REPO, SINE_TEST, Served, assert_safe, log_of, rig_file
 
+import rtht.config
 from rtht.config import RigConfig, validate
-from rtht.config import TestConfig as TestSpec
+from rtht.daemon.client import request
+from rtht.excitation import MAX_RECORD_SAMPLES
 from rtht.log.reader import open_log
 from rtht.rt.host import LoopHost
 from rtht.rt.mailbox import Phase
@@ -51,6 +53,22 @@ def failing_site(tmp_path_factory) -> Path:
         "[rtht.hal]\nfailing-sim = rtht_failing_rig:FailingSim\n"
     )
     return site
+
+
+class FailingServed(Served):
+    """``rtht serve`` on the ``failing-sim`` plug-in: daemon_util's rig file with its backend
+    named before the daemon starts."""
+
+    def _spawn(self, err, env):
+        with_backend(self.rig_path)
+        return super()._spawn(err, env)
+
+
+def with_backend(rig_path: Path) -> Path:
+    data = yaml.safe_load(rig_path.read_text())
+    data["backend"] = "failing-sim"  # plays the same sim: section
+    rig_path.write_text(yaml.safe_dump(data))
+    return rig_path
 
 
 def env_for(site: Path, failure: str) -> dict[str, str]:
@@ -80,7 +98,7 @@ def test_a_failed_backend_write_e_stops_the_test_and_the_daemon_serves_on(tmp_pa
     """The write raises from cycle FAIL_AT on: no ramp through it, the HAL is e-stopped; the
     loop process lives, the log is complete with the exception in /rtht/events, and a reset
     brings the rig back. At af4ecec the loop process died and the daemon exited 1."""
-    d = Served(tmp_path, env=env_for(failing_site, f"write:{FAIL_AT}"), backend="failing-sim")
+    d = FailingServed(tmp_path, env=env_for(failing_site, f"write:{FAIL_AT}"))
     try:
         d.start()
         st = d.wait_ended()
@@ -105,7 +123,7 @@ def test_a_failed_backend_write_e_stops_the_test_and_the_daemon_serves_on(tmp_pa
 def test_a_failed_read_fault_ramps_to_hold_and_the_next_test_runs(tmp_path, failing_site):
     """The read raises once: the model is frozen and the fault ramp runs on the reads and
     writes that work, to hold; the next test then runs to the end in the same loop."""
-    d = Served(tmp_path, env=env_for(failing_site, f"read:{FAIL_AT}"), backend="failing-sim")
+    d = FailingServed(tmp_path, env=env_for(failing_site, f"read:{FAIL_AT}"))
     try:
         d.start()
         st = d.wait_ended()
@@ -131,7 +149,7 @@ def test_a_failed_read_fault_ramps_to_hold_and_the_next_test_runs(tmp_path, fail
 
 
 def scenario_file(tmp_path: Path) -> Path:
-    rig = yaml.safe_load(rig_file(tmp_path, backend="failing-sim").read_text())
+    rig = yaml.safe_load(with_backend(rig_file(tmp_path)).read_text())
     path = tmp_path / "scenario.yaml"
     path.write_text(yaml.safe_dump({"test": SINE_TEST, "rig": rig}))
     return path
@@ -181,7 +199,7 @@ def test_between_slow_cycles_the_loop_beats_and_acts_on_an_e_stop(tmp_path):
     heartbeat was written once per cycle, so each cycle showed exactly one."""
     rig_path = rig_file(tmp_path, loop={"rate_hz": 10.0})
     rig = validate(RigConfig, yaml.safe_load(rig_path.read_text()), "rig")
-    test = validate(TestSpec, SLOW_TEST, "test")
+    test = validate(rtht.config.TestConfig, SLOW_TEST, "test")
     out = tmp_path / "slow.mcap"
     with LoopHost(rig) as host:
         host.start(timeout=LIMIT_S)
@@ -259,7 +277,7 @@ def test_loop_host_start_waits_through_a_status_block_held_mid_write(tmp_path):
 
 def test_serve_start_up_failure_is_one_line_and_exit_2(tmp_path, failing_site):
     """A loop whose HAL cannot be configured: rtht serve says so in one line and exits 2."""
-    rig = rig_file(tmp_path, backend="failing-sim")
+    rig = with_backend(rig_file(tmp_path))
     r = subprocess.run(
         [sys.executable, "-m", "rtht.cli", "serve", "--config", str(rig),
          "--socket", str(tmp_path / "s.sock")],
@@ -271,3 +289,45 @@ def test_serve_start_up_failure_is_one_line_and_exit_2(tmp_path, failing_site):
     errors = [line for line in r.stderr.splitlines() if "error:" in line]
     assert len(errors) == 1 and "loop process did not start" in errors[0], r.stderr
     assert "no such device" in errors[0], r.stderr
+
+
+# --- 5. the maximal record (item 7) ---------------------------------------------------------
+
+
+def maximal_at2(path: Path) -> Path:
+    """A valid AT2 record of the most samples a record may have (MAX_RECORD_SAMPLES, 8.4 M):
+    56 MiB, under the 64 MiB file limit."""
+    n = MAX_RECORD_SAMPLES
+    with open(path, "w") as f:
+        f.write(
+            f"PEER\nmaximal\nACCELERATION TIME SERIES IN UNITS OF G\nNPTS= {n}, DT= .0050 SEC\n"
+        )
+        f.write(("1.0E-6 -1.0E-6 " * 3 + "1.0E-6 -1.0E-6\n") * (n // 8))
+    return path
+
+
+def test_a_maximal_record_loads_and_a_start_after_it_runs(tmp_path):
+    """A START whose ground motion is the maximal record loads (its loader works for tens of
+    seconds: busy, not hung) and runs; the START after it runs too. At af4ecec it was refused
+    ("did not load within 10 s") and the next START refused while the first still loaded."""
+    record = maximal_at2(tmp_path / "maximal.at2")
+    big = {
+        **SINE_TEST,
+        "name": "maximal-record",
+        "duration": 0.5,
+        "excitation": {"r2": {"kind": "record", "path": str(record), "quantity": "displacement"}},
+    }
+    d = Served(tmp_path)
+    try:
+        reply = request(
+            d.sock, {"cmd": "start", "test": big}, timeout=600.0
+        )  # the daemon gives up at LOAD_MAX_S
+        assert reply["ok"], reply
+        st = d.wait(lambda s: not s["testing"], "the maximal record's test ended")
+        assert st["state"] == "hold" and st["reason"] == "complete", st
+        first = st["log"]
+        d.start()
+        st = d.wait(lambda s: not s["testing"] and s["log"] != first, "the next test ended")
+        assert st["state"] == "hold" and st["reason"] == "complete", st
+    finally:
+        d.close()

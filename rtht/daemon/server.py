@@ -29,9 +29,12 @@ from typing import Any
 
 from hal import HalError
 from rtht.config import (
+    EXCITATION_INPUTS,
     ConfigError,
+    RecordedMotion,
     RigConfig,
     TestConfig,
+    TimeHistory,
     check_duration,
     check_inputs,
     load_test,
@@ -51,7 +54,10 @@ from rtht.safety import State
 
 TICK_S = 0.02
 ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, say it did not
-LOAD_TIMEOUT_S = 10.0  # a test file not read by then is refused (a hung mount)
+LOAD_TIMEOUT_S = 10.0  # a test file loader idle (no CPU) this long is refused (a hung mount)
+LOAD_BUSY_SHARE = 0.05  # a loader using this share of a CPU is working (a large record)
+LOAD_MAX_S = 600.0  # and however busy, one not done by then is refused
+MAX_STUCK_LOADERS = 4  # loaders left hung in a read; past this, STARTs wait for one to end
 LOGGER_START_S = 30.0  # a logger that has not opened its file by then is killed
 SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts it
 RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
@@ -97,6 +103,11 @@ class Pending:
     layout: LogLayout | None = None  # its log record, laid out for this rig
     handle: TestHandle | None = None
     seq: int | None = None  # mailbox seq once posted
+    started: float = 0.0  # monotonic: when the loader began
+    load_s: float = 0.0  # how long the test took to load (a large record: seconds)
+    cpu_clock: int | None = None  # the loader thread's CPU-time clock
+    cpu_seen: float = 0.0  # its CPU time at the last check
+    why_stuck: str = ""
 
 
 @dataclass
@@ -128,7 +139,7 @@ class Daemon:
         self.estops_after_restart: list[Answer] = []
         self.cancelled: list[tuple[TestHandle, Answer, str, float]] = []  # refused STARTs
         self.restart: Answer | None = None  # a reset restarting the loop process
-        self.stuck_loader: threading.Thread | None = None
+        self.stuck_loaders: list[threading.Thread] = []  # refused, still hung in a read
         self.test_name: str | None = None
         self.log_path: str | None = None
         self.fault: str | None = None  # latched until reset
@@ -281,8 +292,10 @@ class Daemon:
         if state != State.HOLD.label:
             why = f": {self.fault}; reset first" if self.fault else ""
             return {"ok": False, "error": f"cannot start in state {state}{why}"}
-        if self.stuck_loader is not None and self.stuck_loader.is_alive():
-            return {"ok": False, "error": "a test file is still being read (hung filesystem?)"}
+        self.stuck_loaders = [t for t in self.stuck_loaders if t.is_alive()]
+        if len(self.stuck_loaders) >= MAX_STUCK_LOADERS:
+            return {"ok": False, "error": f"{len(self.stuck_loaders)} test files are still being "
+                    "read (hung filesystem?)"}  # fmt: skip
         spec, duration = req.get("test"), req.get("duration")
         if duration is not None:
             try:
@@ -292,8 +305,11 @@ class Daemon:
         if not (isinstance(spec, str) and spec and "\0" not in spec) and not isinstance(spec, dict):
             return {"ok": False, "error": "start needs 'test': a file path or a test mapping"}
         p = Pending(answer, duration, time.monotonic() + LOAD_TIMEOUT_S)
+        p.started = time.monotonic()
         p.loader = threading.Thread(target=self._load, args=(p, spec, self.rig), daemon=True)
         p.loader.start()
+        with contextlib.suppress(OSError, AttributeError, ValueError):
+            p.cpu_clock = time.pthread_getcpuclockid(p.loader.ident)
         self.pending = p
         return None
 
@@ -323,16 +339,40 @@ class Daemon:
         except Exception as exc:  # noqa: BLE001 - reported to the operator, never raised
             p.loaded = f"cannot load the test: {type(exc).__name__}: {exc}"[:300]
 
+    def _loader_stuck(self, p: Pending) -> bool:
+        """Whether a test file's loader is to be given up (why in ``p.why_stuck``). A loader
+        hung in a read (a hung mount) uses no CPU: refused once idle for LOAD_TIMEOUT_S. One
+        parsing a large record (the maximal one takes tens of seconds) is busy: its deadline
+        moves on while it works, up to LOAD_MAX_S in all."""
+        now = time.monotonic()
+        if now > p.started + LOAD_MAX_S:
+            p.why_stuck = f"the test file did not load within {LOAD_MAX_S:g} s"
+            return True
+        if now <= p.deadline:
+            return False
+        cpu = None
+        if p.cpu_clock is not None:
+            with contextlib.suppress(OSError):
+                cpu = time.clock_gettime(p.cpu_clock)
+        if cpu is None and not p.loader.is_alive():
+            return False  # it ended just now (its clock with it): taken next tick
+        if cpu is not None and cpu - p.cpu_seen > LOAD_BUSY_SHARE * LOAD_TIMEOUT_S:
+            p.cpu_seen, p.deadline = cpu, now + LOAD_TIMEOUT_S  # working: look again later
+            return False
+        p.why_stuck = f"the test file did not load within {LOAD_TIMEOUT_S:g} s (its reader is idle)"
+        return True
+
     def _advance_start(self) -> None:
         """Move the pending START one step on; every failure is a refusal with its cause."""
         p = self.pending
         try:
             if p.test is None:
                 if p.loader.is_alive():
-                    if time.monotonic() > p.deadline:
-                        self.stuck_loader = p.loader
-                        raise HostError(f"the test file did not load within {LOAD_TIMEOUT_S:g} s")
+                    if self._loader_stuck(p):
+                        self.stuck_loaders.append(p.loader)  # abandoned: never blocks a START
+                        raise HostError(p.why_stuck)
                     return
+                p.load_s = time.monotonic() - p.started
                 if not isinstance(p.loaded, TestConfig):
                     raise HostError(str(p.loaded))
                 p.test = p.loaded
@@ -345,8 +385,10 @@ class Daemon:
                     return
                 if self.inflight is not None or self.host.busy():
                     return  # the mailbox slot is taken: next tick
+                # the loop reads its records again to build the test: it may take as long
+                timeout = self.cfg.start_timeout + (2.0 * p.load_s if _reads_files(p.test) else 0)
                 p.seq = self.host.post_start(
-                    p.handle, p.test, p.duration, self._sequence(), timeout=self.cfg.start_timeout
+                    p.handle, p.test, p.duration, self._sequence(), timeout=timeout
                 )
                 return
             if not self.host.start_answered(p.handle, p.seq):
@@ -654,7 +696,9 @@ class Daemon:
             self.handle.poll()
             if st.phase != Phase.TESTING and st.test_id == self.handle.test_id:
                 self._test_ended(st)
-            elif not self.handle.logger.is_alive() and not self.logger_lost:
+            elif not self.logger_lost and (
+                not self.handle.logger.is_alive() or self.handle.faulted()
+            ):  # dead, or writing on into its reserve on a full disk: abort the test
                 self._logger_died()
         now = time.monotonic()
         interval = self.notify.watchdog_interval
@@ -858,6 +902,12 @@ class Daemon:
         if live is not None:
             self._live = live
         return self._live
+
+
+def _reads_files(test: TestConfig) -> bool:
+    """Whether the test has a recorded input (a CSV time history, a record) to read."""
+    sigs = (getattr(test.excitation, name) for name in EXCITATION_INPUTS)
+    return any(isinstance(sig, TimeHistory | RecordedMotion) for sig in sigs)
 
 
 def serve(rig: RigConfig, socket_path: str | None = None) -> int:

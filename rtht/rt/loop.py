@@ -204,6 +204,8 @@ class RealtimeLoop:
         try:
             return self.run_test(seq, arg)
         except Exception as exc:  # noqa: BLE001 - the loop process must never die of a test
+            gc.enable()  # it may have raised with the collector off for the cycles
+            gc.unfreeze()
             text = f"fault.internal: {exception_summary(exc)} in {raised_where(exc)}"
             print(f"rtht loop: {text}: e-stop", file=sys.stderr, flush=True)
             with contextlib.suppress(Exception):
