@@ -11,7 +11,7 @@ of y_e * x * dt:
     y_e = C_e (x_num - x)            K  = K(0)  + alpha * sum(y_e x dt)  + beta * y_e x
     u   = K x + K_r r                K_r = K_r(0) + alpha * sum(y_e r dt) + beta * y_e r
 
-with r = r1 for ``mcs`` and r = r' = (x_num' + a_m x_num) / b_m for ``mcsmd`` (DESIGN.md:
+with r = r1 for ``mcs`` and r = r' = (x_num' + a_m x_num) / b_m for ``mcsmd`` (docs/design.md:
 b_m/(s+a_m) r' = x_num, from the model's own state).
 """
 

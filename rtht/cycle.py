@@ -59,7 +59,7 @@ def has_base(test: TestConfig) -> bool:
 def log_layout(
     test: TestConfig, channels: Channels, truth: tuple[tuple[str, str], ...] | None
 ) -> LogLayout:
-    """The test's log record (DESIGN.md, "The log — version 2"): the core fields, then the
+    """The test's log record (docs/design.md, "The log, version 2"): the core fields, then the
     excitation inputs it has (``r1`` with a base, ``r2`` with an excitation actuator,
     ``xg_ddot`` with a ground motion), the rig's other declared channels (monitors as
     ``<name>_meas``, the excitation actuator's command by its name) and the controller's

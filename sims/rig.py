@@ -1,7 +1,7 @@
 """The paper's two-mass rig as a simulated servo-hydraulic test: actuators, specimen, truth.
 
-Layout (DESIGN.md): ``r1 --(k_b,c_b)-- m_B --(k_c,c_c)-- m_A --(k_a,c_a)-- r2``. A rig without
-an excitation actuator (one actuator: the interface's) anchors spring/damper a to the floor
+Layout (docs/design.md): ``r1 --(k_b,c_b)-- m_B --(k_c,c_c)-- m_A --(k_a,c_a)-- r2``. A rig
+without an excitation actuator (one actuator: the interface's) anchors spring/damper a to the floor
 (r2 = 0 always). The physical
 specimen is spring/damper c, mass A and spring/damper a; actuator b (the interface actuator)
 drives the free end of spring c, actuator a (the excitation actuator) drives r2. The emulated

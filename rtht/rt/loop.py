@@ -8,7 +8,7 @@ deadline, ``Cycle.step`` (which packs the record into the ring), a few status st
 mailbox load. Everything else (events, JSON, validation) happens outside the cycle or only when
 something goes wrong.
 
-Deadline rules (DESIGN.md): cycle k's deadline is t0 + k*dt; a late cycle runs at once and is
+Deadline rules (docs/design.md): cycle k's deadline is t0 + k*dt; a late cycle runs at once and is
 counted, never skipped, so model time is always k*dt. A cycle is a *missed deadline* when it
 wakes more than one period after its deadline (it began after its successor's deadline; the
 record carries ``Flag.LATE``). More than ``max_consecutive_misses`` in a row, or one wake-up
