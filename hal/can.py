@@ -162,10 +162,11 @@ class CanConfig(Settings):
         if missing:
             raise ValueError(f"map needs channels {missing}")
         rods = [c for c in ROD_CHANNELS if c in self.sensors]
-        if any(self.sensors[c].frozen_motion is not None for c in rods):
+        bad = [c for c in rods if self.sensors[c].frozen_motion is not None]
+        if bad:
             raise ValueError(
-                f"frozen_motion is the rods' ({', '.join(rods)}) motion: it gates the channels "
-                "they drive (f, x2), not the rods themselves"
+                f"sensors.{bad[0]}.frozen_motion: it is the rods' ({', '.join(rods)}) motion, "
+                "which gates the channels they drive (f, x2), not the rods themselves"
             )
         if "u_r2" not in self.commands and not self.sync:
             raise ValueError(

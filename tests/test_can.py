@@ -398,6 +398,23 @@ def test_the_shipped_virtual_rig_trips_a_stuck_load_cell(tmp_path, scenario) -> 
     assert np.all(f[-150:] == f[-1])  # what tripped was a value standing still
 
 
+@pytest.mark.parametrize(
+    ("sensors", "cause"),
+    [
+        ({"x1": {"frozen_motion": 0.001, "frozen_cycles": 200}}, "not the rods themselves"),
+        ({"f": {"frozen_motion": 0.001, "frozen_cycles": None}}, "needs frozen_cycles"),
+    ],
+    ids=["on-a-rod", "alone"],
+)
+def test_frozen_motion_gates_what_the_rods_drive_only(rtht_cli, tmp_path, sensors, cause):
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(rig_data(sensors=sensors)))
+    proc = rtht_cli("check", path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith(f"rtht: error: {path}: can") and "sensors" in proc.stderr
+    assert cause in proc.stderr
+
+
 @pytest.mark.parametrize("scenario", [FIG16, SCEN / "fig13-mcs-case2.yaml"], ids=["fig16", "fig13"])
 def test_a_noise_free_load_cell_at_rest_does_not_trip(tmp_path, scenario) -> None:
     """The emulated cell is noise-free: at rest (the zero-gain lead-ins, seconds long) its
