@@ -10,6 +10,8 @@ nothing but hand them to mcap, because they run once per cycle for hours.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -38,7 +40,7 @@ from .schema import (
     metadata_crc,
 )
 
-__all__ = ["LogWriter", "log_bytes_bound"]
+__all__ = ["RESERVE_S", "LogWriter", "log_bytes_bound", "reserve_bytes"]
 
 # Per message: its record header (opcode, length, channel, sequence, two times: 31 B) and its
 # entry in the chunk's message index (16 B).
@@ -63,6 +65,41 @@ def _library() -> str:
         return "rtht unknown"
 
 
+#: Seconds of records the log keeps preallocated ahead of its end (see :func:`reserve_bytes`):
+#: the daemon's reaction to a full disk (a flush, a poll, the ABORT: about 1 s), the fault ramp
+#: (0.5 s by default, and a rate-capped ramp across the stroke takes 2 stroke / (ramp_rate x
+#: velocity): 0.8 s on the shipped rigs), the hold after it, and room to spare.
+RESERVE_S = 30.0
+_RESERVE_MARGIN = 8 << 20  # two 1 MiB chunks (one being filled, one closing), the summary
+_FALLOC_FL_KEEP_SIZE = 1
+_libc: Any = None
+
+
+def reserve_bytes(layout: LogLayout, rate_hz: float, seconds: float = RESERVE_S) -> int:
+    """Bytes to keep allocated ahead of the log's end so that ``seconds`` of records, the
+    chunk in progress and the closing summary fit on a disk that is otherwise full."""
+    return log_bytes_bound(int(seconds * rate_hz) + 1, layout) - _LOG_MARGIN + _RESERVE_MARGIN
+
+
+def _fallocate_keep_size(fd: int, offset: int, length: int) -> None:
+    """Allocate ``[offset, offset + length)`` of the file without changing its size (Linux
+    ``fallocate(FALLOC_FL_KEEP_SIZE)``): writes there then need no free space."""
+    global _libc
+    if _libc is None:
+        _libc = ctypes.CDLL(None, use_errno=True)
+        _libc.fallocate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+    if _libc.fallocate(fd, _FALLOC_FL_KEEP_SIZE, offset, length) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, os.strerror(err))
+
+
+def _cut(fd: int, size: int) -> None:
+    """Truncate to ``size`` and free every block past it, a reserve included (a truncate to
+    the same size frees nothing on tmpfs: go one byte past first)."""
+    os.ftruncate(fd, size + 1)
+    os.ftruncate(fd, size)
+
+
 def log_bytes_bound(cycles: int, layout: LogLayout) -> int:
     """Bytes a log of ``cycles`` records may take: the records uncompressed (sensor noise
     compresses poorly, so zstd's gain is not counted on) plus a fixed margin. The daemon
@@ -79,6 +116,13 @@ class LogWriter:
     The file is created exclusively: an existing log is never overwritten. Call :meth:`flush`
     at least once a second so a crash loses at most that much: it closes the current chunk
     and writes it out, leaving a file that :func:`rtht.log.reader.open_log` can salvage.
+
+    With ``reserve`` bytes (:func:`reserve_bytes`), the writer keeps that much allocated ahead
+    of the file's end, renewed at every flush. When the disk cannot give it any more, the
+    flush sets :attr:`disk_full` (and raises nothing): what follows (the fault ramp, the
+    summary) is written into the reserve, which needs no free space. :meth:`close` gives
+    back what is left of it. A filesystem without fallocate gets no reserve
+    (:attr:`reserved` False).
     """
 
     def __init__(
@@ -89,6 +133,7 @@ class LogWriter:
         *,
         chunk_size: int = 1 << 20,
         compression: str | CompressionType = "zstd",
+        reserve: int = 0,
     ) -> None:
         bad = [k for k, v in metadata.items() if not (isinstance(k, str) and isinstance(v, str))]
         if bad:
@@ -127,8 +172,7 @@ class LogWriter:
             self._writer.add_metadata(METADATA_NAME, meta)
             self._file.flush()  # the header and the config on disk (schemas, channels: in chunk 1)
         except BaseException:
-            self._file.close()
-            self.path.unlink()  # we created it exclusively: a half-written header is no log
+            self._discard()  # we created it exclusively: a half-written header is no log
             raise
         # Bound method kept in an attribute: one lookup less per message on the hot path.
         self._add_message = self._writer.add_message
@@ -139,6 +183,41 @@ class LogWriter:
         self._sim_seq = self._model_seq = 0
         self._event_seq = 0
         self._flushed = self._file.tell()  # file offset after the last successful flush
+        self._reserve = reserve
+        #: The disk could not extend the reserve: it is full, and the log lives on what is left.
+        self.disk_full = False
+        self.reserved = False  # the filesystem keeps the reserve (fallocate works there)
+        if reserve:
+            try:
+                self._extend()
+            except BaseException:
+                self._discard()
+                raise
+
+    def _discard(self) -> None:
+        """Close and remove the file this writer created (its buffer may not fit the disk)."""
+        with contextlib.suppress(OSError):
+            self._file.close()
+        with contextlib.suppress(OSError):
+            self._file.raw.close()
+        self.path.unlink(missing_ok=True)
+
+    def _extend(self) -> None:
+        """Keep ``reserve`` bytes allocated past the flushed end (a no-op once the disk is
+        full). At open, a disk without that much room is an OSError (ENOSPC)."""
+        if self.disk_full:
+            return
+        try:
+            _fallocate_keep_size(self._file.fileno(), self._flushed, self._reserve)
+        except OSError as exc:
+            if exc.errno in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                self._reserve = 0  # this filesystem keeps no reserve: write as without one
+                return
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or not self.reserved:
+                raise
+            self.disk_full = True
+            return
+        self.reserved = True
 
     def write_record(self, log_time_ns: int, cycle: Buffer, model: Buffer, sim: Buffer) -> None:
         """Append one cycle's whole record: its ``/rtht/cycle``, ``/rtht/model`` and (with
@@ -193,6 +272,8 @@ class LogWriter:
         process loses nothing flushed; a power cut is the disk's business)."""
         self._writer.flush()
         self._flushed = self._file.tell()
+        if self._reserve:
+            self._extend()
 
     def abandon(self) -> None:
         """After a failed write (a full disk): cut the file back to the end of the last
@@ -204,7 +285,7 @@ class LogWriter:
         self._closed = True
         raw = self._file.raw
         with contextlib.suppress(OSError, ValueError):
-            os.ftruncate(raw.fileno(), self._flushed)
+            _cut(raw.fileno(), self._flushed)
         with contextlib.suppress(OSError, ValueError):
             raw.close()  # first: the buffered close below then cannot write its buffer
         with contextlib.suppress(OSError, ValueError):
@@ -217,6 +298,8 @@ class LogWriter:
         self._closed = True
         try:
             self._writer.finish()
+            if self.reserved:  # the rest of the reserve back to the disk
+                _cut(self._file.fileno(), self._file.tell())
         finally:
             self._file.close()
 

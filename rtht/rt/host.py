@@ -76,6 +76,12 @@ class TestHandle:
                 elif kind == "closed":
                     self.records = rest[0]
 
+    def faulted(self) -> bool:
+        """The logger named a fault (a full disk) while still alive, writing the rest of the
+        test into its log's reserve: the test must stop."""
+        self.poll()
+        return self.fault_code is not None
+
 
 class LoopHost:
     def __init__(
@@ -439,8 +445,8 @@ class LoopHost:
                 on_status(st)
             if st.phase != Phase.TESTING:
                 break
-            if not handle.logger.is_alive() and not aborted:
-                self.command(Command.ABORT, b"logger process died")
+            if not aborted and (not handle.logger.is_alive() or handle.faulted()):
+                self.command(Command.ABORT, (handle.error or "logger process died").encode())
                 aborted = True
             if self.process is None or not self.process.is_alive():
                 raise HostError("loop process died during the test")

@@ -11,6 +11,12 @@ writing mid-test (``("fault", code, text)``: ``fault.log_disk`` when the disk is
 the supervisor can name the cause and ramp the test to hold), and how many cycle records the
 closed file holds (``("closed", n)``: a recovery log with none is never advertised).
 
+The log keeps :data:`~rtht.log.writer.RESERVE_S` of records allocated ahead of its end
+(``LogWriter(reserve=...)``, renewed at every flush). When the disk fills, the flush that
+cannot renew it reports ``fault.log_disk`` at once, with the logger still writing: the
+supervisor aborts the test, and the fault ramp, the hold and the closing summary go into the
+reserve, so the log ends complete, on the ramp to hold.
+
 With a ``live`` section in the rig (read from the log metadata's resolved rig) it also serves
 the records it drains to Foxglove clients (:mod:`rtht.live`): every k-th record and every
 event, off the hard loop and never waiting on a client. A server that cannot start (the port
@@ -32,7 +38,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 
 from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, LogLayout
-from rtht.log.writer import LogWriter
+from rtht.log.writer import RESERVE_S, LogWriter, reserve_bytes
 
 from .mailbox import StatusBlock
 from .ring import (
@@ -69,6 +75,7 @@ class LoggerSpec:
     flush_s: float = FLUSH_S
     resume: bool = False  # a recovery logger: the records pending are this test's, keep them
     need_bytes: int = 0  # refuse to start with less free space than this on the log's disk
+    reserve_s: float = RESERVE_S  # records kept allocated ahead of the log's end (0: none)
 
 
 def _alive(pid: int) -> bool:
@@ -120,7 +127,7 @@ def logger_main(spec: LoggerSpec, reports: Connection | None = None) -> None:
         raise SystemExit(EXIT_NO_ROOM)
     block = SharedBlock.attach(spec.shm_path)
     try:
-        drain = Drain(spec, block)
+        drain = Drain(spec, block, report)
     except OSError as exc:
         report("error", f"{out}: cannot create the log: {exc.strerror or exc}")
         raise SystemExit(EXIT_NO_ROOM) from None
@@ -135,13 +142,20 @@ def logger_main(spec: LoggerSpec, reports: Connection | None = None) -> None:
     report("closed", drain.writer.cycles)
 
 
+def _no_report(*msg: object) -> None:
+    return None
+
+
 class Drain:
-    def __init__(self, spec: LoggerSpec, block: SharedBlock) -> None:
+    def __init__(self, spec: LoggerSpec, block: SharedBlock, report=_no_report) -> None:
         self.spec = spec
+        self.report = report
         self.cycles, self.events = cycle_ring(block), event_ring(block)
         self.status = StatusBlock(block)
         self.dt_ns = 1e9 / spec.rate_hz
-        self.writer = LogWriter(spec.out, spec.metadata, spec.layout)
+        reserve = reserve_bytes(spec.layout, spec.rate_hz, spec.reserve_s) if spec.reserve_s else 0
+        self.writer = LogWriter(spec.out, spec.metadata, spec.layout, reserve=reserve)
+        self._full_said = False
         self._loop_pid = 0  # from the status block, once read
         self.live = None  # rtht.live.LiveStream, when the rig has a live section and it started
 
@@ -196,6 +210,8 @@ class Drain:
                 if now >= next_flush:
                     self.writer.flush()
                     next_flush = now + self.spec.flush_s
+                    if self.writer.disk_full and not self._full_said:
+                        self._disk_full()
                 if done:
                     while self._drain_cycles():
                         pass
@@ -225,6 +241,17 @@ class Drain:
             if self.live is not None:
                 self.live.close()
         self.writer.close()
+
+    def _disk_full(self) -> None:
+        """The reserve could not be renewed: the disk is full. Say so (the supervisor aborts
+        the test) and go on writing the rest of the test into the reserve."""
+        self._full_said = True
+        text = f"fault.log_disk: log disk full after {self.writer.cycles} cycles in {self.spec.out}"
+        self.report("fault", "fault.log_disk", text)
+        self._event(time.time_ns(), LEVEL_ERROR, "fault.log_disk", text.split(": ", 1)[1])
+        with contextlib.suppress(OSError):
+            print(f"rtht logger: {text}; the rest of the test goes into the log's reserve",
+                  file=sys.stderr, flush=True)  # fmt: skip
 
     def _event(self, t_ns: int, level: int, name: str, message: str) -> None:
         self.writer.event(t_ns, level, name, message)
