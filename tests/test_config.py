@@ -182,9 +182,9 @@ def test_unreadable_file_is_one_line(tmp_path, rtht_cli, capsys, kind):
     assert_one_line_error(proc.stderr, path, "cannot read")
     out = tmp_path / "x.mcap"
     if kind == "missing":
-        proc = rtht_cli("sim", path, "--out", out)
+        proc = rtht_cli("sim", path, "--out", out)  # sim also takes a shipped scenario's name
         assert proc.returncode == 2
-        assert_one_line_error(proc.stderr, path, "cannot read")
+        assert_one_line_error(proc.stderr, path, "no such file, nor a shipped scenario")
     else:
         assert main(["sim", str(path), "--out", str(out)]) == 2
         assert_one_line_error(capsys.readouterr().err, path, "cannot read")
