@@ -92,6 +92,9 @@ class SensorSpec:
             v = getattr(self, name)
             if not _is_real(v) or not math.isfinite(v) or v < 0.0:
                 raise ValueError(f"{name} must be a finite number >= 0, not {v!r}")
+        # what the reading adds: 2 peak (the uniform span), sigma times a draw (|z| < 40)
+        if not math.isfinite(2.0 * self.peak) or not math.isfinite(40.0 * self.sigma):
+            raise ValueError("the noise overflows a float: sigma or peak far too large")
         # A level given for a kind of noise that is not selected is a spec that does not do
         # what it reads as: refuse it rather than ignore it.
         if self.sigma > 0.0 and self.noise != "gaussian":

@@ -108,6 +108,13 @@ NON_FINITE = [
         "test.controller",
         "not finite",
     ),
+    # a sensor's noise span (2 peak) overflows: every reading would be inf
+    (
+        "sensor_peak",
+        edited(boucwen(), "rig.sim.sensors.f", {"noise": "uniform", "peak": 1.0e308}),
+        "rig.sim.sensors.f",
+        "overflows",
+    ),
     # an excitation whose derivative (r1', the model's input) overflows
     (
         "sine_rate",
