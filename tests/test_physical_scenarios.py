@@ -114,12 +114,66 @@ def test_the_mr_damper_frame_runs_on_the_csi_actuator(ran):
     sim = log.sim
     assert np.abs(sim["f"]).max() < 2000.0  # a small damper: about 1 kN
     assert np.abs(sim["emu_f"]).max() > 300.0
-    # pinned (2026-12-18): tracking peak 10.5 %; fidelity (2026-12-20, the reference taking the
-    # record linear within the cycle: was 20.18, 8.51 held) NRMS 20.2 %, peak 8.5 %
-    assert m["fidelity"]["nrms_pct"] == pytest.approx(20.17, abs=1.5)
-    assert m["fidelity"]["peak_pct"] == pytest.approx(8.53, abs=1.0)
-    assert m["tracking"]["peak_pct"] == pytest.approx(10.51, abs=1.0)
+    # pinned (2026-12-20, the fitted feedforward: the benchmark's PI gave 20.17 %, 8.53 %,
+    # tracking NRMS 30.7 %, peak 10.5 %, with a limit cycle in every quiet stretch)
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(0.456, abs=0.15)
+    assert m["fidelity"]["peak_pct"] == pytest.approx(0.738, abs=0.25)
+    assert m["tracking"]["nrms_pct"] == pytest.approx(4.46, abs=1.0)
+    assert m["tracking"]["peak_pct"] == pytest.approx(6.33, abs=1.0)
     assert set(m["fidelity"]["dofs"]) == {"floor2", "floor3"}
+
+
+def _at_rest(tmp_path: Path, name: str, duration: float = 1.0, **sim) -> np.ndarray:
+    """The MR damper frame on the benchmark's PI with no excitation (sim: settings replaced):
+    the true rod displacement of the run's second half."""
+    from rtht.config import Scenario
+
+    d = load_scenario(MR_DAMPER).model_dump(mode="json")
+    d["test"]["controller"] = {"kind": "pi_lead"}
+    d["test"]["excitation"]["ground_acceleration"] = {"kind": "none"}
+    d["rig"]["sim"].update(sim)
+    res = run_fast(Scenario.model_validate(d), tmp_path / f"{name}.mcap", duration)
+    assert res.completed
+    x = open_log(res.log).sim["x1"]
+    return x[x.size // 2 :]
+
+
+def test_the_benchmarks_pi_is_unstable_at_rest_on_the_mr_damper(tmp_path):
+    """Why the MR damper frame left the sample controller (docs/physical.md): about rest the
+    damper has not yielded and is a 28.6 kN s/m dashpot, whose force drives the frame's second
+    mode (16 Hz), so the target moves with the rod. The loop at rest has a gain margin of
+    -5.3 dB at 18 Hz (+5.6 dB for the linear specimen it was designed for); at half the gains
+    it would be stable. The run agrees: a limit cycle near 20 Hz, which the damper's yield
+    bounds, grown alike from the sensors' noise or from a 1e-9 m one, with 4 RK4 substeps or
+    16: neither the noise nor the integrator makes it."""
+    from rtht.compensators.design import pi_lead_loop_at_rest
+
+    def gain_at_phase_crossover(sc, kp, ki) -> tuple[float, float]:
+        f = np.linspace(5.0, 60.0, 11001)
+        loop = pi_lead_loop_at_rest(sc, kp, ki, f)
+        j = np.where((np.diff(np.sign(loop.imag)) != 0) & (loop.real[:-1] < 0))[0]
+        assert j.size == 1
+        return float(f[j[0]]), float(np.abs(loop[j[0]]))
+
+    sc = load_scenario(MR_DAMPER)
+    test = type(sc.test).model_validate({**sc.test.model_dump(), "controller": {"kind": "pi_lead"}})
+    sc = sc.model_copy(update={"test": test})
+    f180, gain = gain_at_phase_crossover(sc, 2.0, 95.0)
+    assert 15.0 < f180 < 22.0 and 20 * math.log10(gain) == pytest.approx(5.25, abs=0.2)
+    assert gain_at_phase_crossover(sc, 1.0, 47.5)[1] < 1.0
+    assert gain_at_phase_crossover(load_scenario(SCENARIOS / "rths-benchmark-case1.yaml"),
+                                   2.0, 95.0)[1] < 0.6  # fmt: skip
+    sigma = 1.6e-5
+    x = _at_rest(tmp_path, "noise")
+    spectrum = np.abs(np.fft.rfft(x - x.mean()))
+    peak_hz = np.fft.rfftfreq(x.size, 1.0 / 4096.0)[1 + int(np.argmax(spectrum[1:]))]
+    assert 15.0 < peak_hz < 30.0
+    rms = float(np.std(x))
+    assert rms > 5.0 * sigma  # far beyond the noise: the damper's yield bounds it
+    tiny = float(np.std(_at_rest(tmp_path, "tiny", 3.0, sensors={
+        "x1": {"noise": "gaussian", "sigma": 1e-9, "seed": 1}})))  # fmt: skip
+    assert tiny > 0.5 * rms
+    assert float(np.std(_at_rest(tmp_path, "fine", substeps=16))) == pytest.approx(rms, rel=0.2)
 
 
 def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_cli):

@@ -328,3 +328,63 @@ def test_the_metrics_table_judges_an_adaptive_test_after_it_adapts(ran):
     assert m["fidelity"]["tail_nrms_pct"] == pytest.approx(r.last(30.0), rel=1e-3)
     assert m["fidelity"]["tail_nrms_pct"] < 3.0 < m["fidelity"]["nrms_pct"]
     assert "x_num - emulated x1: NRMS, last 30 s" in format_metrics(m)
+
+
+SHIPPED = sorted(
+    [*SCENARIOS.glob("*.yaml"), *(SCENARIOS / "benchmark").glob("*.yaml"),
+     *(SCENARIOS.parent / "examples").glob("*.yaml")]
+)  # fmt: skip
+AT_REST_RMS = 5.0  # x the sensor noise: a stable loop passes its sensors' noise on (a PI on a
+# stiff specimen: 3.6 x on the force); a loop oscillating on its own is far beyond it
+
+
+def _noise_rms(rig) -> tuple[float, float]:
+    """The RMS of the configured displacement and force sensor noise (0 without one): the
+    paper rig's uniform ``noise``, an assembled rig's per-channel ``sensors``."""
+    sim = rig.sim
+    nz = getattr(sim, "noise", None)
+    if nz is not None and (nz.displacement or nz.force):
+        return nz.displacement / np.sqrt(3.0), nz.force / np.sqrt(3.0)
+    out = []
+    for ch in ("x1", "f"):
+        s = (getattr(sim, "sensors", None) or {}).get(ch)
+        if s is None or s.noise == "none":
+            out.append(0.0)
+        else:
+            out.append(s.sigma if s.noise == "gaussian" else s.peak / np.sqrt(3.0))
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_a_shipped_scenario_at_rest_stays_at_rest_within_its_sensor_noise(tmp_path, path):
+    """Every shipped scenario with its excitation zeroed, for one second (the fast path): the
+    measured displacement and force stay within a few times the sensors' noise (exactly at
+    rest without noise). A loop that is unstable about rest grows from the noise to whatever
+    bounds it: the MR damper frame on the benchmark's PI held a 23 Hz limit cycle, 9 x the
+    displacement noise and 185 x the force noise (docs/physical.md)."""
+    sc = load_scenario(path)
+    ex = sc.test.excitation.model_dump()
+    ex.update({k: {"kind": "none"} for k in ("r1", "r2", "ground_acceleration")})
+    test = type(sc.test).model_validate({**sc.test.model_dump(), "excitation": ex})
+    res = run_fast(sc.model_copy(update={"test": test}), tmp_path / "rest.mcap", 1.0)
+    assert res.completed, res.fault
+    c = open_log(res.log).cycles
+    late = c[c.size // 2 :]  # after any start-up transient
+    sx, sf = _noise_rms(sc.rig)
+    x_rms = float(np.sqrt(np.mean(late["x_meas"] ** 2)))
+    f_rms = float(np.sqrt(np.mean(late["f_meas"] ** 2)))
+    assert x_rms <= AT_REST_RMS * sx, (x_rms, sx)
+    assert f_rms <= AT_REST_RMS * sf, (f_rms, sf)
+
+
+def test_the_mr_damper_frames_feedforward_is_the_design_rules_output():
+    """The scenario's controller is design.py's fitted inverse of its own plant about rest
+    (the damper before it yields), not numbers by hand: recomputed here from the file."""
+    from rtht.compensators.design import design
+
+    sc = load_scenario(SCENARIOS / "frame3-mrdamper-elcentro.yaml")
+    ctrl = sc.test.controller
+    assert ctrl.kind == "feedforward" and ctrl.kp == 0.0 and ctrl.ki == 0.0
+    want = design(sc, 1.0 / sc.rig.loop.rate_hz)["ff"]
+    assert list(ctrl.plant.num) == pytest.approx(want["num"], rel=1e-9)
+    assert list(ctrl.plant.den) == pytest.approx(want["den"], rel=1e-9)

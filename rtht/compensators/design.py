@@ -3,8 +3,10 @@
 A lab compares compensators on equal terms only if each is configured by a stated procedure,
 not by hand per case against the results. These are the procedures, used by
 ``bench/compensators.py`` and ``bench/benchmark_compensators.py`` (which ships the settings of
-the RTHS benchmark's cases as scenario files); they read the rig's actuator and linear specimen
-(the plant u -> x: ``sims.actuators.ServoHydraulic.transfer_function``) and the scenario's frame:
+the RTHS benchmark's cases as scenario files); they read the rig's actuator and specimen (the
+plant u -> x: the actuator's chain closed by the specimen's dynamic stiffness K_d(s) at small
+amplitude, :func:`specimen_stiffness`; for a linear specimen exactly
+``sims.actuators.ServoHydraulic.transfer_function``) and the scenario's frame:
 
 - f1: the whole frame's first natural frequency (numerical part + specimen, undamped);
   tau1 = -arg P(j w1) / w1, the plant's phase delay there;
@@ -46,30 +48,90 @@ X_PAPER = 9.2e-3  # m: peak of the paper Case 1 reference (fig12's emu_x1, its 2
 PAPER_MCSMD = {"alpha": 5.0, "c_e": 400.0}  # the paper's weightings (beta = alpha / 10)
 
 
+def specimen_stiffness(spec) -> tuple[np.ndarray, np.ndarray]:
+    """(num, den) of the specimen's dynamic stiffness K_d(s) = R(s) / x(s) about rest: a linear
+    SDOF m s^2 + c s + k; an MR damper before it yields (z ~ A (x - y), docs/physical.md),
+    m s^2 + k1 + c1 s (c0 s + K') / ((c0 + c1) s + K'), K' = alpha A + k0: at rest it is a
+    28.6 kN s/m dashpot (1 V), which is what a controller meets in a quiet pad."""
+    if spec.kind == "mr_damper":
+        from sims.specimens import MRDamper
+
+        mr = MRDamper(**spec.model_dump(exclude={"kind"}))
+        alpha, c0, c1 = mr.coefficients
+        kp = alpha * mr.A + mr.k0
+        den = np.array([c0 + c1, kp])
+        num = np.polyadd(np.polymul([mr.m, 0.0, mr.k1], den), np.polymul([c1, 0.0], [c0, kp]))
+        return num, den
+    if spec.kind != "linear":
+        raise ValueError(f"no small-amplitude stiffness rule for a {spec.kind} specimen")
+    return np.array([spec.m, spec.c, spec.k], float), np.array([1.0])
+
+
+def specimen_mck(spec) -> tuple[float, float, float]:
+    """The specimen as an SDOF (m, c, k) well below its own dynamics: itself when linear; an
+    MR damper at rest, (m, c1, k1) (K_d above for w << K' / (c0 + c1), 810 rad/s at 1 V)."""
+    if spec.kind == "mr_damper":
+        num, den = specimen_stiffness(spec)
+        return float(num[0] / den[0]), float(num[1] / den[0]), float(num[-1] / den[-1])
+    return float(spec.m), float(spec.c), float(spec.k)
+
+
 def plant(sc) -> tuple[np.ndarray, np.ndarray]:
-    """(num, den) of u -> x: the rig's servo-hydraulic actuator on its linear specimen."""
+    """(num, den) of u -> x: the rig's servo-hydraulic actuator on its specimen about rest,
+    g a1b0 D / ([(s + a3) N + a2 s D](s^2 + b1 s + b2) + a1b0 D) with K_d = N / D (for a linear
+    specimen the benchmark notes' fifth-order plant, term for term)."""
     from sims.actuators import ServoHydraulic
 
-    act = sc.rig.sim.interface_actuator.model_dump(exclude={"kind"})
-    spec = sc.rig.sim.specimen
-    return ServoHydraulic(**act).transfer_function(spec.m, spec.c, spec.k)
+    act = ServoHydraulic(**sc.rig.sim.interface_actuator.model_dump(exclude={"kind"}))
+    kn, kd = specimen_stiffness(sc.rig.sim.specimen)
+    inner = np.polyadd(np.polymul([1.0, act.a3], kn), np.polymul([act.a2, 0.0], kd))
+    den = np.polyadd(np.polymul(inner, [1.0, act.beta1, act.beta2]), act.a1b0 * kd)
+    return act.g * act.a1b0 * kd, den
+
+
+def pi_lead_loop_at_rest(sc, kp: float, ki: float, freq_hz) -> np.ndarray:
+    """The open loop of a ``pi_lead`` test about rest, L(jw) = (kp + ki/s) P (1 + G_T H K_d)
+    e^(-s dt/2): the PI on the plant, whose measured displacement x also moves the target,
+    since the specimen's force -K_d x drives the numerical model (H: its interface compliance)
+    and G_T, the lead, passes that on; the half sample is the command's hold. Stable as a
+    single loop when |L| < 1 where its phase crosses -180 degrees (docs/physical.md: the MR
+    damper frame)."""
+    sub = sc.test.substructure
+    m, c, k = (np.array(a, float) for a in (sub.m, sub.c, sub.k))
+    i = sub.dofs.index(sub.interface)
+    num, den = plant(sc)
+    kn, kd = specimen_stiffness(sc.rig.sim.specimen)
+    lead = sc.test.controller.lead
+    dt = 1.0 / sc.rig.loop.rate_hz
+    out = []
+    for f in np.atleast_1d(freq_hz):
+        s = 2j * np.pi * f
+        h = np.linalg.inv(m * s * s + c * s + k)[i, i]
+        gt = np.polyval(lead.num, s) / np.polyval(lead.den, s)
+        p = np.polyval(num, s) / np.polyval(den, s)
+        stiff = np.polyval(kn, s) / np.polyval(kd, s)
+        out.append((kp + ki / s) * p * (1.0 + gt * h * stiff) * np.exp(-s * dt / 2))
+    return np.array(out)
 
 
 def whole_frame(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """M, C, K of the numerical part with the SDOF specimen added at the interface, and the
-    ground load vector -M_n iota_n (the emulated reference's, docs/physical.md)."""
-    sub, spec = sc.test.substructure, sc.rig.sim.specimen
+    """M, C, K of the numerical part with the specimen (as an SDOF, :func:`specimen_mck`) added
+    at the interface, and the test's ground load vector -M_n iota_n (for the benchmark's
+    iota_n = M_n^-1 M 1, the reference's -M 1 on every mass: docs/physical.md)."""
+    sub = sc.test.substructure
     m, c, k = (np.array(a, float) for a in (sub.m, sub.c, sub.k))
     ground = -(m @ np.array(sub.ground_influence, float))
     i = sub.dofs.index(sub.interface)
-    for mat, v in ((m, spec.m), (c, spec.c), (k, spec.k)):
+    for mat, v in zip((m, c, k), specimen_mck(sc.rig.sim.specimen), strict=True):
         mat[i, i] += v
     return m, c, k, ground
 
 
 def reference_peak(sc, dt: float) -> float:
     """Peak floor-1 displacement of the whole frame under the test's ground acceleration,
-    held over each cycle (zero-order hold, the matrix exponential): the emulated reference."""
+    held over each cycle (zero-order hold, the matrix exponential): the scale of the emulated
+    reference (which takes the record linear within the cycle; a rule needs only the scale,
+    and the shipped settings keep the figure they were made with)."""
     from scipy.linalg import expm
 
     from rtht.excitation import sample

@@ -10,9 +10,16 @@
 # 1.0 V (passive-on): about 1 kN at the velocities here, so the damper is a few per cent of
 # the story's force. The actuator drives mass and damper, and the damper's own dynamics
 # (CSI) now shape the transfer system: there is no k_e to hold the rod, the inner loop does.
-# Controller: the benchmark's sample controller (phase lead + PI, its published gains), which
-# was designed for the linear specimen's plant; the direct command is unstable on this rig as
-# on the linear one (frame3-linear-csi-direct-elcentro.yaml).
+# Controller: the fitted feedforward of rtht/compensators/design.py (the benchmark compensators'
+# rule: a second-order inverse of the plant matched at DC and at the frame's first mode),
+# computed from this rig's plant about rest, where the damper has not yielded: a 28.6 kN s/m
+# dashpot (design.specimen_stiffness; tests/test_scenarios.py checks the numbers are the
+# rule's). The benchmark's sample controller (phase lead + PI 2 + 95/s), designed for the
+# linear specimen, is unstable here at rest: the damper's force through the frame's second
+# mode moves the target with the rod, and the tracking loop has a gain margin of -5.3 dB at
+# 18 Hz; it held a 23 Hz limit cycle (±0.25 mm, ±660 N) in every quiet stretch, bounded only
+# by the damper's yield (docs/physical.md). The direct command is unstable on this rig as on
+# the linear one (frame3-linear-csi-direct-elcentro.yaml).
 # The emulated reference is assembled from the two: the frame with the damper at floor 1,
 # integrated by RK4 beside the rig (4 steps a cycle; its z-equation's stiffness, about 1e4 1/s
 # at these velocities, keeps RK4 stable at 61 µs).
@@ -28,7 +35,7 @@ test:
     c: [[14084.2984348, -7873.20658567, 440.44801604], [-7873.20658567, 14943.65335598, -6348.82542679], [440.44801604, -6348.82542679, 7222.96174068]]
     k: [[26054883.8796, -23133938.8771, 5937035.4633], [-23133938.8771, 32560774.1864, -14419970.7772], [5937035.4633, -14419970.7772, 9267275.5062]]
     ground_influence: [1.03000401701, 1.0, 1.0]
-  controller: {kind: pi_lead}
+  controller: {kind: feedforward, plant: {num: [1.0], den: [0.00021428075891131393, 0.01941693435755269, 0.9745714363179101]}}
   excitation:
     ground_acceleration: {kind: record, path: ../motions/elcentro_ns_chopra.csv, unit: g, scale: 0.4, pad_before: 5.0, pad_after: 5.0}
 rig:
@@ -42,6 +49,6 @@ rig:
     sensors:
       x1: {noise: gaussian, sigma: 1.6e-5, range: 3.8, quantum: 3.814697265625e-06, seed: 1}
       f: {noise: gaussian, sigma: 2.18, seed: 2}
-  # velocity: the interlock checks the command rate, which the sensor noise through the PI's
-  # proportional gain makes jumpy (2 x 4 sigma x 4096 Hz, about 0.5 m/s); the rod stays far slower
+  # velocity: the interlock checks the command rate, 1 m/s as on the benchmark's PI rigs (the
+  # feedforward's command follows the model, far slower)
   limits: {stroke: 0.007, velocity: 1.0, force: 8900.0}
