@@ -838,9 +838,11 @@ class StopSignals:
 def _pool_context():
     import multiprocessing as mp
 
-    # not fork: the parent has threads (the progress bar's), and a forked lock may be held
-    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-    return mp.get_context(method)
+    # Not fork: the parent has threads (the progress bar's), and a forked lock may be held.
+    # Not forkserver: its workers are the forkserver's children, and each holds the pipe whose
+    # closing would end the forkserver, so neither goes when a SIGKILLed parent does. Spawned
+    # workers are the parent's own children, and PR_SET_PDEATHSIG ties them to it.
+    return mp.get_context("spawn")
 
 
 def execute(
@@ -882,7 +884,7 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 
 @contextlib.contextmanager
 def _starting_workers():
-    """The conditions a worker process (and the forkserver) is started in, for the block: the
+    """The conditions a worker process is started in, for the block: the
     :data:`WORKER_ENV` threads, and SIGINT ignored. A process started meanwhile inherits SIG_IGN
     and keeps it from its first instruction (Python installs its own handler only over SIG_DFL),
     so a Ctrl-C while a worker is still importing cannot kill it."""
@@ -907,7 +909,7 @@ def _exit_now(signum: int, frame: object) -> None:
     os._exit(128 + signum)
 
 
-def _worker_setup() -> None:
+def _worker_setup(parent: int) -> None:
     """A pool worker: its own process group (the parent decides what a terminal's Ctrl-C does
     to a run, and kills the group at the end); SIGINT ignored between runs (run_fast's own
     handler stops a run on it, cleanly); SIGTERM exits at once, removing the run's temporary
@@ -921,12 +923,14 @@ def _worker_setup() -> None:
     signal.signal(signal.SIGTERM, _exit_now)
     with contextlib.suppress(OSError, AttributeError):  # Linux only
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != parent:  # it died before the prctl: no signal will come
+        os._exit(128 + signal.SIGTERM)
 
 
-def _worker_main(conn: Any, tmp_dir: str | None) -> None:
+def _worker_main(conn: Any, tmp_dir: str | None, parent: int) -> None:
     """A pool worker's loop: a task from the pipe, its row back; it ends on None or when the
     parent's end of the pipe closes (the parent is gone)."""
-    _worker_setup()
+    _worker_setup(parent)
     while True:
         try:
             task = conn.recv()
@@ -974,7 +978,9 @@ class _Pool:
         parent, child = self.ctx.Pipe(duplex=True)
         with _starting_workers():
             proc = self.ctx.Process(
-                target=_worker_main, args=(child, self.tmp_dir), name="rtht-sweep-worker"
+                target=_worker_main,
+                args=(child, self.tmp_dir, os.getpid()),
+                name="rtht-sweep-worker",
             )
             proc.daemon = True
             proc.start()

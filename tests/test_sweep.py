@@ -427,16 +427,19 @@ def long_sweep(tmp_path: Path, runs: int, duration: float, name: str = "long") -
 class Sweeper:
     """``rtht sweep`` as a real process in a session of its own, with TMPDIR a folder of the
     test's; every descendant it has is noted while it runs (psutil), so that once it has gone
-    the test can check that none is left, wherever it was reparented."""
+    the test can check that none is left, wherever it was reparented. Its output goes to
+    files, not pipes: a descendant left running must not hold the test up."""
 
     def __init__(self, tmp_path: Path, *args: str) -> None:
         self.tmp = tmp_path / "tmp"
         self.tmp.mkdir(exist_ok=True)
         env = {**os.environ, "TMPDIR": str(self.tmp)}
-        self.proc = subprocess.Popen(
-            [str(RTHT), "sweep", *args, "--quiet"], stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
-        )  # fmt: skip
+        self.texts = (tmp_path / "sweep.out", tmp_path / "sweep.err")
+        with open(self.texts[0], "w") as out, open(self.texts[1], "w") as err:
+            self.proc = subprocess.Popen(
+                [str(RTHT), "sweep", *args, "--quiet"], stdout=out, stderr=err, env=env,
+                start_new_session=True,
+            )  # fmt: skip
         self.ps = psutil.Process(self.proc.pid)
         self.seen: dict[int, psutil.Process] = {}
 
@@ -458,8 +461,10 @@ class Sweeper:
     def temp_logs(self) -> list[Path]:
         return sorted(self.tmp.rglob("*.mcap"))
 
-    def finish(self, timeout: float = 300.0) -> tuple[str, str]:
-        return self.proc.communicate(timeout=timeout)
+    def finish(self, timeout: float = 240.0) -> tuple[str, str]:
+        """Wait for the sweep to end: its stdout and stderr."""
+        self.proc.wait(timeout=timeout)
+        return self.texts[0].read_text(), self.texts[1].read_text()
 
     def survivors(self, timeout: float = 30.0) -> list[str]:
         """The descendants still running once they have had ``timeout`` s to go."""
@@ -483,7 +488,7 @@ class Sweeper:
             with contextlib.suppress(psutil.Error):
                 p.kill()
         with contextlib.suppress(subprocess.TimeoutExpired):
-            self.proc.communicate(timeout=30)
+            self.proc.wait(timeout=30)
 
 
 @pytest.fixture
@@ -553,15 +558,15 @@ def test_a_signal_stops_the_sweep_its_workers_and_temp_logs_and_writes_the_rows_
 
 def test_a_sigkilled_sweep_leaves_no_worker_and_no_temporary_log(tmp_path, sweeper):
     """SIGKILL to the parent: nothing can run in it, so the workers go by themselves (the
-    parent's death closes the forkserver, whose death sends each worker the SIGTERM of
-    PR_SET_PDEATHSIG; a worker removes its run's temporary log and exits). On af4ecec the
-    workers ran their runs on after the parent had gone."""
+    parent's death sends each worker the SIGTERM of PR_SET_PDEATHSIG; a worker removes its
+    run's temporary log and exits). On af4ecec the forkserver's workers ran their runs on after
+    the parent had gone."""
     sems = sem_entries()
     sw = sweeper(str(long_sweep(tmp_path, 4, 60.0)), "--out", str(tmp_path / "out"),
                  "--workers", "2")  # fmt: skip
     assert sw.until(lambda: len(sw.temp_logs()) >= 2), sw.finish()  # both workers in a run
     sw.track()
-    assert len(sw.seen) >= 3  # the forkserver and two workers (and the resource tracker)
+    assert len(sw.seen) >= 3  # two workers and the resource tracker
     sw.proc.kill()
     sw.finish()
     assert sw.survivors(timeout=15.0) == []
