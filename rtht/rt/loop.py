@@ -215,6 +215,7 @@ class RealtimeLoop:
             if self.status.words[STATUS_FIELDS.index("cmd_ack")] != seq:
                 self.status.acknowledge(seq, Result.REJECTED, f"{text}: e-stop")
             else:  # the test had begun: its logger ends the log at the mark
+                self.status.set_end("internal", text)
                 hdr = self.recorder._hdr
                 hdr[TEST_DONE] = hdr[TEST_OPEN]
             return "internal"
