@@ -20,6 +20,7 @@ the cycle is one generated straight-line function of floats: no list, array or d
 from __future__ import annotations
 
 import keyword
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -189,6 +190,28 @@ def check_finite(system: System) -> None:
             raise ValueError(f"the rig's model is not finite: {exc}") from None
 
 
+def check_rk4_step(a: np.ndarray, h: float, substeps: int) -> None:
+    """RK4 at step ``h`` is stable on the linear part's modes, or a ValueError that says how
+    many substeps would be: a mode with |λ h| > 1 outside RK4's stability region
+    (|1 + z + z²/2 + z³/6 + z⁴/24| > 1, z = λ h: |z| < 2.78 on the real axis) makes the rig's
+    state overflow to inf within a few cycles (a bandwidth or stiffness far too large for dt)."""
+    if not a.size:
+        return
+    lam = np.linalg.eigvals(a)
+    z = lam * h
+    growth = np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+    bad = ~(growth <= 1.0 + 1e-9) & (np.abs(z) > 1.0)  # an overflowing growth (nan) too
+    if np.any(bad):
+        fast = float(np.max(np.abs(lam[bad])))
+        need = fast * h / 2.5 * substeps
+        big = f"{need:.3g}: a parameter far too large?"
+        more = f"at least {math.ceil(need)}" if need < 1e6 else big
+        raise ValueError(
+            f"the rig's model is too stiff for its integration step (a mode at {fast:.3g} rad/s, "
+            f"RK4 at dt/{substeps}): substeps would have to be {more}"
+        )
+
+
 def compile_stepper(system: System, dt: float, substeps: int, y: list[float], offset: int = 0):
     """``step(s, *inputs)``: advance the state list ``s`` one cycle of ``dt`` with the inputs
     held, then write the outputs at the cycle's end to ``y[offset:]`` (the held symbols and
@@ -219,6 +242,7 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
         lines += [f"    {x} = n_{x}" for x in st]
     else:
         h = dt / substeps
+        check_rk4_step(system.a, h, substeps)
         deriv = [
             affine_source([*system.a[i], *system.b[i], *system.e[i]], [*st, *w_names, *t_names])
             for i in range(n)

@@ -75,6 +75,13 @@ NON_FINITE = [
     ("paper_k_c", edited(paper(), "rig.sim.specimen.k_c", 1.0e308), "rig.sim", "not finite"),
     # a reference assembled from a 1e-308 kg numerical mass
     ("tiny_mass", edited(boucwen(), "test.substructure.m", [[1.0e-308]]), "rig.sim", "finite"),
+    # an actuator too fast for the rig's RK4 step (its state overflowed within cycles)
+    (
+        "stiff_actuator",
+        edited(boucwen(), "rig.sim.interface_actuator.bandwidth", 1.0e5),
+        "rig.sim",
+        "too stiff",
+    ),
     # the controller's stages: two gains whose product overflows, a z-domain tf over 1e-308
     (
         "gain_stages",
