@@ -10,6 +10,7 @@ entry-point group ``rtht.hal`` by the real ``rtht serve`` and ``rtht sim`` proce
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -22,7 +23,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from daemon_util import LIMIT_S, LIMITS, REPO, SINE_TEST, Served, assert_safe, log_of, rig_file
+from daemon_util import (
+    LIMIT_S,
+    LIMITS,
+    REPO,
+    SINE_TEST,
+    Served,
+    assert_safe,
+    connect,
+    first_reply,
+    log_of,
+    rig_file,
+)
 
 import rtht.config
 from rtht.config import RigConfig, validate
@@ -329,5 +341,31 @@ def test_a_maximal_record_loads_and_a_start_after_it_runs(tmp_path):
         d.start()
         st = d.wait(lambda s: not s["testing"] and s["log"] != first, "the next test ended")
         assert st["state"] == "hold" and st["reason"] == "complete", st
+    finally:
+        d.close()
+
+
+def test_a_stop_while_the_loop_builds_a_large_test_is_answered_and_it_never_runs(tmp_path):
+    """A stop that waits behind a START the loop is still building (a long recorded motion) is
+    not a frozen loop: the START is withdrawn, so the stop is answered ok, the START refused,
+    and no test runs (the bounded answer of item 3 must not cry wolf)."""
+    rows = 1_200_000
+    csv_path = tmp_path / "motion.csv"
+    t = np.arange(rows) * 1e-3
+    np.savetxt(csv_path, np.c_[t, 0.001 * np.sin(t)], delimiter=",", fmt="%.6f")
+    test = {**SINE_TEST, "name": "slow-build", "duration": 0.2,
+            "excitation": {"r2": {"kind": "csv", "path": str(csv_path)}}}  # fmt: skip
+    d = Served(tmp_path)
+    try:
+        s = connect(d.sock)
+        s.sendall(json.dumps({"cmd": "start", "test": test}).encode() + b"\n")
+        d.wait(lambda st: st["starting"] == "loop", "the loop building the test")
+        stop = d.req({"cmd": "stop"})
+        assert stop["ok"], stop
+        start = first_reply(s)
+        s.close()
+        assert not start["ok"] and "withdrawn" in start["error"], start
+        st = d.wait(lambda st: not st["testing"], "the start refused")
+        assert st["state"] == "hold" and st["counters"]["tests"] == 0, st
     finally:
         d.close()

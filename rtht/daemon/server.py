@@ -501,6 +501,10 @@ class Daemon:
         self._pump()
         return None
 
+    def _beating(self) -> bool:
+        """The loop's heartbeat is fresh (daemon.heartbeat_timeout): it is alive and not stuck."""
+        return self._heartbeat_age() < self.cfg.heartbeat_timeout
+
     def _unconfirmed(self, req: LoopRequest) -> None:
         """A STOP/ABORT the loop has not acknowledged within ESTOP_CONFIRM_S (a frozen loop, a
         cycle stuck in a call): tell the requester so, as e-stop does. The request stays
@@ -519,9 +523,16 @@ class Daemon:
             return
         now = time.monotonic()
         pending = [self.inflight[1]] if self.inflight is not None else []
+        posted_start = self.pending is not None and self.pending.seq is not None
         for r in [*pending, *self.requests]:  # first: nothing below may keep them waiting
             if not r.answered and now > r.deadline:
-                self._unconfirmed(r)
+                if r in self.requests and posted_start and self._beating():
+                    # queued behind a START the loop is building (a large record): that START
+                    # is withdrawn (_to_loop) and can never run, which is what was asked
+                    r.done(Result.OK, f"{r.code.name.lower()}: the test being prepared is "
+                           "withdrawn and will not run")  # fmt: skip
+                else:
+                    self._unconfirmed(r)
         if self.inflight is not None:
             seq, req = self.inflight
             try:
@@ -535,7 +546,6 @@ class Daemon:
                 return
             self.inflight = None
             req.done(*answer)
-        posted_start = self.pending is not None and self.pending.seq is not None
         try:
             busy = host.busy()
         except TimeoutError:  # the loop stopped inside a status write: next tick
