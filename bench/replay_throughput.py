@@ -16,7 +16,13 @@ and prints both rates and their ratio. Memory: each channel set is read in a fre
 process that reports its peak RSS and the tracemalloc peak, to show that memory follows the
 chosen channels, not the file.
 
+With ``--against TREE`` (another checkout of rtht, e.g. ``git worktree add /tmp/old af4ecec``)
+it also reads the same file with that tree's reader, each read in a fresh child process,
+alternating the two trees for ``--rounds`` rounds, and prints each one's best time and their
+ratio: a change to the reader measured beside its baseline on a busy machine.
+
     python bench/replay_throughput.py [--cycles N] [--baseline-cycles M] [--cache DIR]
+                                      [--against TREE [--rounds R]]
 """
 
 from __future__ import annotations
@@ -149,14 +155,39 @@ def baseline_rate(path: Path, limit: int) -> tuple[float, int]:
     return (n - 1) / wall, n - 1
 
 
-def child(path: Path, fields: str) -> dict:
+def child(path: Path, fields: str, tree: str | None = None) -> dict:
+    """One read in a fresh process; ``tree``: import rtht from that checkout instead."""
+    env = None
+    if tree is not None:
+        env = {**os.environ, "PYTHONPATH": tree}
     out = subprocess.run(
         [sys.executable, "-c", CHILD, str(path), fields],
         check=True,
         capture_output=True,
         text=True,
+        env=env,
+        cwd=tree,
     )
     return json.loads(out.stdout)
+
+
+def against(path: Path, tree: str, rounds: int) -> None:
+    """This tree's reader beside ``tree``'s, alternating, best of ``rounds`` each."""
+    here = str(Path(__file__).resolve().parents[1])
+    print(f"this reader ({here}) against {tree}, {rounds} alternating rounds, best of each:")
+    for fields in ("ALL", "t,x_num,x_meas"):
+        best: dict[str, list[float]] = {"this": [math.inf, 0.0], "base": [math.inf, 0.0]}
+        for _ in range(rounds):
+            for key, where in (("base", tree), ("this", here)):
+                m = child(path, fields, where)
+                b = best[key]
+                b[0] = min(b[0], m["wall_s"])
+                b[1] = max(b[1], (m["rss_peak"] - m["rss_imports"]) / 2**20)
+        (t_new, rss_new), (t_old, rss_old) = best["this"], best["base"]
+        print(
+            f"  {fields:<16} this {t_new:6.3f} s, base {t_old:6.3f} s: speed ratio this/base "
+            f"{t_old / t_new:5.2f}; RSS growth {rss_new:.0f} / {rss_old:.0f} MiB"
+        )
 
 
 def main() -> int:
@@ -164,6 +195,8 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=3_600_000, help="cycles in the synthetic log")
     ap.add_argument("--baseline-cycles", type=int, default=200_000)
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "rtht-bench"))
+    ap.add_argument("--against", metavar="TREE", help="another rtht checkout to compare with")
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
 
     from rtht.log.reader import open_log
@@ -228,6 +261,8 @@ def main() -> int:
             m["rss_peak"],
         )
         print(f"  {fields:<24}" + "".join(f"{v / 2**20:8.1f} MiB" for v in sizes))
+    if args.against:
+        against(path, args.against, args.rounds)
     return 0
 
 

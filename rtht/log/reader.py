@@ -36,7 +36,14 @@ when there is none, the file ends there. When the footer's summary CRC validates
 seeds the schemas and channels (so a damaged first chunk, which holds those records, loses only
 its own messages) and its chunk index gives verified time ranges and catches chunks that were
 never seen. A chunk with CRC 0 ("not set" in the MCAP spec) cannot be verified: it is read, all or
-nothing, and counted in ``LogData.unverified_chunks``.
+nothing, counted in ``LogData.unverified_chunks``, and the log is not complete.
+
+Nothing else is trusted unchecked either (``LogData.checks``, docs/replay.md): the DataEnd CRC
+is checked over the data section as it is read; the ``rtht.config`` metadata record checks
+itself (its ``rtht.crc32`` entry) and one that fails (or, without one, whose DataEnd CRC fails)
+is damage and not used; a summary without a CRC is not used; the Statistics counts size
+nothing (the arrays grow from what was decoded); and decompression is bounded, before it
+starts, by each chunk's declared size and the caps of :class:`ReadLimits`.
 """
 
 from __future__ import annotations
@@ -769,7 +776,7 @@ def _scan(
                 nxt = _next_chunk(scan, mm, at + 1, size) if messages else None
                 if nxt is None:  # a cut-off file, or damage with no good chunk after it
                     end_error = f"log ends early at byte {at} ({why})"
-                    if summary_crc != "no footer":  # the file has its footer: not cut off
+                    if summary_crc not in ("no footer", "not read"):  # a footer: not cut off
                         end_error = f"damaged record at byte {at} ({why}); no good chunk after it"
                     break
                 gaps.append((at, nxt, why))
