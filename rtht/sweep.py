@@ -644,8 +644,8 @@ def draw_inputs(cfg: SweepConfig, case_index: int, draw: int, grid: Mapping[str,
 
 #: Replay keys that are bookkeeping, or host timing (which no two runs repeat), not metrics.
 SKIP_METRICS = frozenset(
-    {"format", "file", "complete", "truncation", "damaged", "test", "events", "faults", "states",
-     "timing", "window_s", "dt_s", "t_start_s", "t_end_s", "cycles"}
+    {"format", "file", "complete", "truncation", "damaged", "checks", "test", "events", "faults",
+     "states", "timing", "window_s", "dt_s", "t_start_s", "t_end_s", "cycles"}
 )  # fmt: skip
 
 
