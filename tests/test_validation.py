@@ -233,3 +233,21 @@ def test_every_shipped_scenario_passes_the_one_path():
     for path in sorted(SCENARIOS.rglob("*.yaml")):
         sc = load_scenario(path)
         check_run(sc.test, sc.rig, path)
+
+
+def test_a_daemon_start_refuses_a_non_finite_law_and_runs_nothing(tmp_path):
+    """A real daemon (rtht serve, its loop and logger, a real socket): START of a test whose
+    law's derived parameter overflows (1 / b_m) is refused with the one line, and nothing is
+    commanded (at af4ecec it ran, commanding inf, until the non-finite interlock)."""
+    from daemon_util import SINE_TEST, Served
+
+    bad = {**SINE_TEST, "name": "bad-b-m", "controller": {"kind": "mcsmd", "b_m": 1.0e-320}}
+    d = Served(tmp_path)
+    try:
+        reply = d.req({"cmd": "start", "test": bad})
+        assert not reply["ok"], reply
+        assert "test.controller (mcsmd): a derived parameter is not finite" in reply["error"]
+        st = d.status()
+        assert st["state"] == "hold" and st["counters"]["tests"] == 0, st
+    finally:
+        assert d.close() == 0, d.stderr()
