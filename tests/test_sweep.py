@@ -23,7 +23,12 @@ import yaml
 
 from rtht.cli import main
 from rtht.config import load_scenario
+from rtht.cycle import cycle_count, rig_layout
+from rtht.log.writer import log_bytes_bound
 from rtht.sweep import (
+    ROW_BYTES,
+    TABLE_COPIES,
+    TABLE_MARGIN,
     Expr,
     ExprError,
     SweepError,
@@ -669,9 +674,7 @@ def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
         assert len({r["run"] for r in rows}) == len(rows) and int(m.group(1)) < 30
         assert all(r["stable"] == "True" and r["tracking.nrms_pct"] for r in rows)
         assert not out.with_suffix(".parquet").exists()
-        assert [p.name for p in disk.iterdir()] == ["out.csv", "filler"] or sorted(
-            p.name for p in disk.iterdir()
-        ) == ["filler", "out.csv"]
+        assert sorted(p.name for p in disk.iterdir()) == ["filler", "out.csv"]  # no temp file
         assert sw.survivors() == [] and sw.temp_logs() == []
     assert sem_entries() - sems == set()
 
@@ -698,8 +701,10 @@ def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper
         assert main(["sweep", str(many), "--out", str(out), "--dry-run"]) == 0
         capsys.readouterr()
         assert main(["sweep", str(many), "--out", str(out), "--quiet"]) == 2
-        assert "the sweep needs about 373 kB there (rows 373 kB)" in capsys.readouterr().err
-        # kept logs: one 41.2 s run at 4096 Hz, up to 55.5 MB uncompressed and the margin
+        rows = 100 * ROW_BYTES * TABLE_COPIES + TABLE_MARGIN  # 373 kB
+        err = capsys.readouterr().err
+        assert f"the sweep needs about {rows / 1e3:.3g} kB there (rows {rows / 1e3:.3g} kB)" in err
+        # kept logs: one 41.2 s run at 4096 Hz, its records uncompressed and the fixed part
         full_run = tmp_path / "full.yaml"
         full_run.write_text(
             yaml.safe_dump({"scenario": str(CASE1), "set": {"test.duration": 41.2}})
@@ -708,5 +713,8 @@ def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper
         argv = ["sweep", str(full_run), "--out", str(tmp_path / "o"), "--keep-logs", str(logs)]
         assert main([*argv, "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert f"rtht: error: {logs}: " in err and "(kept logs 72.3 MB)" in err, err
+        sc = load_scenario(CASE1)
+        bound = log_bytes_bound(cycle_count(41.2, 1 / 4096), rig_layout(sc.test, sc.rig))
+        assert bound > 50e6  # 55.5 MB of records and 16.8 MB
+        assert f"rtht: error: {logs}: " in err and f"(kept logs {bound / 1e6:.3g} MB)" in err, err
         assert not (tmp_path / "o.csv").exists()
