@@ -327,3 +327,22 @@ def test_deeply_nested_json_in_the_metadata_is_one_line(real, tmp_path) -> None:
     assert "metadata 'test' nests 100000 levels deep, more than 64: not used" in line
     assert "metadata 'rig' nests 70000 levels deep" in line
     assert report["checks"]["metadata"] == "ok"  # the record is whole: its content is not
+
+
+def test_deeply_nested_event_details_keep_their_text(real, tmp_path) -> None:
+    """An event's details line nested 100 000 deep: the event is read with its whole text
+    (no details), not a RecursionError."""
+    from test_replay import rewrite
+
+    src = write(tmp_path, "src", real)
+    log = open_log(src)
+    deep = '{"a":' * 100_000 + "1" + "}" * 100_000
+    log.events.append({"t_ns": log.t0_ns, "level": 4, "name": "fault.odd", "text": "odd\n" + deep,
+                       "details": {}})  # fmt: skip
+    dst = tmp_path / "deep-event.mcap"
+    rewrite(log, dst)
+    proc = replay(dst)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    report = json.loads(proc.stdout)
+    (odd,) = [e for e in report["events"] if e["name"] == "fault.odd"]
+    assert odd["text"] == "odd\n" + deep and report["complete"]
