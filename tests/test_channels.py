@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from hal_util import virtual_can_rig
 from mcap.reader import make_reader
+from scenario_util import wide_deadlines
 from scipy.signal import cont2discrete
 
 import hal
@@ -201,12 +201,7 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
     /rtht/model with three named floors that an independent integration of the model under
     the logged ground acceleration and force reproduces, and rtht replay reads it."""
     out = tmp_path / f"frame3-{mode}.mcap"
-    path = FRAME3
-    if mode == "realtime":  # deadline rules no VM stall reaches: not what this test is about
-        data = yaml.safe_load(FRAME3.read_text())
-        data["rig"]["loop"] = {"lateness_bound": 5.0, "max_consecutive_misses": 1_000_000}
-        path = tmp_path / FRAME3.name
-        path.write_text(yaml.safe_dump(data))
+    path = wide_deadlines(FRAME3, tmp_path) if mode == "realtime" else FRAME3
     args = ["sim", path, "--out", out, "--duration", "3"]
     proc = rtht_cli(*args, *(["--realtime"] if mode == "realtime" else []))
     assert proc.returncode == 0, proc.stderr

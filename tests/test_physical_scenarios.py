@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hal_util import virtual_can_rig
+from scenario_util import wide_deadlines
 
 from rtht.config import load_scenario
 from rtht.log.reader import open_log
@@ -259,11 +260,11 @@ def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp
 
 def test_an_assembled_rig_runs_in_the_real_time_loop(tmp_path, rtht_cli):
     """--realtime: the loop process builds the cycle, hands the backend the test's numerical
-    part and logs the reference as rtht sim does (a shared VM may stall: the log up to a
-    deadline fault counts)."""
+    part and logs the reference as rtht sim does."""
     out = tmp_path / "rt.mcap"
-    proc = rtht_cli("sim", BOUC_WEN, "--realtime", "--duration", "3", "--out", out)
-    assert proc.returncode in (0, 1), proc.stderr
+    path = wide_deadlines(BOUC_WEN, tmp_path)
+    proc = rtht_cli("sim", path, "--realtime", "--duration", "3", "--out", out)
+    assert proc.returncode == 0, proc.stderr
     log = open_log(out)
     assert log.layouts["/rtht/sim"].fields == ("seq", "x1", "f", "emu_x1", "emu_f")
     assert log.sim.size == log.cycles.size > 100

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from procs import DIE_WITH_PARENT
+from scenario_util import wide_deadlines
 
 from rtht.config import Scenario, load_yaml, validate
 from rtht.log import open_log
@@ -47,11 +48,7 @@ def scenario(loop: dict | None = None, faults: list | None = None, duration: flo
 
 def wide_scenario_file(tmp_path: Path) -> Path:
     """The scenario file with wide deadline limits, for tests of something else."""
-    data = load_yaml(SCENARIO)
-    data["rig"]["loop"] = {"lateness_bound": 5.0, "max_consecutive_misses": 1_000_000}
-    path = tmp_path / "scenario.yaml"
-    path.write_text(json.dumps(data))
-    return path
+    return wide_deadlines(SCENARIO, tmp_path)
 
 
 def run_one(sc: Scenario, out: Path, env: dict | None = None, **kw):
