@@ -1538,8 +1538,12 @@ def run_sweep(
     tmp_dir = tempfile.mkdtemp(prefix="rtht-sweep-") if scheduler is None else None
     stop = StopSignals(forward=scheduler is None and n_workers == 1)
     t0 = time.perf_counter()
-    try:
-        with stop, _progress_bar(progress, len(tasks), sweep.name) as advance:
+    with stop, contextlib.ExitStack() as cleanup:  # a signal while finishing only sets the flag
+        if table is not None:
+            cleanup.callback(table.close)
+        if tmp_dir is not None:
+            cleanup.callback(shutil.rmtree, tmp_dir, ignore_errors=True)
+        with _progress_bar(progress, len(tasks), sweep.name) as advance:
 
             def on_row(row: dict[str, Any]) -> None:
                 rows.append(row)
@@ -1557,16 +1561,17 @@ def run_sweep(
                     f"{exc.path}: {exc.strerror}: the sweep stopped; {exc.safe} of "
                     f"{len(tasks)} runs are safe in {exc.path}"
                 )
-    finally:
-        if tmp_dir is not None:
-            shutil.rmtree(tmp_dir, ignore_errors=True)
-    result.wall_s = time.perf_counter() - t0
-    result.interrupted, result.signal = stop.signum is not None, stop.name
-    rows.sort(key=lambda r: r["run"])
-    result.columns = columns_of(rows, tasks)
-    rows[:] = [{c: r.get(c) for c in result.columns} for r in rows]  # every row every column
-    if table is None or paths is None:
-        return result
+        result.wall_s = time.perf_counter() - t0
+        result.interrupted, result.signal = stop.signum is not None, stop.name
+        rows.sort(key=lambda r: r["run"])
+        result.columns = columns_of(rows, tasks)
+        rows[:] = [{c: r.get(c) for c in result.columns} for r in rows]  # every column
+        if table is not None and paths is not None:
+            result.csv = paths[0]
+            if result.disk_error is None:
+                _finish_outputs(sweep, result, table, paths[1])
+            result.safe = len(table.rows)
+    return result
     try:
         result.csv = paths[0]
         if result.disk_error is None:
