@@ -249,5 +249,7 @@ def test_a_daemon_start_refuses_a_non_finite_law_and_runs_nothing(tmp_path):
         assert "test.controller (mcsmd): a derived parameter is not finite" in reply["error"]
         st = d.status()
         assert st["state"] == "hold" and st["counters"]["tests"] == 0, st
+        # refused by the daemon's own check (check_run), before a logger opened a log for it
+        assert not list((tmp_path / "logs").glob("*.mcap"))
     finally:
         assert d.close() == 0, d.stderr()

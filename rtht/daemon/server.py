@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hal import HalError
 from rtht.config import (
     EXCITATION_INPUTS,
     ConfigError,
@@ -37,18 +36,18 @@ from rtht.config import (
     TimeHistory,
     check_duration,
     check_inputs,
+    check_run,
     load_test,
     validate,
 )
 from rtht.control import CONTROLLERS
-from rtht.cycle import cycle_count, rig_layout
+from rtht.cycle import cycle_count
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
 from rtht.rt.mailbox import Command, Phase, Result, spell_rt
-from rtht.rt.ring import check_fits
 from rtht.runner import config_metadata
 from rtht.safety import State
 
@@ -325,11 +324,9 @@ class Daemon:
             else:
                 test = validate(TestConfig, spec, origin)
                 check_inputs(test, origin)
-            try:  # the test on this rig: named by its origin, as a config error is
-                p.layout = rig_layout(test, rig)
-                check_fits(p.layout)
-            except (ConfigError, HalError) as exc:
-                raise ConfigError(f"{origin}: {exc}") from None
+            # everything rtht check and rtht sim refuse, by the same function (named by
+            # its origin, one line)
+            p.layout = check_run(test, rig, origin, p.duration)
             p.out = new_log_path(log_dir, test.name)
             p.loaded = test
         except OSError as exc:
