@@ -346,3 +346,14 @@ def test_deeply_nested_event_details_keep_their_text(real, tmp_path) -> None:
     report = json.loads(proc.stdout)
     (odd,) = [e for e in report["events"] if e["name"] == "fault.odd"]
     assert odd["text"] == "odd\n" + deep and report["complete"]
+
+
+def test_a_chunk_record_over_the_cap_is_not_read_whole(real, tmp_path) -> None:
+    """A chunk whose record alone is over the chunk cap is passed by in blocks (for the
+    DataEnd CRC) and reported; the pass never holds it (here: a 1 kB cap on a real log)."""
+    path = write(tmp_path, "capped", real)
+    log = open_log(path, limits=ReadLimits(max_chunk_bytes=1000))
+    (bad,) = log.damaged
+    assert bad.reason.startswith("chunk record of ") and "over the cap of 1000" in bad.reason
+    assert log.cycles.size == 0 and not log.complete
+    assert log.checks["data_crc"] == "ok" and log.checks["chunks"]["damaged"] == 1

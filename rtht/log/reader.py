@@ -592,6 +592,25 @@ def _summary(f: Any, size: int) -> tuple[Any, str]:
     return summary, "ok"
 
 
+#: Records the pass reads whole (the others only go through the data section's CRC).
+_READ = frozenset(
+    (OP_CHUNK, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_METADATA, OP_STATISTICS, OP_DATA_END)
+)
+_CHUNK_SLACK = 1 << 16  # a chunk's header around its records: the compression name, times
+_CRC_BLOCK = 1 << 20
+
+
+def _crc_through(f: Any, n: int, crc: int) -> int:
+    """``crc`` carried over the next ``n`` bytes of ``f``, read a block at a time."""
+    while n > 0:
+        block = f.read(min(n, _CRC_BLOCK))
+        if not block:
+            raise _Truncated("record cut off")
+        crc = zlib.crc32(block, crc)
+        n -= len(block)
+    return crc
+
+
 def _lz4_bounded(data: bytes, size: int) -> bytes:
     """An lz4 frame decompressed to at most ``size + 1`` bytes (one more says it is bigger)."""
     import lz4.frame
@@ -734,6 +753,18 @@ def _scan(
                     break
                 if (data_end or not messages) and op not in (OP_METADATA, OP_STATISTICS):
                     f.seek(ln, 1)  # the summary's other records (and, for metadata only, all)
+                    continue
+                if op not in _READ or (op == OP_CHUNK and ln > scan.max_chunk + _CHUNK_SLACK):
+                    # Not parsed (message indexes, attachments) or a chunk over the cap: only
+                    # its CRC is needed, computed in blocks, never held whole.
+                    crc = _crc_through(f, ln, zlib.crc32(head, crc))
+                    if op == OP_CHUNK:
+                        f.seek(at + 9)
+                        times = _TIMES.unpack(f.read(_TIMES.size))
+                        f.seek(at + 9 + ln)
+                        cap = scan.max_chunk
+                        why = f"chunk record of {ln} bytes, over the cap of {cap} a chunk"
+                        bad.append((at, 9 + ln, *times, why))
                     continue
                 content = f.read(ln)
                 if len(content) < ln:
