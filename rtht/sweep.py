@@ -56,6 +56,7 @@ from rtht.config import (
     Model,
     Scenario,
     check_inputs,
+    check_run,
     load_scenario,
     load_yaml,
     resolve_paths,
@@ -601,6 +602,8 @@ def plan(sweep: Sweep, keep_logs: str | Path | None = None) -> list[RunTask]:
                         inputs[f"set.{p}"] = v = _named(f"set.{p}", expr, env)
                         set_path(run_data, parts, v, p)
                     scenario = build_scenario(run_data, path)
+                    # what rtht sim would refuse, by its own check (--dry-run refuses it too)
+                    check_run(scenario.test, scenario.rig, path)
                 except (ExprError, ConfigError) as exc:
                     error = f"{exc}"
                 if error is None and log and Path(log).exists():

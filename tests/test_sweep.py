@@ -718,3 +718,20 @@ def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper
         assert bound > 50e6  # 55.5 MB of records and 16.8 MB
         assert f"rtht: error: {logs}: " in err and f"(kept logs {bound / 1e6:.3g} MB)" in err, err
         assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys):
+    """The plan runs check_run, the one validation path: an actuator too stiff for the rig's
+    RK4 step validates as a scenario, and only building the rig refuses it (at af4ecec the
+    dry run counted it as a run to do, and the run itself then failed)."""
+    path = tmp_path / "stiff.yaml"
+    path.write_text(yaml.safe_dump({
+        "name": "stiff",
+        "scenario": str(SCENARIOS / "sdof-boucwen-elcentro.yaml"),
+        "parameters": {"bw": {"values": [20.0, 1.0e5]}},
+        "set": {"test.duration": 0.1, "rig.sim.interface_actuator.bandwidth": "bw"},
+    }))  # fmt: skip
+    assert main(["sweep", str(path), "--dry-run"]) == 1  # one run refused
+    dry = capsys.readouterr().out
+    assert "2 runs" in dry and "refused: 1" in dry, dry
+    assert "too stiff" in dry, dry
