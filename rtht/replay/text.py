@@ -36,7 +36,10 @@ def _log_state(m: dict[str, Any]) -> str:
         return f"complete (no CRC: {', '.join(unchecked)})" if unchecked else "complete"
     if m["damaged"]:
         return f"DAMAGED, {len(m['damaged'])} region(s) skipped: {format_damage(m['damaged'])}"
-    if m["checks"].get("footer"):  # whole, but something in it fails or lacks its check
+    checks = m["checks"]
+    if "mismatch" in (checks.get("data_crc"), checks.get("summary_crc")):
+        return f"DAMAGED (nothing read failed its own check): {m['truncation']}"
+    if checks.get("footer"):  # whole, but something in it lacks its check, or the config
         return f"NOT VERIFIED: {m['truncation']}"
     return f"TRUNCATED: {m['truncation']}"
 
