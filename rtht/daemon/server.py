@@ -203,7 +203,7 @@ class Daemon:
         return self.exit_code
 
     def _new_host(self) -> LoopHost:
-        host = LoopHost(self.rig)
+        host = LoopHost(self.rig, lock=True)  # one loop per rig, across restarts
         host.status_timeout = 0.005  # the daemon never waits on a loop stopped mid-write
         self.host, self._last_st = host, None
         self._event_cursor = 0  # a new shared block: its event ring starts at 0

@@ -25,7 +25,7 @@ from rtht.log.schema import LogLayout
 from rtht.safety import Flag, State
 
 from .logger import LoggerSpec, logger_main
-from .loop import LoopSpec, loop_main
+from .loop import RIG_LOCK_WAIT_S, LoopSpec, loop_main
 from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
 from .ring import (
     CANCEL,
@@ -44,6 +44,16 @@ from .shm import SHM_DIR, Layout, SharedBlock, remove_stale
 
 RING_CAPACITY = 1 << 15  # 1 KiB cycle slots (32 MiB): 32 s at 1 kHz, 8 s at 4096 Hz of stall
 EVENT_CAPACITY = 256
+# In the rig's log_dir (persistent: under systemd /run is emptied at every restart). The loop
+# holds RIG_LOCK (exclusive) for its life, every logger LOG_LOCK (shared) while its log is
+# open; deploy/rtht.service's ExecStopPost waits for both before systemd's final SIGKILL.
+RIG_LOCK, LOG_LOCK = ".rtht-rig.lock", ".rtht-log.lock"
+
+
+def lock_paths(rig: RigConfig) -> tuple[str, str]:
+    """(rig lock, log lock) of a rig: one loop drives it at a time (docs/daemon.md)."""
+    base = Path(rig.log_dir)
+    return str(base / RIG_LOCK), str(base / LOG_LOCK)
 
 
 class HostError(Exception):
@@ -91,9 +101,15 @@ class LoopHost:
         ring_capacity: int = RING_CAPACITY,
         event_capacity: int = EVENT_CAPACITY,
         env: dict[str, str] | None = None,
+        lock: bool = False,
     ) -> None:
+        """``lock`` (the daemon): the loop takes the rig lock before it touches the HAL,
+        waiting up to ``lock_wait_s`` for a loop of an earlier supervisor still holding it,
+        and the loggers hold the log lock (:func:`lock_paths`)."""
         remove_stale()
         self.rig = rig
+        self.locks = lock_paths(rig) if lock else ("", "")
+        self.lock_wait_s = RIG_LOCK_WAIT_S
         layout = Layout(ring_capacity, CYCLE_SLOT, event_capacity, EVENT_SLOT)
         try:
             self.block = SharedBlock.create(layout)
@@ -139,7 +155,10 @@ class LoopHost:
 
     def spawn(self) -> None:
         """Start the loop process; poll :meth:`ready` (the daemon never waits on it)."""
-        spec = LoopSpec(str(self.block.path), self.rig.model_dump_json(), os.getpid())
+        spec = LoopSpec(
+            str(self.block.path), self.rig.model_dump_json(), os.getpid(), self.locks[0],
+            self.lock_wait_s,
+        )  # fmt: skip
         self.process = self.ctx.Process(target=loop_main, args=(spec,), name="rtht-loop")
         saved = {k: os.environ.get(k) for k in self.env}
         os.environ.update(self.env)  # spawn passes the environment at start
@@ -336,6 +355,7 @@ class LoopHost:
             tuple(sorted(self.other_cpus)),
             resume=bool(resume_id),
             need_bytes=need_bytes,
+            log_lock=self.locks[1],
         )
         rx, tx = self.ctx.Pipe(duplex=False)
         logger = self.ctx.Process(target=logger_main, args=(spec, tx), name="rtht-logger")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import os
 import shutil
 import signal
@@ -60,6 +61,12 @@ BATCH = 4096
 LIVENESS_CHECK_NS = 50_000_000  # a heartbeat this old: is the loop process still there?
 STALLED_LOOP_TIMEOUT_NS = 60_000_000_000  # alive but silent this long: give up, close the log
 _SEQ = struct.Struct("<Q")
+# Signals the loop and the logger ignore: their supervisor sequences them. `systemctl kill`
+# (every process of the unit) or KillMode=control-group would otherwise kill them before the
+# ramp to hold and the log's end; the supervisor turns Ctrl-C and SIGTERM into a STOP, and a
+# dead supervisor is seen by the loop through getppid() (docs/daemon.md, "Supervisor death").
+# abort() inside the process still aborts (glibc restores the default action first).
+IGNORED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGABRT)
 LIVE_WARNING = "warning.live"  # = rtht.live.EVENT_WARNING (imported only with a live section)
 
 
@@ -76,6 +83,9 @@ class LoggerSpec:
     resume: bool = False  # a recovery logger: the records pending are this test's, keep them
     need_bytes: int = 0  # refuse to start with less free space than this on the log's disk
     reserve_s: float = RESERVE_S  # records kept allocated ahead of the log's end (0: none)
+    # a shared flock held while the log is open (the daemon): the unit's ExecStopPost waits
+    # for it, so systemd's final SIGKILL never cuts a log a dead daemon's loop is ending
+    log_lock: str = ""
 
 
 def _alive(pid: int) -> bool:
@@ -101,7 +111,8 @@ def logger_main(spec: LoggerSpec, reports: Connection | None = None) -> None:
     """Entry point of the logger process. It publishes ``ready`` = its test id in the cycle
     ring header once attached with the file open; ``cancel`` = its test id (the loop refused
     the START) makes it remove the empty file and exit."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in IGNORED_SIGNALS:  # as the loop: a dead supervisor's test is logged to its end
+        signal.signal(sig, signal.SIG_IGN)
     if spec.cpus:
         with contextlib.suppress(OSError):  # unpinned is fine for the logger
             os.sched_setaffinity(0, spec.cpus)
@@ -118,6 +129,10 @@ def logger_main(spec: LoggerSpec, reports: Connection | None = None) -> None:
     except OSError as exc:
         report("error", f"log_dir {out.parent}: {exc.strerror or exc}")
         raise SystemExit(EXIT_NO_ROOM) from None
+    if spec.log_lock:
+        with contextlib.suppress(OSError):  # best effort: the log matters more than the lock
+            fd = os.open(spec.log_lock, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o660)
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # kept until the process ends
     if free < spec.need_bytes:
         report(
             "error",

@@ -18,6 +18,8 @@ later than ``lateness_bound``, stops the test with a ``fault.deadline`` event.
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import gc
 import json
 import math
@@ -50,6 +52,7 @@ from rtht.safety import (
     raised_where,
 )
 
+from .logger import IGNORED_SIGNALS
 from .mailbox import (
     CYCLE,
     ESTOP_ACK,
@@ -82,6 +85,10 @@ BUILD_BEAT_S = 0.005  # heartbeat period while a START is built
 # 100 Hz the wait for the next deadline is cut into slices of this (heartbeat published after
 # each), so an e-stop, stop or abort is acted on within it (docs/realtime.md, "Latency").
 SLICE_NS = 10_000_000
+# A new loop waits this long for the rig lock of an earlier one (a killed daemon's orphaned
+# loop ramping to hold, its logger ending the log) before it refuses to start.
+RIG_LOCK_WAIT_S = 60.0
+RIG_LOCK_POLL_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -91,17 +98,73 @@ class LoopSpec:
     shm_path: str
     rig_json: str
     supervisor_pid: int
+    rig_lock: str = ""  # held (flock) for the process's life: one loop per rig (the daemon)
+    lock_wait_s: float = RIG_LOCK_WAIT_S
+
+
+class RigBusy(Exception):
+    """Another live process holds the rig lock."""
+
+
+def _lock_holder(fd: int) -> str:
+    with contextlib.suppress(OSError, ValueError):
+        return f"loop process {int(os.pread(fd, 32, 0).split()[0])}"
+    return "another loop process"
+
+
+def hold_rig(path: str, wait_s: float, say=None) -> int:
+    """Take the rig lock (an exclusive ``flock`` on ``path``, released by the kernel however
+    the process ends) and write this pid into it; returns the descriptor, kept open for the
+    process's life. While another process holds it, wait up to ``wait_s`` (saying so once
+    through ``say``), then raise RigBusy naming the holder: a second loop must never drive
+    a rig the first still holds."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)  # the log_dir, before any test
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o660)
+    deadline, said = time.monotonic() + wait_s, False
+    try:
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EACCES):
+                    raise
+            holder = _lock_holder(fd)
+            if time.monotonic() >= deadline:
+                raise RigBusy(
+                    f"the rig is still held by {holder} (lock {path}) after {wait_s:g} s: "
+                    "not started beside it; end that process (it ramps to hold and exits "
+                    "once its supervisor is gone)"
+                )
+            if not said and say is not None:
+                said = True
+                say(f"the rig is held by {holder} (lock {path}), an earlier supervisor's "
+                    f"loop ramping to hold: waiting up to {wait_s:g} s for it to end")  # fmt: skip
+            time.sleep(RIG_LOCK_POLL_S)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _say(line: str) -> None:
+    print(f"rtht loop: {line}", file=sys.stderr, flush=True)
 
 
 def loop_main(spec: LoopSpec) -> None:
     """Entry point of the loop process."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor turns Ctrl-C into STOP
+    for sig in IGNORED_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
     block = SharedBlock.attach(spec.shm_path)
     status = StatusBlock(block)
     w = status.begin()
     w[PID], w[PHASE], w[STATE] = os.getpid(), Phase.STARTING, State.IDLE
     status.end()
     try:
+        if spec.rig_lock:  # before the HAL is touched: the old loop may still be ramping
+            hold_rig(spec.rig_lock, spec.lock_wait_s, _say)
         rig = RigConfig.model_validate_json(spec.rig_json)
         rt = apply_rt(rig.loop.priority, rig.loop.cpu)
         for line in rt.warnings:  # once per process; each test log gets them as events
@@ -299,6 +362,8 @@ class RealtimeLoop:
             return "e-stop requested while the test was being prepared"
         if self.mailbox.withdrawn() == seq:
             return "withdrawn by the supervisor (stop or abort while it was being prepared)"
+        if os.getppid() != self.supervisor_pid:
+            return "the supervisor died while the test was being prepared"
         if start_by is not None and time.monotonic_ns() > start_by:
             return "not started: the loop could not begin it before its start deadline"
         return ""
