@@ -271,15 +271,20 @@ def cmd_client(args: argparse.Namespace) -> int:
     from rtht.daemon.client import ClientError, default_socket, request
 
     req: dict = {"cmd": args.command}
+    path = args.socket or default_socket()
+    ignored = None  # a scenario's rig limits, which the daemon does not use
     if args.command == "start":
         from rtht.config import load_test
 
         load_test(args.test)  # bad input is ours to report (exit 2); the daemon checks again
+        ignored = _scenario_limits(args.test)
         req["test"] = str(Path(args.test).resolve())  # the daemon's cwd is not ours
         if args.duration is not None:
             req["duration"] = args.duration
-    path = args.socket or default_socket()
     try:
+        if ignored is not None:
+            print(_ignored_rig_note(args.test, ignored, request(path, {"cmd": "status"})),
+                  file=sys.stderr)  # fmt: skip
         reply = request(path, req)
     except ClientError as exc:
         raise CliError(str(exc)) from None
@@ -304,6 +309,40 @@ def cmd_client(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+_UNITS = {"stroke": " m", "velocity": " m/s", "force": " N", "tracking_error": " m",
+          "stale_cycles": " cycles"}  # fmt: skip
+
+
+def _scenario_limits(path: str) -> dict | None:
+    """The limits of a scenario file's rig section, or None for a bare test (or a scenario
+    without one): the daemon runs every test on its own rig (docs/daemon.md)."""
+    from rtht.config import Scenario, load_yaml, validate
+
+    data = load_yaml(path)
+    if "test" not in data or data.get("rig") is None:
+        return None
+    return validate(Scenario, data, path).rig.limits.model_dump()
+
+
+def _ignored_rig_note(path: str, mine: dict, status: dict) -> str:
+    """One line: the file's rig section is ignored, and the limits that apply instead (from the
+    daemon's status; a daemon that does not report them is named as their source)."""
+    rig = status.get("rig") if status.get("ok") else None
+    head = f"rtht start: note: {path}: the scenario's rig section is ignored"
+    if not isinstance(rig, dict) or not isinstance(rig.get("limits"), dict):
+        return f"{head}; the limits of the daemon's rig file apply"
+
+    def value(k: str, v: object) -> str:
+        text = "none" if v is None else f"{v:g}" if isinstance(v, float) else str(v)
+        return text if v is None else text + _UNITS.get(k, "")
+
+    parts = []
+    for k, v in rig["limits"].items():
+        was = f" (the file's {value(k, mine[k])})" if k in mine and mine[k] != v else ""
+        parts.append(f"{k} {value(k, v)}{was}")
+    return f"{head}; the daemon's rig '{rig.get('name')}' limits apply: " + ", ".join(parts)
+
+
 def cmd_watch(args: argparse.Namespace) -> int:
     """A terminal dashboard of the daemon's status until Ctrl-C (which leaves the test be)."""
     from rtht.daemon.client import ClientError, default_socket
@@ -315,8 +354,27 @@ def cmd_watch(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
 
+class _Version(argparse.Action):
+    """``--version``: the installed package's version, looked up only when asked (the client
+    path stays light: importlib.metadata, never the package's heavy modules)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print rtht's version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            text = version("rtht")
+        except PackageNotFoundError:  # run from a tree that was never installed
+            text = "unknown (not installed)"
+        sys.stdout.write(f"rtht {text}\n")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtht", description="Real-time hybrid testing controller")
+    p.add_argument("--version", action=_Version)
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("sim", help="run a test on the simulated rig and print its metrics")
     s.add_argument("scenario", help="scenario YAML (test + simulated rig) or a shipped name")

@@ -7,6 +7,7 @@ stderr line is the thing under test.
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
 import json
 import signal
 import socket
@@ -297,7 +298,7 @@ def answers(req: dict) -> bytes:
 
 CLIENT_ARGV = [
     ["estop"], ["stop"], ["abort"], ["reset"], ["status"], ["estop", "--json"], ["--help"],
-    ["estop", "--help"],
+    ["estop", "--help"], ["--version"],
 ]  # fmt: skip
 
 
@@ -309,12 +310,30 @@ def test_the_client_path_imports_nothing_heavy(tmp_path, argv):
         rc, modules, proc = probe(tmp_path, *argv, "--socket", d.path)
     assert rc == 0, proc.stderr
     assert "rtht.cli" in modules and heavy_modules(modules) == [], heavy_modules(modules)
-    if "--help" not in argv:
+    if argv == ["--version"]:  # the installed package's version, on stdout
+        assert proc.stdout == f"rtht {importlib.metadata.version('rtht')}\n", proc.stdout
+        assert d.requests == [] and "rtht.daemon.client" not in modules
+    elif "--help" not in argv:
         assert "rtht.daemon.client" in modules
         assert d.requests == [{"cmd": argv[0]}]  # the request did reach the socket
         assert "Traceback" not in proc.stderr
     if argv == ["status"]:
         assert proc.stdout.startswith("state    running\n")
+
+
+def test_start_of_a_scenario_on_a_daemon_that_reports_no_rig_names_its_rig_file(tmp_path):
+    """An older daemon's status has no ``rig``: the note still says the scenario's rig section
+    is ignored, and that the daemon's rig file's limits apply (no numbers to guess)."""
+    scenario = FIG03  # a shipped scenario, with a rig section
+    with Listener(tmp_path / "d.sock", answers) as d:
+        rc, _, proc = probe(tmp_path, "start", str(scenario), "--socket", d.path)
+    assert rc == 0, proc.stderr
+    assert proc.stderr == (
+        f"rtht start: note: {scenario}: the scenario's rig section is ignored; the limits of "
+        "the daemon's rig file apply\n"
+    )
+    assert [r["cmd"] for r in d.requests] == ["status", "start"]
+    assert d.requests[1]["test"] == str(scenario.resolve())
 
 
 def test_watch_imports_rich_but_nothing_heavy(tmp_path):

@@ -8,8 +8,11 @@ tests/test_cli.py checks it in a fresh process).
 from __future__ import annotations
 
 import contextlib
+import errno
+import grp
 import json
 import os
+import pwd
 import socket
 from typing import Any
 
@@ -25,6 +28,33 @@ def default_socket() -> str:
     return os.environ.get("RTHT_SOCKET") or DEFAULT_SOCKET
 
 
+def permission_hint(path: str, strerror: str) -> str:
+    """Why a connect was refused with EACCES, and what to do: the socket is there (the daemon
+    may well be running) and only its group's members may connect (docs/daemon.md)."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:  # a directory on the way that we may not search
+        return f"{path}: {strerror}, and it cannot be looked at: {exc.strerror or exc}"
+    try:
+        entry = grp.getgrgid(st.st_gid)
+        group, members = entry.gr_name, entry.gr_mem
+    except KeyError:
+        group, members = str(st.st_gid), []
+    try:
+        user = pwd.getpwuid(os.getuid()).pw_name
+    except KeyError:
+        user = str(os.getuid())
+    head = (
+        f"{path}: {strerror}: the socket exists (mode {st.st_mode & 0o777:04o}) and belongs to "
+        f"group {group}"
+    )
+    if st.st_gid in (os.getegid(), *os.getgroups()):  # in it: the mode keeps the group out
+        return f"{head}, which {user} is in, but its mode lets no group member connect"
+    if user in members:  # added to the group after this session began
+        return f"{head}; {user} was added to {group} after logging in: log in again"
+    return f"{head}; join it: sudo usermod -aG {group} {user}, then log in again"
+
+
 def request(path: str, req: dict[str, Any], timeout: float = 30.0) -> dict[str, Any]:
     """Send one JSON line and read one JSON line back."""
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -33,6 +63,8 @@ def request(path: str, req: dict[str, Any], timeout: float = 30.0) -> dict[str, 
         try:
             sock.connect(path)
         except OSError as exc:
+            if exc.errno == errno.EACCES:
+                raise ClientError(permission_hint(path, exc.strerror)) from None
             raise ClientError(f"no daemon at {path}: {exc.strerror or exc}") from None
         buf = bytearray()
         try:

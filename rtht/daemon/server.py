@@ -870,6 +870,7 @@ class Daemon:
         timed = st is not None and st.test_cycles > 0
         return {
             "state": self.state(st),
+            "rig": {"name": self.rig.name, "limits": self.rig.limits.model_dump()},  # tests run on
             "test": self.test_name,
             "log": self.log_path,
             "recovery_log": self.recovery_log,
