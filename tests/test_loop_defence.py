@@ -132,6 +132,35 @@ def test_a_failed_backend_write_e_stops_the_test_and_the_daemon_serves_on(tmp_pa
     assert "Traceback" not in d.stderr()
 
 
+def test_a_backend_whose_e_stop_raises_is_e_stopped_idle_and_in_a_test(tmp_path, failing_site):
+    """on_estop raises: an e-stop between tests still e-stops (the loop lives, state estop),
+    and one during a test ends it at once in e-stop with no command after it (no fault ramp,
+    no fault.internal). At the first review of this issue the idle e-stop killed the loop
+    process and the in-test one ran a fault ramp through the e-stopped backend."""
+    d = FailingServed(tmp_path, env=env_for(failing_site, "estop:0"))
+    try:
+        d.start({**SINE_TEST, "duration": 600.0})
+        d.wait_cycles(FAIL_AT)
+        assert d.req({"cmd": "estop"})["ok"]
+        st = d.wait_ended()
+        assert st["state"] == "estop" and st["loop_alive"], st
+        log = log_of(st)
+        assert log.complete
+        names = [e["name"] for e in log.events]
+        assert "fault.internal" not in names, names
+        assert State(int(log.cycles["state"][-1])) not in (State.FAULT_STOP,), names
+        assert_commands_bounded(log)
+        assert "the backend's e-stop failed: OSError: valve driver" in d.stderr()
+        assert d.req({"cmd": "reset"})["ok"]  # a new loop: the e-stop between tests
+        d.wait(lambda s: s["state"] == "hold", "hold after reset")
+        assert d.req({"cmd": "estop"})["ok"]
+        st = d.wait(lambda s: s["state"] == "estop", "estop")
+        assert st["loop_alive"] and d.proc.poll() is None, d.stderr()
+    finally:
+        d.close()
+    assert "Traceback" not in d.stderr()
+
+
 def test_a_failed_read_fault_ramps_to_hold_and_the_next_test_runs(tmp_path, failing_site):
     """The read raises once: the model is frozen and the fault ramp runs on the reads and
     writes that work, to hold; the next test then runs to the end in the same loop."""

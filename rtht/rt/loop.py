@@ -271,8 +271,7 @@ class RealtimeLoop:
             gc.unfreeze()
             text = f"fault.internal: {exception_summary(exc)} in {raised_where(exc)}"
             print(f"rtht loop: {text}: e-stop", file=sys.stderr, flush=True)
-            with contextlib.suppress(Exception):
-                self.backend.estop()
+            self._hal_estop()
             self.state = State.ESTOP
             self._publish(phase=Phase.READY, state=State.ESTOP)
             if self.status.words[STATUS_FIELDS.index("cmd_ack")] != seq:
@@ -290,10 +289,23 @@ class RealtimeLoop:
         if n == self.estop_seen:
             return False
         self.estop_seen = n
-        self.backend.estop()
+        self._hal_estop()
         self.state = State.ESTOP
         self._publish(state=State.ESTOP, estop_ack=n)
         return True
+
+    def _hal_estop(self) -> str | None:
+        """The backend's e-stop, which must never end the loop: a backend whose ``on_estop``
+        raises is still e-stopped here (state, acknowledgement), the failure said on stderr
+        and returned for the log; the rig's hardware e-stop chain is what remains."""
+        try:
+            self.backend.estop()
+        except Exception as exc:  # noqa: BLE001 - the e-stop stands, its failure is reported
+            text = exception_summary(exc)
+            print(f"rtht loop: the backend's e-stop failed: {text}: use the hardware e-stop",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            return text
+        return None
 
     # --- one test ---------------------------------------------------------------------------
 
@@ -570,8 +582,10 @@ class RealtimeLoop:
                             in_gap = self._overflow(seq - 1, in_gap, rec.dropped != seen_dropped)
                             seen_dropped = rec.dropped
                     if mwords[ESTOP_WORD] != estop_seen:
-                        self.estop_seen = mwords[ESTOP_WORD]
-                        self.backend.estop()
+                        self.estop_seen = estop_seen = mwords[ESTOP_WORD]
+                        err = self._hal_estop()  # never raises: no fault ramp after an e-stop
+                        if err is not None:
+                            info["estop_error"] = err
                         sw[0] += 1
                         sw[ESTOP_ACK] = self.estop_seen
                         sw[0] += 1
@@ -610,7 +624,12 @@ class RealtimeLoop:
                 info = {"cycle": seq, "exception": exception_summary(exc)}
                 info["where"] = raised_where(exc)
                 # nothing left to ramp with: the write failed, or the fault ramp itself raised
-                dead = raised_in(exc, write) or plan.state == State.FAULT_STOP
+                # (or an e-stop is waiting: no ramp command goes out after one)
+                dead = (
+                    raised_in(exc, write)
+                    or plan.state == State.FAULT_STOP
+                    or mwords[ESTOP_WORD] != estop_seen
+                )
                 reason, running = "internal", False
                 if not dead:
                     try:
@@ -649,10 +668,8 @@ class RealtimeLoop:
         """No fault ramp through a broken cycle: e-stop the HAL (the backend's ``on_estop``:
         hydraulics off) first, then log why (rare: may allocate)."""
         info["estop"] = True
-        try:
-            self.backend.estop()
-        except Exception as exc:  # noqa: BLE001 - logged; the hardware e-stop remains
-            info["estop_error"] = exception_summary(exc)
+        if (err := self._hal_estop()) is not None:
+            info["estop_error"] = err
         self.state = State.ESTOP
         try:
             self._trip_event(cycle, "internal", info, seq)
