@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -48,7 +49,7 @@ def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
     r, w = os.pipe()
     env = {**os.environ, "PIDS_FD": str(w), "PYTHONPATH": str(TESTS)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "0",
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "120",
          "--rootdir", str(tmp_path), "-c", os.devnull, str(tmp_path / "test_inner.py")],
         env=env, pass_fds=(w,), cwd=tmp_path,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
@@ -57,7 +58,8 @@ def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
     pids: list[int] = []
     try:
         with os.fdopen(r) as pipe:
-            line = pipe.readline()  # the inner test is running its daemon's test
+            ready, _, _ = select.select([pipe], [], [], LIMIT_S)
+            line = pipe.readline() if ready else ""  # the inner test runs its daemon's test
         assert line, "the inner test never started its daemon"
         pids = json.loads(line)
         assert len(pids) >= 2 and all(map(_alive, pids))
@@ -68,6 +70,8 @@ def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
             time.sleep(0.1)
         assert not [p for p in pids if _alive(p)], "left behind"
     finally:
+        with contextlib.suppress(ProcessLookupError):  # the inner pytest, had it hung
+            os.killpg(proc.pid, signal.SIGKILL)
         for p in pids:  # never leave them to the next test, whatever happened
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p, signal.SIGKILL)
