@@ -547,10 +547,14 @@ def build_scenario(data: dict[str, Any], origin: Path) -> Scenario:
     return sc.model_copy(update={"rig": resolve_rig(sc.rig, origin.parent)})
 
 
-def plan(sweep: Sweep, keep_logs: str | Path | None = None) -> list[RunTask]:
+def plan(
+    sweep: Sweep, keep_logs: str | Path | None = None, check: bool = False
+) -> list[RunTask]:
     """Every run's inputs and scenario, in run order: case, then grid point, then draw. A
     file-level mistake (a bad scenario, an unknown path, a base that is not a number) raises
-    :class:`SweepError`; a draw that makes an invalid scenario becomes that run's error."""
+    :class:`SweepError`; a draw that makes an invalid scenario becomes that run's error.
+    ``check`` also runs each scenario through :func:`rtht.config.check_run` here (the dry
+    run); otherwise each worker runs it before its run (8-55 ms a run: in parallel)."""
     cfg = sweep.config
     origin = sweep.origin
     known = set(cfg.parameters)
@@ -602,8 +606,8 @@ def plan(sweep: Sweep, keep_logs: str | Path | None = None) -> list[RunTask]:
                         inputs[f"set.{p}"] = v = _named(f"set.{p}", expr, env)
                         set_path(run_data, parts, v, p)
                     scenario = build_scenario(run_data, path)
-                    # what rtht sim would refuse, by its own check (--dry-run refuses it too)
-                    check_run(scenario.test, scenario.rig, path)
+                    if check:  # what rtht sim would refuse, by its own check
+                        check_run(scenario.test, scenario.rig, path)
                 except (ExprError, ConfigError) as exc:
                     error = f"{exc}"
                 if error is None and log and Path(log).exists():
@@ -746,6 +750,8 @@ def run_task(task: RunTask, tmp_dir: str | None = None) -> dict[str, Any]:
         else:
             tmp = _RUN_TMP = tempfile.mkdtemp(prefix=f"run-{task.run}-", dir=tmp_dir)
             out = Path(tmp) / f"run-{task.run}.mcap"
+        # what rtht sim would refuse (one line naming the case's file)
+        check_run(task.scenario.test, task.scenario.rig, f"run {task.run} ({task.case})")
         res = run_fast(task.scenario, out)
         row.update(
             completed=res.completed,
@@ -1676,7 +1682,7 @@ def cli(args: Any) -> int:
     if args.workers is not None and (args.workers < 1 or args.scheduler):
         raise SweepError("--workers: at least 1, and not with --scheduler (the cluster's own)")
     if args.dry_run:
-        tasks = plan(sweep, args.keep_logs)
+        tasks = plan(sweep, args.keep_logs, check=True)
         rows = [task_row(t) for t in tasks]
         print(f"rtht sweep --dry-run: {sweep.name}: {total} runs ({shape or '1 run'})")
         shown = [c for c in columns_of(rows, tasks) if c not in redundant_inputs(cfg)]

@@ -735,3 +735,21 @@ def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys)
     dry = capsys.readouterr().out
     assert "2 runs" in dry and "refused: 1" in dry, dry
     assert "too stiff" in dry, dry
+
+
+def test_a_run_rtht_sim_would_refuse_is_that_runs_error_row(tmp_path, capsys):
+    """Without --dry-run the check runs in the worker, before its run: the refused run is an
+    error row naming the cause, the other runs."""
+    path = tmp_path / "stiff.yaml"
+    path.write_text(yaml.safe_dump({
+        "name": "stiff",
+        "scenario": str(SCENARIOS / "sdof-boucwen-elcentro.yaml"),
+        "parameters": {"bw": {"values": [20.0, 1.0e5]}},
+        "set": {"test.duration": 0.1, "rig.sim.interface_actuator.bandwidth": "bw"},
+    }))  # fmt: skip
+    out = tmp_path / "res" / "stiff"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--quiet"]) == 1
+    with open(tmp_path / "res" / "stiff.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [bool(r["error"]) for r in rows] == [False, True], rows
+    assert "too stiff" in rows[1]["error"]
