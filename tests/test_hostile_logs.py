@@ -313,6 +313,25 @@ def test_chunks_each_under_the_cap_stop_at_the_memory_cap(real, tmp_path) -> Non
     assert log.cycles.size == CYCLES + 8 * reps and not log.damaged
 
 
+def test_chunks_that_fail_their_crc_are_not_decompressed_past_twice_the_cap(real, tmp_path):
+    """Twenty 128 MiB chunks with a wrong CRC: each failed only after a full decompress and
+    was charged nothing, so any number of them cost the CPU (the review's 537 kB file took
+    6.5 s). What is attempted, good or bad, is bounded by twice the memory cap: past it a
+    chunk is damage, not decompressed (counted in the report, not timed)."""
+    rec = cycle_record(real)
+    reps = (128 << 20) // len(rec)
+    frame = zstd_of(rec, reps * len(rec))
+    bad = chunk(frame, reps * len(rec), "zstd", zlib.crc32(rec * reps) ^ 1)
+    path = write(tmp_path, "crcbombs", appended(real, *[bad] * 20))
+    report, _ = warned(replay(path))
+    assert report["cycles"] == CYCLES and len(report["damaged"]) == 20
+    tried = [d for d in report["damaged"] if "CRC mismatch" in d["reason"]]
+    assert len(tried) <= 4, [d["reason"] for d in report["damaged"]]  # 2 x 256 MiB / 128 MiB
+    assert all(
+        "not decompressed" in d["reason"] for d in report["damaged"] if d not in tried
+    )
+
+
 def test_deeply_nested_json_in_the_metadata_is_one_line(real, tmp_path) -> None:
     """The issue's probe gave a RecursionError traceback."""
     from test_replay import rewrite

@@ -316,6 +316,9 @@ class _Scan:
         self.max_chunk = limits.max_chunk_bytes
         self.budget = limits.max_decoded_bytes or 0  # decompressed bytes still allowed
         self.decoded = 0  # decompressed bytes of the chunks read
+        # decompression attempted, good or bad (a chunk failing its CRC after a full
+        # decompress costs the CPU as much): at most twice the memory cap
+        self.attempt_budget = 2 * self.budget
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, str] = {}  # channel id -> topic
         self.topics: dict[int, _Topic] = {}  # channel id -> its fixed-size topic's decoder
@@ -426,6 +429,13 @@ class _Scan:
                 f"{self.decoded} bytes decoded already, at most {self.decoded + self.budget} "
                 "(max_decoded_bytes): not decompressed"
             )
+        if compression != b"" and size > self.attempt_budget:
+            raise _BadChunk(
+                f"chunk declares {size} bytes of records, past what the reader decompresses "
+                f"for a file (twice max_decoded_bytes, damaged chunks included): not decompressed"
+            )
+        if compression != b"":
+            self.attempt_budget -= size
         try:
             if compression == b"zstd":
                 if self._zstd is None:  # pragma: no cover
