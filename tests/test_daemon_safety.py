@@ -9,7 +9,6 @@ import json
 import os
 import signal
 import socket
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from daemon_util import (
     log_of,
     raw,
 )
+from disk_util import fill, small_disk
 
 from rtht.daemon.client import ClientError, request
 from rtht.safety import State
@@ -247,42 +247,31 @@ def test_a_100_mb_line_does_not_grow_the_daemon(tmp_path):
 
 
 @pytest.fixture
-def small_disk(tmp_path):
-    """A real 64 MiB filesystem for the logs (tmpfs), so ENOSPC is the kernel's own."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)  # fmt: skip
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
-    try:
+def log_disk(tmp_path):
+    with small_disk(tmp_path / "disk") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
-def test_no_start_without_room_for_the_expected_log(tmp_path, small_disk):
-    d = Served(tmp_path, log_dir=small_disk / "logs")
+def test_no_start_without_room_for_the_expected_log(tmp_path, log_disk):
+    d = Served(tmp_path, log_dir=log_disk / "logs")
     try:
         reply = d.req({"cmd": "start", "test": {**SINE_TEST, "duration": 3600.0}})
         assert not reply["ok"] and "free" in reply["error"] and "needs" in reply["error"]
         st = d.status()
         assert st["state"] == "hold" and st["counters"]["tests"] == 0
         assert st["counters"]["cycles"] == 0  # nothing was commanded
-        assert not list((small_disk / "logs").glob("*.mcap"))
+        assert not list((log_disk / "logs").glob("*.mcap"))
     finally:
         assert d.close() == 0, d.stderr()
 
 
-def test_a_disk_that_fills_mid_test_holds_the_rig_and_names_the_cause(tmp_path, small_disk):
-    d = Served(tmp_path, log_dir=small_disk / "logs")
+def test_a_disk_that_fills_mid_test_holds_the_rig_and_names_the_cause(tmp_path, log_disk):
+    d = Served(tmp_path, log_dir=log_disk / "logs")
     try:
         d.start({**SINE_TEST, "duration": 20.0})
         d.wait_cycles(1500)
-        filler = small_disk / "filler"
-        with contextlib.suppress(OSError), open(filler, "wb") as f:  # another writer fills it
-            while True:
-                f.write(b"\0" * (1 << 20))
+        filler = log_disk / "filler"
+        fill(filler)
         st = d.wait_ended()
         assert st["state"] == "fault-stop", st
         assert st["fault"].startswith("fault.log_disk") and "disk full" in st["fault"], st

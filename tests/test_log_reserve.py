@@ -4,15 +4,14 @@ a real writer, a real ``rtht serve`` whose disk another writer fills."""
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 from daemon_util import SINE_TEST, Served, assert_safe, log_of
+from disk_util import fill, small_disk
 from test_log import CYCLE, LAYOUT, METADATA, MODEL, SIM, cycle_values, model_values, sim_values
 
 from rtht.log.reader import open_log
@@ -23,25 +22,8 @@ from rtht.safety import State
 
 @pytest.fixture
 def disk(tmp_path: Path):
-    """A real 64 MiB filesystem (tmpfs): ENOSPC is the kernel's own."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)  # fmt: skip
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here (root is needed): {r.stderr.strip()}")
-    try:
+    with small_disk(tmp_path / "disk") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
-
-
-def fill(path: Path) -> None:
-    """Another writer takes every free byte of the disk."""
-    with contextlib.suppress(OSError), open(path, "wb") as f:
-        while True:
-            f.write(b"\0" * (1 << 16))
-            f.flush()
 
 
 def allocated(path: Path) -> int:

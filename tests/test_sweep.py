@@ -20,6 +20,7 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 import yaml
+from disk_util import fill, small_disk
 
 from rtht.cli import main
 from rtht.config import load_scenario
@@ -616,32 +617,6 @@ def test_a_worker_killed_mid_run_is_that_runs_error_row_and_its_log_is_removed(t
     assert sem_entries() - sems == set()
 
 
-@contextlib.contextmanager
-def small_disk(where: Path, size: str):
-    """A real tmpfs of ``size`` mounted at ``where`` (root only), unmounted after."""
-    where.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                          capture_output=True, text=True)  # fmt: skip
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs for a real full disk: {done.stderr.strip()}")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
-def fill(disk: Path) -> None:
-    """Write a file until the disk has no byte left."""
-    with open(disk / "filler", "ab", buffering=0) as fh:
-        block = b"\0" * 4096
-        with contextlib.suppress(OSError):
-            while True:
-                fh.write(block)
-        with contextlib.suppress(OSError):
-            while True:
-                fh.write(b"\0")
-
-
 def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
     """The rows are in the CSV as the runs finish: a disk that fills under the sweep stops it
     with one line saying how many rows are safe, and the CSV holds exactly those, whole. On
@@ -658,7 +633,7 @@ def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
             return False
 
         assert sw.until(rows_written, timeout=240), "no row in the CSV while the sweep runs"
-        fill(disk)
+        fill(disk / "filler")
         stdout, stderr = sw.finish()
         assert sw.proc.returncode == 1 and "Traceback" not in stderr, stderr
         lines = stderr.splitlines()
@@ -684,7 +659,7 @@ def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper
     write. On af4ecec the check only created a file, which a full tmpfs still allows; the
     rows were then lost at the end."""
     with small_disk(tmp_path / "disk", "200k") as disk:
-        fill(disk)
+        fill(disk / "filler")
         out = disk / "out"
         one = long_sweep(tmp_path, 1, 1.0, "one")
         assert main(["sweep", str(one), "--out", str(out), "--workers", "1", "--quiet"]) == 2
