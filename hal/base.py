@@ -307,6 +307,12 @@ class HardwareInterface(ABC):
     def write(self, commands: CommandFrame) -> None:
         """Send this cycle's commands; they are held until the next write."""
 
+    def read_holding(self) -> SensorFrame:
+        """The sensors while INACTIVE (holding between tests), read by the loop's idle poll
+        for the at-rest check before a START. A real rig's readings are :meth:`read`'s; a
+        simulated one advances its physics at the held command first."""
+        return self.read()
+
     @final
     def estop(self) -> None:
         """Emergency stop: hydraulics off at once, from any state; INACTIVE and e-stopped after

@@ -305,6 +305,10 @@ class SimRigConfig(Settings):
     noise: NoiseConfig | None = NoiseConfig()  # the two_mass rig's; None on an assembled one
     sensors: dict[Literal["x1", "f", "u"], SensorConfig] = {}  # u: the command's D/A
     faults: list[SimFault] = []  # injected by the sim backend (here), never by sims
+    # every START begins from the rig as built: at rest at zero, sensors from their seeds, the
+    # reference from rest (docs/daemon.md, "Independent tests"); false: the truth carries on
+    # from the last test, as a real specimen's does
+    reset_at_start: bool = True
 
     @model_validator(mode="before")
     @classmethod
@@ -351,6 +355,7 @@ class SimRigConfig(Settings):
 # --- the backend -------------------------------------------------------------------------------
 
 _NEVER = 1 << 62
+HOLD_CATCH_UP_S = 0.05  # the most simulated time one read_holding steps the rig through
 _CHANNELS = {"x1": (0,), "f": (1,), "all": (0, 1, 2, 3)}  # sensor frame indices
 
 SENSORS = (
@@ -513,8 +518,43 @@ class SimBackend(HardwareInterface):
         return truth_fields(settings, part)
 
     def prepare(self, part: NumericalPart) -> None:
+        """Before each test: the rig restarts as built (``reset_at_start``), then gets this
+        test's reference. Runs in the loop's build thread, which nothing else steps the rig
+        from meanwhile; an e-stop that came first keeps the rods locked."""
+        if self.settings.get("reset_at_start", True):
+            self.rig.reset()
+            if self.estopped:
+                self.rig.hydraulics_off()
         prepare_reference(self.rig, self.settings, part)
         self._sample()
+        self._hold_ns = 0
+
+    def new_commands(self) -> CommandFrame:
+        """The test's command frame, kept: holding between tests plays its last commands."""
+        frame = super().new_commands()
+        self._held = frame.values
+        return frame
+
+    def read_holding(self) -> SensorFrame:
+        """Between tests the rig lives on at the held commands: it is stepped for the cycles
+        of wall-clock time since the last look (at most ``HOLD_CATCH_UP_S`` of them, so an
+        idle poll stays short), ground at rest; the fault clock does not run."""
+        now = time.perf_counter_ns()
+        if not self._hold_ns:
+            self._hold_ns = now
+            return self.sensors
+        n = int((now - self._hold_ns) * 1e-9 / self.dt)
+        if n > self._hold_max:  # away longer (a build): the rest of that time is skipped
+            n, self._hold_ns = self._hold_max, now
+        else:
+            self._hold_ns += round(n * self.dt * 1e9)
+        c, d, step = self._held, self.drive, self.rig.step
+        u_r2 = c[1] if self._two else 0.0
+        for _ in range(n):
+            step(c[0], u_r2, d.r1, d.r1_dot, 0.0, 0.0)
+        if n:
+            self._sample()
+        return self.sensors
 
     def on_configure(self) -> None:
         try:
@@ -526,6 +566,9 @@ class SimBackend(HardwareInterface):
         self._truth = truth_getter(self.settings)
         self.stale_cycles = int(self.settings["limits"]["stale_cycles"])
         self._schedule = fault_schedule(self.settings, self.dt)
+        self._held = [0.0, 0.0]  # the commands held between tests (a test's frame, once run)
+        self._hold_ns = 0  # when the rig was last stepped while holding (0: from now on)
+        self._hold_max = max(1, round(HOLD_CATCH_UP_S / self.dt))
         self._sample()
         self.on_activate()
 
@@ -603,6 +646,9 @@ class SimBackend(HardwareInterface):
     def health_text(self) -> str:
         """The stale channels, as first seen (the cause of a trip); "" while healthy."""
         return self._detail
+
+    def on_deactivate(self) -> None:
+        self._hold_ns = 0  # holding from now: the rig lives on from here
 
     def on_estop(self) -> None:
         """Hydraulics off: both rods lock where they are; later commands move nothing."""

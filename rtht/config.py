@@ -540,6 +540,26 @@ class LimitsConfig(Model):
     stale_cycles: int = Field(default=5, ge=1)
 
 
+class AtRestConfig(Model):
+    """``daemon.at_rest``: a START runs only on a rig at rest (docs/daemon.md, "At rest").
+
+    Measured on the HAL's readings while the loop holds between tests, over the last
+    ``window`` seconds cut into ``AT_REST_BLOCKS`` blocks (block means average the sensor
+    noise out): the interface velocity is the largest change of the interface displacement's
+    block mean per block, the force variation the range of the force's block means. Unset
+    thresholds are 1e-3 of the rig's limits (``limits.velocity``, ``limits.force``). Not at
+    rest: the START is refused with the values, or waits up to ``wait`` seconds to settle."""
+
+    window: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5  # s of hold readings judged
+    velocity: PositiveFloat | None = None  # m/s; None: 1e-3 * limits.velocity
+    force_range: PositiveFloat | None = None  # N; None: 1e-3 * limits.force
+    wait: Annotated[float, Field(ge=0.0, le=600.0)] = 0.0  # s a START may wait to settle
+
+
+AT_REST_BLOCKS = 5  # blocks of the at-rest window (0.1 s each by default)
+AT_REST_OF_LIMITS = 1e-3  # the thresholds' defaults, as a share of the rig's limits
+
+
 class DaemonConfig(Model):
     """``rtht serve``: the control socket, test sequencing ramps and the systemd watchdog.
 
@@ -561,6 +581,7 @@ class DaemonConfig(Model):
     idle_timeout: PositiveFloat = 60.0  # a connection with nothing asked this long is closed
     # the loop refuses a START it has not begun this long after it was posted (its build)
     start_timeout: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
+    at_rest: AtRestConfig = AtRestConfig()  # a START needs the rig at rest
 
 
 class LiveConfig(Model):

@@ -161,7 +161,9 @@ class SimulatedRig:
         return sw[:, :8], sw[:, 8:]
 
     def reset(self, x1: float = 0.0, x_r2: float = 0.0) -> None:
-        """Put every mass at rest in static equilibrium with the rods at x1 and x_r2."""
+        """Put every mass at rest in static equilibrium with the rods at x1 and x_r2; the
+        noise restarts from its seed (as an assembled rig's sensors do), so a rig reset is
+        the rig as built."""
         if not self.has_excitation and x_r2 != 0.0:
             raise ValueError("this rig has no excitation actuator: spring a is anchored at 0")
         sp, em = self.specimen, self.emulated or EmulatedPart()
@@ -176,6 +178,7 @@ class SimulatedRig:
             0.0,
         ]
         self._stuck = self._stuck_excitation = False
+        self._rng.seed(self.noise.seed)
         self._sample()
 
     def run_emulated(

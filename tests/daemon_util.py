@@ -40,10 +40,14 @@ SINE_TEST: dict[str, Any] = {
     "excitation": {"r2": {"kind": "sine", "amplitude": 0.01, "frequency_hz": 1.0}},
 }
 LIMITS = {"stroke": 0.1, "velocity": 5.0, "force": 200.0, "gain_bound": 50.0}
+# The at-rest check (daemon.at_rest) for the daemon tests of something else: they start tests
+# back to back on a specimen still ringing; tests/test_independent_tests.py tests the check.
+AT_REST_ANY = {"window": 0.05, "velocity": 1e9, "force_range": 1e9}
 
 
 def rig_file(
-    tmp_path: Path, faults=(), limits=None, ideal=True, loop=None, daemon=None, log_dir=None
+    tmp_path: Path, faults=(), limits=None, ideal=True, loop=None, daemon=None, log_dir=None,
+    sim=None, at_rest: dict[str, Any] | None = AT_REST_ANY,
 ) -> Path:
     rig = {
         "name": "test-sim",
@@ -52,12 +56,16 @@ def rig_file(
             "interface_actuator": {"bandwidth": 20.0, "ideal": ideal},
             "excitation_actuator": {"bandwidth": 20.0, "ideal": ideal},
             "faults": list(faults),
+            **(sim or {}),
         },
         # generous deadline rules: a shared, noisy machine must not trip the tests by itself
         "loop": {"lateness_bound": 5.0, "max_consecutive_misses": 100_000, **(loop or {})},
         "limits": {**LIMITS, **(limits or {})},
         "log_dir": str(log_dir or tmp_path / "logs"),
-        "daemon": {"ramp_out": 0.2, "fault_ramp": 0.1, "hold_after": 0.05, **(daemon or {})},
+        "daemon": {
+            "ramp_out": 0.2, "fault_ramp": 0.1, "hold_after": 0.05,
+            **({} if at_rest is None else {"at_rest": at_rest}), **(daemon or {}),
+        },  # fmt: skip
     }
     path = tmp_path / "rig.yaml"
     path.write_text(yaml.safe_dump(rig))

@@ -34,6 +34,8 @@ from typing import Any
 import hal
 from hal import Lifecycle
 from rtht.config import (
+    AT_REST_BLOCKS,
+    AT_REST_OF_LIMITS,
     ConfigError,
     RigConfig,
     TestConfig,
@@ -207,6 +209,7 @@ class RealtimeLoop:
             rt.warnings.append(note)
         self.sleeper = DeadlineSleeper(spin)
         self.supervisor_pid = supervisor_pid
+        self.hold = HoldWindow(rig)  # the readings while holding, for the at-rest check
         self.cause = ""  # who or what sent the last STOP/ABORT
         self.state = State.IDLE
         self.last_seq = self.mailbox.seq()
@@ -256,8 +259,50 @@ class RealtimeLoop:
                     self.status.acknowledge(seq, Result.BAD_ARGUMENT, "unknown command")
             if os.getppid() != self.supervisor_pid:
                 return  # supervisor gone: nobody to serve
+            self._hold_sample()
             w = self.status.begin()
             w[HEARTBEAT] = time.perf_counter_ns()
+            self.status.end()
+            time.sleep(IDLE_POLL_S)
+
+    def _hold_sample(self) -> int:
+        """One reading while holding into the at-rest window (a backend that cannot be read
+        holding is named in the next START's refusal, never a crash); returns its time."""
+        now = time.perf_counter_ns()
+        try:
+            values = self.backend.read_holding().values
+            self.hold.add(now, values[0], values[1])
+        except Exception as exc:  # noqa: BLE001 - the idle loop must never die of a read
+            self.hold.clear()
+            self.hold.error = exception_summary(exc)
+        return now
+
+    def _await_rest(self, seq: int) -> str:
+        """Before a daemon START: the rig at rest over the window (AtRestConfig), or why the
+        START is refused (one line, the values measured against their thresholds). Waits for
+        the window to fill (a START right after a test), and up to ``wait`` for the rig to
+        settle; an e-stop, a withdrawal or the supervisor's death ends the wait."""
+        hold = self.hold
+        begin = time.perf_counter_ns()
+        deadline = begin + hold.window_ns + hold.wait_ns
+        while True:
+            if self._estop_if_requested() or self.state == State.ESTOP:
+                return "e-stop requested while waiting for the rig to come to rest"
+            if self.mailbox.withdrawn() == seq:
+                return "withdrawn by the supervisor (stop or abort while waiting for rest)"
+            if os.getppid() != self.supervisor_pid:
+                return "the supervisor died while the test waited for the rig to come to rest"
+            now = self._hold_sample()
+            if hold.error:
+                return f"cannot read the rig while holding: {hold.error}"
+            got = hold.measure(now)
+            if got is not None and hold.at_rest(got):
+                hold.values, hold.waited = got, (now - begin) * 1e-9
+                return ""
+            if now >= deadline or (got is not None and not hold.wait_ns):
+                return hold.refusal(got)
+            w = self.status.begin()
+            w[HEARTBEAT] = now
             self.status.end()
             time.sleep(IDLE_POLL_S)
 
@@ -386,6 +431,12 @@ class RealtimeLoop:
         if self.state == State.ESTOP:
             ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) to run again")
             return "rejected"
+        self.hold.values, self.hold.waited = None, 0.0
+        if _sequenced(arg):  # a daemon START: the rig must be at rest first
+            why_not = self._await_rest(seq)
+            if why_not:
+                ack(seq, Result.REJECTED, why_not)
+                return "rejected"
 
         def build():
             parsed = self._parse_start(arg)
@@ -400,6 +451,8 @@ class RealtimeLoop:
         except Exception as exc:  # noqa: BLE001 - no START, however bad, may end the loop
             ack(seq, Result.BAD_ARGUMENT, f"cannot build the test: {type(exc).__name__}: {exc}")
             return "rejected"
+        if start_by is not None:  # its deadline does not count the wait for rest
+            start_by += int(self.hold.waited * 1e9)
         why_not = self._start_vetoed(seq, start_by)
         if why_not:
             ack(seq, Result.REJECTED, why_not)
@@ -440,6 +493,7 @@ class RealtimeLoop:
         }
         if sequence is not None:
             details.update(hold_u=plan.hold[0], hold_u_r2=plan.hold[1], ramp_in_cycles=plan.n_in)
+            details["at_rest"] = self.hold.report()
         self.event(
             LEVEL_INFO,
             "state",
@@ -488,6 +542,7 @@ class RealtimeLoop:
                 reason = "internal"
                 self._internal_estop(cycle, info, k)
         self._finish(cycle, test, test_id, reason, k, n, info)
+        self.hold.clear()  # the next START judges the rig as it holds after this test
         gc.collect()
         return reason
 
@@ -828,6 +883,93 @@ class RealtimeLoop:
             event_overflows=self.events.dropped,
             cycle=records,
         )
+
+
+def _sequenced(arg: bytes) -> bool:
+    """Whether a START's argument carries the daemon's sequencing (a bad one: False, and the
+    build refuses it)."""
+    try:
+        data = json.loads(arg)
+    except ValueError:
+        return False
+    return isinstance(data, dict) and data.get("sequence") is not None
+
+
+class HoldWindow:
+    """The readings while the loop holds between tests, and the at-rest check on them
+    (``daemon.at_rest``; docs/daemon.md, "Independent tests"). Filled at the idle poll,
+    judged at START: nothing of it runs in a test's cycle."""
+
+    def __init__(self, rig: RigConfig) -> None:
+        cfg = rig.daemon.at_rest
+        self.window_s, self.wait_s = cfg.window, cfg.wait
+        self.window_ns, self.wait_ns = int(cfg.window * 1e9), int(cfg.wait * 1e9)
+        lim = rig.limits
+        self.velocity = cfg.velocity or AT_REST_OF_LIMITS * lim.velocity
+        self.force_range = cfg.force_range or AT_REST_OF_LIMITS * lim.force
+        n = int(cfg.window / IDLE_POLL_S) + 64  # idle polls are at least IDLE_POLL_S apart
+        self.t, self.x, self.f = [0] * n, [0.0] * n, [0.0] * n
+        self.values: tuple[float, float] | None = None  # as judged at the last START
+        self.waited = 0.0  # s that START waited (the window filling, the rig settling)
+        self.clear()
+
+    def clear(self) -> None:
+        self.i = self.count = self.since = 0
+        self.error = ""
+
+    def add(self, now: int, x: float, f: float) -> None:
+        if not self.since:
+            self.since = now
+        i = self.i
+        self.t[i], self.x[i], self.f[i] = now, x, f
+        self.i = (i + 1) % len(self.t)
+        self.count = min(self.count + 1, len(self.t))
+
+    def measure(self, now: int) -> tuple[float, float] | None:
+        """(interface velocity m/s, force variation N) over the window ending ``now``: the
+        largest change of the displacement's block mean per block, the range of the force's
+        block means; None until the readings cover the window (every block has some)."""
+        if not self.since or now - self.since < self.window_ns:
+            return None
+        nb, start, span = AT_REST_BLOCKS, now - self.window_ns, self.window_ns
+        sx, sf, cnt = [0.0] * nb, [0.0] * nb, [0] * nb
+        for j in range(self.count):
+            t = self.t[j]
+            if start <= t <= now:
+                b = min((t - start) * nb // span, nb - 1)
+                sx[b] += self.x[j]
+                sf[b] += self.f[j]
+                cnt[b] += 1
+        if not all(cnt):
+            return None
+        mx = [sx[b] / cnt[b] for b in range(nb)]
+        mf = [sf[b] / cnt[b] for b in range(nb)]
+        if not all(math.isfinite(v) for v in mx + mf):
+            return math.nan, math.nan
+        dv = max(abs(mx[b + 1] - mx[b]) for b in range(nb - 1))
+        return dv / (self.window_s / nb), max(mf) - min(mf)
+
+    def at_rest(self, got: tuple[float, float]) -> bool:
+        return got[0] <= self.velocity and got[1] <= self.force_range  # NaN: not at rest
+
+    def refusal(self, got: tuple[float, float] | None) -> str:
+        waited = f" after waiting {self.wait_s:g} s" if self.wait_ns else ""
+        if got is None:
+            return (f"not at rest{waited}: no full {self.window_s:g} s window of readings "
+                    "while holding")  # fmt: skip
+        return (
+            f"not at rest{waited}: interface velocity {got[0]:.3g} m/s (at most "
+            f"{self.velocity:.3g}), force variation {got[1]:.3g} N (at most "
+            f"{self.force_range:.3g}) over the last {self.window_s:g} s (daemon.at_rest)"
+        )
+
+    def report(self) -> dict[str, float] | None:
+        """The values the START was judged on, for its first event."""
+        if self.values is None:
+            return None
+        return {"velocity": self.values[0], "velocity_max": self.velocity,
+                "force_range": self.values[1], "force_range_max": self.force_range,
+                "window": self.window_s, "waited": self.waited}  # fmt: skip
 
 
 def _build_beating(loop: RealtimeLoop, build):
