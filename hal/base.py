@@ -307,11 +307,13 @@ class HardwareInterface(ABC):
     def write(self, commands: CommandFrame) -> None:
         """Send this cycle's commands; they are held until the next write."""
 
-    def read_holding(self) -> SensorFrame:
+    def read_holding(self) -> SensorFrame | None:
         """The sensors while INACTIVE (holding between tests), read by the loop's idle poll
-        for the at-rest check before a START. A real rig's readings are :meth:`read`'s; a
-        simulated one advances its physics at the held command first."""
-        return self.read()
+        for the at-rest check before a START; None (the default): this backend gives no
+        readings while holding, and its STARTs are not checked for rest. A backend opts in
+        only where a read between tests leaves its per-cycle bookkeeping (staleness counted
+        in reads, say) as a test expects it; the sim steps its physics at the held command."""
+        return None
 
     @final
     def estop(self) -> None:

@@ -270,7 +270,11 @@ class RealtimeLoop:
         holding is named in the next START's refusal, never a crash); returns its time."""
         now = time.perf_counter_ns()
         try:
-            values = self.backend.read_holding().values
+            frame = self.backend.read_holding()
+            if frame is None:  # no readings while holding: its STARTs go unchecked
+                self.hold.unmeasured = True
+                return now
+            values = frame.values
             self.hold.add(now, values[0], values[1])
         except Exception as exc:  # noqa: BLE001 - the idle loop must never die of a read
             self.hold.clear()
@@ -285,7 +289,7 @@ class RealtimeLoop:
         hold = self.hold
         begin = time.perf_counter_ns()
         deadline = begin + hold.window_ns + hold.wait_ns
-        while True:
+        while not hold.unmeasured:
             if self._estop_if_requested() or self.state == State.ESTOP:
                 return "e-stop requested while waiting for the rig to come to rest"
             if self.mailbox.withdrawn() == seq:
@@ -305,6 +309,7 @@ class RealtimeLoop:
             w[HEARTBEAT] = now
             self.status.end()
             time.sleep(IDLE_POLL_S)
+        return ""
 
     def _run_guarded(self, seq: int, arg: bytes) -> str:
         """:meth:`run_test`, and an exception outside its cycles (activating the HAL, reading
@@ -911,6 +916,7 @@ class HoldWindow:
         self.t, self.x, self.f = [0] * n, [0.0] * n, [0.0] * n
         self.values: tuple[float, float] | None = None  # as judged at the last START
         self.waited = 0.0  # s that START waited (the window filling, the rig settling)
+        self.unmeasured = False  # the backend gives no readings while holding (read_holding)
         self.clear()
 
     def clear(self) -> None:
@@ -964,7 +970,8 @@ class HoldWindow:
         )
 
     def report(self) -> dict[str, float] | None:
-        """The values the START was judged on, for its first event."""
+        """The values the START was judged on, for its first event (None: not judged, the
+        backend gives no readings while holding)."""
         if self.values is None:
             return None
         return {"velocity": self.values[0], "velocity_max": self.velocity,
