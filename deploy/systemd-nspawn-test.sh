@@ -58,28 +58,30 @@ git -C "$REPO" archive HEAD | tar -x -C "$WORK/opt/rtht"
 say "installed commit $(git -C "$REPO" rev-parse --short HEAD)"
 
 # the rig file under the unit: absolute paths (socket in RuntimeDirectory, logs in
-# StateDirectory, the operators' group); a sine test of 60 s
+# StateDirectory, the operators' group), and deadline rules a shared 2-core VM keeps (the
+# shipped 5 ms bound trips on it within a second, which is not what this script tests)
 sed -e 's#^log_dir:.*#log_dir: /var/lib/rtht/logs#' \
+    -e 's#lateness_bound: 0.005, max_consecutive_misses: 10#lateness_bound: 0.2, max_consecutive_misses: 1000#' \
     -e 's#^  socket:.*#  socket: /run/rtht/rtht.sock#' \
     -e 's#^  group:.*#  group: rtht-operators#' \
     "$REPO/deploy/rig-sim.yaml" > "$WORK/opt/rtht/rig-under-unit.yaml"
-cat > "$WORK/opt/rtht/sine-60s.yaml" <<'EOF'
-name: nspawn-sine
-duration: 60.0
-substructure: {kind: chain, masses: [1.0], springs: [100.0], dampers: [1.0], dofs: [B],
-               interface: B}
-controller: {kind: direct}
-excitation: {r2: {kind: sine, amplitude: 0.01, frequency_hz: 1.0}}
-EOF
 
 say "install (venv from PyPI with requirements.lock, user, unit)"
-CACHE=
-[ -d /root/.cache/pip ] && CACHE=--bind=/root/.cache/pip:/root/.cache/pip
+# the host's pip setup, where it has one: its CA bundle (a TLS-intercepting proxy), a local
+# wheel directory
+BINDS=
+CA=${PIP_CERT:-${SSL_CERT_FILE:-}}
+[ -n "$CA" ] && [ -f "$CA" ] && cp "$CA" "$WORK/opt/rtht/host-ca.crt"
+[ -d /root/.cache/pip ] && BINDS="--bind=/root/.cache/pip:/root/.cache/pip"
+[ -n "${PIP_FIND_LINKS:-}" ] && [ -d "$PIP_FIND_LINKS" ] && BINDS="$BINDS --bind-ro=$PIP_FIND_LINKS"
 # shellcheck disable=SC2086
-systemd-nspawn -q --register=no -D "$WORK" $CACHE /bin/sh -ec '
+systemd-nspawn -q --register=no --keep-unit -D "$WORK" $BINDS \
+    --setenv=PIP_FIND_LINKS="${PIP_FIND_LINKS:-}" /bin/sh -ec '
     useradd --system --home /var/lib/rtht --shell /usr/sbin/nologin rtht
     groupadd --system rtht-operators
     python3 -m venv /opt/rtht/.venv
+    [ -f /opt/rtht/host-ca.crt ] && export PIP_CERT=/opt/rtht/host-ca.crt
+    [ -n "$PIP_FIND_LINKS" ] || unset PIP_FIND_LINKS
     PIP_CONSTRAINT=/opt/rtht/requirements.lock /opt/rtht/.venv/bin/pip install -q /opt/rtht
     install -d -o rtht -g rtht /etc/rtht /var/lib/rtht /var/lib/rtht/logs
     cp /opt/rtht/rig-under-unit.yaml /etc/rtht/rig.yaml
@@ -89,7 +91,7 @@ systemd-nspawn -q --register=no -D "$WORK" $CACHE /bin/sh -ec '
 tail -n 3 "$LOG.install"; rm -f "$LOG.install"
 
 say "boot"
-systemd-nspawn -q --register=no -b -D "$WORK" -M "$NAME" --console=passive > "$LOG" 2>&1 &
+systemd-nspawn -q --register=no --keep-unit -b -D "$WORK" -M "$NAME" --console=passive > "$LOG" 2>&1 &
 NS_PID=$!
 i=0
 until leader_pid > /dev/null && inside 'systemctl is-system-running 2>/dev/null |
@@ -99,15 +101,16 @@ until leader_pid > /dev/null && inside 'systemctl is-system-running 2>/dev/null 
 done
 inside 'systemctl daemon-reload && systemctl start rtht && systemctl is-active rtht'
 RTHT="/opt/rtht/.venv/bin/rtht"
-J="/opt/rtht/.venv/bin/python -c"
 inside "$RTHT status | head -n 3"
-inside "$RTHT start /opt/rtht/sine-60s.yaml"
+TEST=/opt/rtht/sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml  # 60 s, MCSMD
+inside "$RTHT start $TEST"
 sleep 3
-STATUS=$(inside "$RTHT status --json")
+STATUS=$(inside "$RTHT status --json" || true)  # exit 1 in fault-stop
 field() { printf '%s' "$STATUS" | python3 -c "import json,sys; print(json.load(sys.stdin)['$1'])"; }
 LOOP=$(field loop_pid); LOGGER=$(field logger_pid); MCAP=$(field log)
 MAIN=$(inside 'systemctl show -p MainPID --value rtht')
 say "running: state $(field state), daemon $MAIN, loop $LOOP, logger $LOGGER, log $MCAP"
+[ "$(field state)" = running ] || { echo "the test is not running: $STATUS"; exit 1; }
 
 say "SIGSTOP the daemon: WatchdogSec=5 expires, systemd SIGABRTs it"
 T0=$(date +%s.%N)
@@ -128,29 +131,34 @@ inside 'journalctl -u rtht --no-pager -o short-precise | grep -vE "^-- " | tail 
 say "systemctl status"
 inside 'systemctl status rtht --no-pager -n 0 | head -n 12' || true
 say "the old test's log, read back"
-inside "$J '
+cat > "$WORK/opt/rtht/check-log.py" <<'EOF'
+import sys
+
 import numpy as np
+
 from rtht.log.reader import open_log
 from rtht.safety import State
-log = open_log(\"$MCAP\")
+
+log = open_log(sys.argv[1])
 c = log.cycles
-names = [e[\"name\"] for e in log.events]
-f = np.flatnonzero(c[\"state\"] == State.FAULT_STOP)
-hold = next(e for e in log.events if e[\"name\"] == \"state\")[\"details\"]
-end = [e for e in log.events if e[\"name\"] == \"state\"][-1][\"details\"]
-steps = max(np.abs(np.diff(c[k][f[0] - 1 :])).max() for k in (\"u\", \"u_r2\"))
-print(f\"complete={log.complete} records={c.size} seq contiguous=\"
-      f\"{bool((c[\\\"seq\\\"] == np.arange(c.size)).all())}\")
-print(f\"events: {names}\")
-sup = [e[\"text\"] for e in log.events if e[\"name\"] == \"fault.supervisor\"]
-print(f\"fault.supervisor: {sup}\")
-print(f\"fault ramp: {f.size} records from u={c[\\\"u\\\"][f[0]-1]:.6f} \"
-      f\"u_r2={c[\\\"u_r2\\\"][f[0]-1]:.6f} to hold ({hold[\\\"hold_u\\\"]}, \"
-      f\"{hold[\\\"hold_u_r2\\\"]}); largest step {steps:.2e} m (limit 0.5*5.0*1e-3 = 2.5e-3)\")
-print(f\"last record: state={State(int(c[\\\"state\\\"][-1])).label} u={c[\\\"u\\\"][-1]} \"
-      f\"u_r2={c[\\\"u_r2\\\"][-1]}; end: reason={end[\\\"reason\\\"]} state={end[\\\"state\\\"]}\")
-'"
-inside "$RTHT status | head -n 4"
+states = [e for e in log.events if e["name"] == "state"]
+hold, end = states[0]["details"], states[-1]["details"]
+f = np.flatnonzero(c["state"] == State.FAULT_STOP)
+contiguous = bool((c["seq"] == np.arange(c.size)).all())
+print(f"complete={log.complete} records={c.size} seq contiguous={contiguous}")
+print("events:", [e["name"] for e in log.events])
+print("fault.supervisor:", [e["text"] for e in log.events if e["name"] == "fault.supervisor"])
+if f.size:
+    i0 = f[0] - 1
+    steps = max(float(np.abs(np.diff(c[k][i0:])).max()) for k in ("u", "u_r2"))
+    print(f"fault ramp: {f.size} records from u={c['u'][i0]:.6f} u_r2={c['u_r2'][i0]:.6f} to "
+          f"hold ({hold['hold_u']}, {hold['hold_u_r2']}); largest step {steps:.2e} m "
+          "(limit ramp_rate*velocity*dt = 0.5*5*1e-3 = 2.5e-3 m)")
+print(f"last record: state={State(int(c['state'][-1])).label} u={c['u'][-1]} "
+      f"u_r2={c['u_r2'][-1]}; summary: reason={end['reason']} state={end['state']}")
+EOF
+inside "/opt/rtht/.venv/bin/python /opt/rtht/check-log.py $MCAP"
+inside "$RTHT status | head -n 4" || true
 
 say "live drop-in"
 inside 'systemctl show -p RestrictAddressFamilies rtht'
