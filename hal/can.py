@@ -634,6 +634,17 @@ class CanBackend(HardwareInterface):
         self._cycle += 1
         return self.sensors
 
+    def read_holding(self) -> SensorFrame:
+        """Between tests: the frames drained into the readings, the cycle count and health
+        left alone (staleness is counted in a test's reads), for the at-rest check."""
+        recv, handle = self._recv, self._handle
+        for _ in range(MAX_DRAIN):
+            msg = recv(0.0)
+            if msg is None:
+                break
+            handle(msg)
+        return self.sensors
+
     def write(self, commands: CommandFrame) -> None:
         k = self._writes
         counter = k & 0xFF
