@@ -243,3 +243,34 @@ def test_the_at_rest_section_is_validated_in_one_line():
     with pytest.raises(ConfigError) as exc:
         validate(RigConfig, {"daemon": {"at_rest": {"window": 0.0}}}, "rig.yaml")
     assert "at_rest" in str(exc.value) and "\n" not in str(exc.value).strip()
+
+
+def test_a_can_rig_is_read_while_holding_without_ageing_its_frames():
+    """The CAN backend's readings stay live between tests (frames drained), while its read
+    count, which staleness is measured in, does not move: thousands of looks while holding
+    and no frame leave the next test's first read healthy."""
+    from test_can import FIG12, on_can, rig_data
+
+    sc = on_can(FIG12, rig_data())
+    b = hal.create(sc.rig.backend, backend_settings(sc.rig), 1.0 / sc.rig.loop.rate_hz)
+    try:
+        b.configure()
+        cmd = b.new_commands()
+        cmd["u"] = 0.005
+        b.activate()
+        for _ in range(50):
+            b.read()
+            b.write(cmd)
+        b.deactivate()
+        cycles, before = b._cycle, b.read_holding()["x1"]
+        for _ in range(100):  # the devices go on sending (the emulated rig steps)
+            b.emulator.step(0.0, 0.0, 0.0, 0.0)
+        moved = b.read_holding()["x1"]
+        assert moved != before  # the drained frames are the readings
+        for _ in range(5000):  # no frames: many idle looks
+            b.read_holding()
+        assert b._cycle == cycles
+        b.activate()
+        assert b.read().health == 0
+    finally:
+        b.close()
