@@ -299,6 +299,10 @@ def cmd_client(args: argparse.Namespace) -> int:
         if problem:  # another daemon version, or not the daemon: one line, exit 2
             raise CliError(f"{path}: cannot show the daemon's status: {problem}")
         print("\n".join(status_lines(reply)))
+        if isinstance(reply.get("unclean_end"), dict):  # until an operator runs rtht ack
+            from rtht.daemon.journal import describe
+
+            print(f"unclean  {describe(reply['unclean_end'])}; acknowledge it: rtht ack")
     else:
         extra = f", log {reply['log']}" if reply.get("log") else ""
         print(f"rtht {args.command}: {reply.get('message', 'ok')}{extra}")
@@ -341,6 +345,31 @@ def _ignored_rig_note(path: str, mine: dict, status: dict) -> str:
         was = f" (the file's {value(k, mine[k])})" if k in mine and mine[k] != v else ""
         parts.append(f"{k} {value(k, v)}{was}")
     return f"{head}; the daemon's rig '{rig.get('name')}' limits apply: " + ", ".join(parts)
+
+
+def cmd_history(args: argparse.Namespace) -> int:
+    """The daemon's journal, most recent last (docs/daemon.md, "The journal")."""
+    import json
+
+    from rtht.daemon.client import ClientError, default_socket, request
+    from rtht.daemon.journal import format_record
+
+    if not 1 <= args.n <= 1000:
+        raise CliError(f"-n {args.n}: must be from 1 to 1000")
+    try:
+        reply = request(args.socket or default_socket(), {"cmd": "history", "n": args.n})
+    except ClientError as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print(json.dumps(reply))
+    elif not reply["ok"]:
+        print(f"rtht history: refused: {reply.get('error')}", file=sys.stderr)
+    else:
+        for note in reply.get("notes") or ():
+            print(f"rtht history: {note}", file=sys.stderr)
+        for record in reply.get("records") or ():
+            print(format_record(record))
+    return EXIT_OK if reply["ok"] else EXIT_FAULT
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
@@ -442,6 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("abort", "abort the running test: fault-stop"),
         ("estop", "e-stop: hydraulics off at once"),
         ("reset", "clear a fault-stop or e-stop so the next test may start"),
+        ("ack", "acknowledge the previous run's unclean end the daemon reports"),
     ):
         cl = sub.add_parser(name, help=text)
         if name == "start":
@@ -450,6 +480,11 @@ def build_parser() -> argparse.ArgumentParser:
         cl.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
         cl.add_argument("--json", action="store_true", help="print the reply as JSON")
         cl.set_defaults(func=cmd_client)
+    hi = sub.add_parser("history", help="the daemon's journal: starts, tests, faults, commands")
+    hi.add_argument("-n", type=int, default=20, metavar="N", help="last N records (default 20)")
+    hi.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
+    hi.add_argument("--json", action="store_true", help="print the reply as JSON")
+    hi.set_defaults(func=cmd_history)
     wa = sub.add_parser("watch", help="live dashboard of the daemon: state, progress, metrics")
     wa.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
     wa.add_argument(

@@ -298,7 +298,7 @@ def answers(req: dict) -> bytes:
 
 CLIENT_ARGV = [
     ["estop"], ["stop"], ["abort"], ["reset"], ["status"], ["estop", "--json"], ["--help"],
-    ["estop", "--help"], ["--version"],
+    ["estop", "--help"], ["--version"], ["ack"], ["history"], ["history", "-n", "5", "--json"],
 ]  # fmt: skip
 
 
@@ -315,7 +315,8 @@ def test_the_client_path_imports_nothing_heavy(tmp_path, argv):
         assert d.requests == [] and "rtht.daemon.client" not in modules
     elif "--help" not in argv:
         assert "rtht.daemon.client" in modules
-        assert d.requests == [{"cmd": argv[0]}]  # the request did reach the socket
+        n = {"n": int(argv[2]) if argv[1:2] == ["-n"] else 20} if argv[0] == "history" else {}
+        assert d.requests == [{"cmd": argv[0], **n}]  # the request did reach the socket
         assert "Traceback" not in proc.stderr
     if argv == ["status"]:
         assert proc.stdout.startswith("state    running\n")

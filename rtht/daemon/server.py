@@ -42,6 +42,15 @@ from rtht.config import (
 )
 from rtht.control import CONTROLLERS
 from rtht.cycle import cycle_count
+from rtht.daemon.journal import (
+    JOURNAL_NAME,
+    Journal,
+    config_digest,
+    describe,
+    package_version,
+    read_tail,
+    unacknowledged,
+)
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
@@ -62,7 +71,12 @@ SHUTDOWN_WAIT_S = 2.0  # an e-stopped loop asked to exit before a reset restarts
 RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
 LOOP_START_S = 120.0  # at start-up: a loaded host may take long to spawn and configure it
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
-COMMANDS = ("status", "start", "stop", "abort", "estop", "reset", "shutdown")
+COMMANDS = (
+    "status", "start", "stop", "abort", "estop", "reset", "ack", "history", "shutdown")
+# the commands that act (journaled with the requester's uid); status and history only read
+JOURNALED = ("start", "stop", "abort", "estop", "reset", "ack", "shutdown", "tare")
+HISTORY_MAX = 1000  # records one history reply may carry (about 300 kB)
+HISTORY_S = 5.0  # a history read not done by then (the journal's disk hung) is refused
 RECENT_EVENTS = 20  # the status reply's recent events (the loop's and the daemon's own)
 LIVE_EVERY_S = 0.2  # the last second's metrics are recomputed at most this often
 LEVELS = ("unknown", "debug", "info", "warning", "error", "fatal")  # rtht.log.schema LEVEL_*
@@ -163,6 +177,11 @@ class Daemon:
         self._event_cursor = 0  # the next loop event to read (peeked, never consumed)
         self._live: dict[str, Any] | None = None  # the last second's metrics, as last computed
         self._live_at = -math.inf
+        self.journal = Journal(Path(rig.log_dir) / JOURNAL_NAME, log)
+        self.unclean: list[dict[str, Any]] = []  # unclean ends not yet acknowledged (rtht ack)
+        self.history_reads: list[tuple[Any, Answer, float]] = []  # (TailRequest, answer, by)
+        self._end_reason: str | None = None  # why the daemon is ending (shutdown, SIGTERM)
+        self._ended_by: BaseException | None = None
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -182,6 +201,7 @@ class Daemon:
             from rtht.doctor import log_checks
 
             log_checks(self.rig.loop, log)  # host readiness, one doctor.<item> line each
+            self._open_journal()
             self._start_loop()
             log(f"serving {self.path} (rig '{self.rig.name}', backend {self.rig.backend})")
             self.notify.ready(self.state_text())
@@ -189,8 +209,12 @@ class Daemon:
                 self.server.poll(TICK_S)
                 if self._signal is not None and not self.stopping:
                     self.stopping = True
+                    self.journal.record("signal", signal=signal.Signals(self._signal).name)
                     self._stop_test(signal.Signals(self._signal).name)
                 self.watch()
+        except BaseException as exc:
+            self._ended_by = exc  # for the journal's end record
+            raise
         finally:
             self.notify.stopping()
             signal.set_wakeup_fd(-1)
@@ -199,8 +223,65 @@ class Daemon:
                 self.host.shutdown()
             os.close(rfd)
             os.close(wfd)
+            self._close_journal()
         log(f"exit {self.exit_code}")
         return self.exit_code
+
+    def _open_journal(self) -> None:
+        """Read the journal's tail (bounded), carry the unclean ends nobody acknowledged (the
+        last run's own, if it did not end cleanly), and record this start."""
+        tail = read_tail(self.journal.path)
+        for text in tail.notes():
+            log(text)
+            self.note("warning", "daemon.journal", text)
+        self.unclean, new = unacknowledged(tail)
+        self.journal.open()
+        self.journal.record(
+            "daemon.start", version=package_version(), config_digest=config_digest(self.rig),
+            rig=self.rig.name, socket=str(self.path), unacknowledged=self.unclean,
+            journal_damage=tail.notes() or None,
+        )  # fmt: skip
+        if new is not None:
+            self.journal.record("unclean_end", **new)
+        if self.unclean:
+            text = f"the previous run did not end cleanly: {describe(self.unclean[-1])}"
+            log(f"{text}; acknowledge with rtht ack")
+            self.note("warning", "daemon.unclean_end", text)
+
+    def _close_journal(self) -> None:
+        """The end record: clean after a shutdown request or SIGTERM, and after a start-up
+        failure (nothing was left running); not after the loop was lost or a crash."""
+        exc = self._ended_by
+        if isinstance(exc, DaemonError):
+            clean, code, why = True, 2, f"did not start: {exc}"
+        elif exc is not None and not isinstance(exc, SystemExit):
+            clean, code, why = False, None, f"crashed: {type(exc).__name__}: {exc}"
+        else:
+            code = self.exit_code
+            clean, why = code == 0, (self.fault if code else self._end_reason) or "ended"
+        self.journal.record("daemon.end", clean=clean, exit_code=code, reason=why)
+        self.journal.close()
+
+    def _journal_tick(self) -> None:
+        """The journal writer's warnings said once each; history reads answered when done."""
+        for text in self.journal.warnings():
+            log(text)
+            self.note("warning", "daemon.journal", text)
+        for item in list(self.history_reads):
+            req, answer, deadline = item
+            if req.done.is_set():
+                tail = req.tail
+                reply: Reply = {"ok": False, "error": tail.error} if tail.error else {
+                    "ok": True, "path": str(self.journal.path), "notes": tail.notes(),
+                    "records": tail.records[-req.n :],
+                }  # fmt: skip
+            elif time.monotonic() > deadline:
+                reply = {"ok": False, "error": f"journal {self.journal.path} not read within "
+                         f"{HISTORY_S:g} s (its disk?)"}  # fmt: skip
+            else:
+                continue
+            self.history_reads.remove(item)
+            self.server.fill(answer, reply)
 
     def _new_host(self) -> LoopHost:
         host = LoopHost(self.rig, lock=True)  # one loop per rig, across restarts
@@ -222,6 +303,9 @@ class Daemon:
             return
         events, self._event_cursor = self.host.events_since(self._event_cursor)
         for t_ns, level, name, message in events[-RECENT_EVENTS:]:
+            if name.startswith("fault."):
+                self.journal.record("fault", source="loop", name=name,
+                                    text=message.split("\n", 1)[0])  # fmt: skip
             self.recent.append({
                 "t": t_ns * 1e-9, "source": "loop",
                 "level": LEVELS[level] if 0 <= level < len(LEVELS) else "unknown",
@@ -269,6 +353,12 @@ class Daemon:
         if not isinstance(cmd, str) or cmd not in COMMANDS:
             self.server.bad_requests += 1
             return {"ok": False, "error": f"unknown cmd; expected one of {', '.join(COMMANDS)}"}
+        if cmd in JOURNALED:  # every operator command, with its requester's uid
+            spec = req.get("test")
+            test = spec.get("name", "inline test") if isinstance(spec, dict) else spec
+            uid = answer.client.uid if answer.client is not None else None
+            duration = req.get("duration")
+            self.journal.record("command", cmd=cmd, uid=uid, test=test, duration=duration)
         try:
             return getattr(self, f"cmd_{cmd}")(req, answer)
         except (HostError, ConfigError) as exc:
@@ -279,6 +369,27 @@ class Daemon:
 
     def cmd_status(self, req: dict, answer: Answer) -> Reply:
         return {"ok": True, **self.status()}
+
+    def cmd_ack(self, req: dict, answer: Answer) -> Reply:
+        """An operator acknowledges the unclean ends reported (journaled with the uid)."""
+        if not self.unclean:
+            return {"ok": True, "message": "nothing to acknowledge"}
+        uid = answer.client.uid if answer.client is not None else None
+        n, text = len(self.unclean), describe(self.unclean[-1])
+        self.journal.record("ack", uid=uid, acknowledged=self.unclean)
+        self.unclean = []
+        self.note("info", "daemon.ack", f"unclean end acknowledged by uid {uid}")
+        return {"ok": True, "message": f"acknowledged {n} unclean end(s): {text}"}
+
+    def cmd_history(self, req: dict, answer: Answer) -> Reply | None:
+        """The journal's last ``n`` records, read on the journal's thread (never here)."""
+        n = req.get("n", 20)
+        if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= HISTORY_MAX:
+            return {"ok": False, "error": f"history needs 'n': an integer from 1 to {HISTORY_MAX}"}
+        if len(self.history_reads) >= 4:
+            return {"ok": False, "error": "4 history reads are still waiting for the journal"}
+        self.history_reads.append((self.journal.tail(n), answer, time.monotonic() + HISTORY_S))
+        return None
 
     def cmd_start(self, req: dict, answer: Answer) -> Reply | None:
         if self.stopping:
@@ -402,6 +513,7 @@ class Daemon:
         log(f"test {p.test.name} started, log {p.handle.out}")
         self._live, self._live_at = None, -math.inf
         self.note("info", "daemon.start", f"test {p.test.name} started, log {p.handle.out}")
+        self.journal.record("test.start", test=p.test.name, log=self.log_path, duration=p.duration)
         self.server.fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
         if self.stopping:  # SIGTERM arrived while the test was being started
             self._stop_test("shutting down")
@@ -418,6 +530,15 @@ class Daemon:
 
     def _launch_logger(self, p: Pending) -> None:
         meta = config_metadata(p.test, self.rig, "daemon")
+        if self.unclean:  # written into the log as its first event (rtht.rt.logger)
+            u = self.unclean[-1]
+            text = (f"the daemon's previous run did not end cleanly: {describe(u)}; "
+                    "not yet acknowledged (rtht ack)")  # fmt: skip
+            meta["daemon.events"] = json.dumps(
+                [[LEVELS.index("warning"), "warning.unclean_end", text,
+                  {"unclean_end": u, "unacknowledged": len(self.unclean)}]],
+                default=str,
+            )  # fmt: skip
         need = log_bytes_bound(self._expected_cycles(p), p.layout)
         p.handle = self.host.launch_logger(p.out, meta, p.layout, need_bytes=need)
 
@@ -444,6 +565,7 @@ class Daemon:
     def _refuse_start(self, p: Pending, error: str) -> None:
         """Answer a START that will not run once its logger has removed the empty file."""
         self.note("warning", "daemon.refused", f"start refused: {error}"[:300])
+        self.journal.record("test.refused", error=error)
         if p.handle is None:
             self.server.fill(p.answer, {"ok": False, "error": error})
             return
@@ -596,6 +718,7 @@ class Daemon:
         self.note("info", "daemon.reset", f"reset ({cleared or 'no fault'})")
         if st.state == State.ESTOP or self.fault_state == State.ESTOP:
             log("reset after e-stop: restarting the loop process")
+            self.journal.record("loop.restart", why="reset after e-stop")
             self.requests.clear()
             self.inflight = None
             self.old_host = self.host
@@ -634,6 +757,7 @@ class Daemon:
                 raise HostError(f"no HAL holding within {RESTART_S:g} s")
         except (HostError, TimeoutError) as exc:
             log(f"loop process failed to restart: {exc}")
+            self.journal.record("loop.restart_failed", error=str(exc))
             self.server.fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
             self.restart = None
             for answer in self.estops_after_restart:
@@ -644,6 +768,7 @@ class Daemon:
             return
         if st is not None:
             self._last_st = st
+            self.journal.record("loop.restarted", loop_pid=st.pid)
             self.server.fill(self.restart, {"ok": True, "message": self._reset_message,
                                       "state": self.state()})  # fmt: skip
             self.restart = None
@@ -659,6 +784,7 @@ class Daemon:
         return {"ok": True, "message": "shutting down"}
 
     def _stop_test(self, why: str) -> None:
+        self._end_reason = self._end_reason or why
         log(f"{why}: stopping")
         self.notify.stopping()
         if not self._cancel_unposted_start(why) and (self.handle or self.pending):
@@ -671,6 +797,7 @@ class Daemon:
         status block held mid-write skips the tick; a bug is logged, never fatal (the loop
         would be left unsupervised)."""
         try:
+            self._journal_tick()
             self._watch()
         except TimeoutError:
             pass
@@ -723,6 +850,7 @@ class Daemon:
         (with the cause) while the logger ends the log, then exit 1 (systemd restarts)."""
         log(f"{fault}: the rig is no longer commanded")
         self.note("error", "daemon.loop", f"{fault}: the rig is no longer commanded")
+        self.journal.record("fault", source="daemon", text=fault)
         self.fault, self.fault_state = fault, State.FAULT_STOP
         self.exit_code = 1
         self.stopping = True
@@ -761,6 +889,7 @@ class Daemon:
             self.recovery = self.host.launch_logger(out, meta, h.layout, resume_id=h.test_id)
         log(f"{self.fault}: aborting the test")
         self.note("error", "daemon.logger", f"{self.fault}: aborting the test")
+        self.journal.record("fault", source="daemon", text=self.fault)
         self.fault_state = State.FAULT_STOP
         self._to_loop(Command.ABORT, cause, Answer())
 
@@ -790,6 +919,8 @@ class Daemon:
         fault = f": {self.fault}" if self.fault else ""
         level = "info" if state == State.HOLD else "error"
         self.note(level, "daemon.end", f"test {self.test_name} ended ({st.reason}){fault}")
+        self.journal.record("test.end", test=self.test_name, log=self.log_path,
+                            state=state.label, reason=st.reason, fault=self.fault)  # fmt: skip
 
     # --- status -------------------------------------------------------------------------
 
@@ -889,6 +1020,10 @@ class Daemon:
             "loop_alive": bool(live and self.loop_lost_at is None),
             "loop_state": State(st.state).label if st is not None else None,  # its own word
             "heartbeat_age": round(age, 4) if age is not None and math.isfinite(age) else None,
+            # the last unclean end nobody has acknowledged (rtht ack), and how many there are
+            "unclean_end": {**self.unclean[-1], "unacknowledged": len(self.unclean)}
+            if self.unclean else None,
+            "journal": str(self.journal.path),
         }
 
     def live(self, st) -> dict[str, Any] | None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import json
 import os
 import shutil
 import signal
@@ -206,6 +207,16 @@ class Drain:
         with contextlib.suppress(OSError):
             print(f"rtht logger: {text}", file=sys.stderr, flush=True)
 
+    def _daemon_events(self) -> None:
+        """The supervisor's own events for this log, first (metadata ``daemon.events``: an
+        unclean end of its previous run not yet acknowledged, from its journal)."""
+        try:
+            events = json.loads(self.spec.metadata.get("daemon.events") or "[]")
+            for level, name, text, details in events:
+                self.writer.event(time.time_ns(), int(level), str(name), str(text), details)
+        except (ValueError, TypeError):  # the daemon wrote it: defensive, never fatal
+            return
+
     def run(self) -> None:
         # Anything unread is left from a test whose logger died: not ours (unless resuming it).
         if not self.spec.resume:
@@ -213,6 +224,7 @@ class Drain:
                 ring.release(ring.pending()[1])
         hdr, test_id = self.cycles.header, self.spec.test_id
         self._start_live()
+        self._daemon_events()
         hdr[READY] = test_id
         next_flush = time.monotonic() + self.spec.flush_s
         try:
