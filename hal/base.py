@@ -25,6 +25,15 @@ A backend class declares what rtht needs to know without instantiating it:
   are :meth:`truth_fields`); such a backend reads the test's boundary inputs from ``drive``
   (:class:`ReferenceDrive`), never from the commands.
 
+**Tare** (the load cell's zero): :meth:`set_force_tare` sets an offset in N that the backend
+subtracts from the interface force at its calibration, in ``read`` and ``read_holding``
+alike, so the cycle, the interlocks and the log see the tared force. The loop sets it from
+the value ``rtht tare`` saved beside the logs (docs/daemon.md, "Pre-test checks").
+
+**The e-stop chain**: a backend that can read the hardware e-stop chain declares a ``monitor``
+sensor named ``estop_chain`` (:data:`ESTOP_CHAIN`) that reads 1 closed (the rig may run) and
+0 open; a rig's ``checks.estop_chain`` refuses a START unless it reads closed.
+
 ``settings`` is the validated section as a plain mapping with every default filled in, plus
 ``limits`` (the rig's software limits, also filled in) and one entry per name in ``uses``.
 """
@@ -69,6 +78,7 @@ class Lifecycle(IntEnum):
 
 SENSOR_ROLES = ("interface_displacement", "interface_force", "excitation_displacement", "monitor")
 COMMAND_ROLES = ("interface", "excitation")
+ESTOP_CHAIN = "estop_chain"  # the monitor channel of the hardware e-stop chain: 1 closed, 0 open
 #: A field name ROS 2 (and so Foxglove and mcap-ros2-support) accepts: lower case, starting
 #: with a letter, no double or trailing underscore. Channels are logged, so their names are
 #: such; the log schema (rtht.log.schema) checks every field against it.
@@ -231,6 +241,17 @@ class HardwareInterface(ABC):
         self.declared = self.channels(settings)
         self.sensors = SensorFrame(tuple(c.name for c in self.declared.sensors))
         self.drive = ReferenceDrive()
+        self.force_tare = 0.0  # N subtracted from the interface force (set_force_tare)
+
+    def set_force_tare(self, offset: float) -> None:
+        """The load cell's zero: ``offset`` N is subtracted from the interface force from the
+        next reading on, in any state (the backend's :meth:`on_tare` applies it)."""
+        self.force_tare = float(offset)
+        self.on_tare()
+
+    def on_tare(self) -> None:  # noqa: B027 - optional hook
+        """Apply :attr:`force_tare` to the force calibration (a backend that reads it at
+        every sample needs nothing here)."""
 
     def new_commands(self) -> CommandFrame:
         """A command frame for this backend's declared command channels (all 0.0)."""

@@ -35,6 +35,7 @@ import cantools
 from pydantic import Field, model_validator
 
 from hal.base import (
+    ESTOP_CHAIN,
     Channel,
     Channels,
     CommandFrame,
@@ -52,6 +53,8 @@ SENSOR_CHANNELS = {
     "f": Channel("f", "interface_force", "N", "load cell"),
     "x2": Channel("x2", "monitor", "m", "specimen displacement (mass A)"),
     "x_r2": Channel("x_r2", "excitation_displacement", "m", "excitation actuator position"),
+    "pressure": Channel("pressure", "monitor", "Pa", "hydraulic supply pressure"),
+    ESTOP_CHAIN: Channel(ESTOP_CHAIN, "monitor", "1", "hardware e-stop chain: 1 closed, 0 open"),
 }
 #: The command channels, in frame order; u (the interface actuator) is required.
 COMMAND_CHANNELS = {
@@ -143,7 +146,7 @@ class CanConfig(Settings):
     heartbeat_timeout_cycles: int = Field(default=30, ge=1)
     answer_timeout: PositiveFloat = 1.0
     malformed_tolerance: int = Field(default=0, ge=0)
-    sensors: dict[Literal["x1", "f", "x2", "x_r2"], CanSignalMap]
+    sensors: dict[Literal["x1", "f", "x2", "x_r2", "pressure", "estop_chain"], CanSignalMap]
     commands: dict[Literal["u", "u_r2"], CanSignalMap]
     status: list[str] = ["IF_Status", "EX_Status", "LC_Status"]
     emulator: CanEmulatorConfig = CanEmulatorConfig()
@@ -374,6 +377,9 @@ class CanBackend(HardwareInterface):
             i = names.index(ch)
             a, b = _cal_gain(c.fields[c.index[sig]], cal)
             _, start, mask, sbit, _, _, _, _ = c.fields[c.index[sig]]
+            if ch == "f":  # the tare is part of the force's calibration (on_tare)
+                self._f_slot = (c.frame_id, len(slots.get(c.frame_id, ())), b)
+                b -= self.force_tare
             slots.setdefault(c.frame_id, []).append((i, start, mask, sbit, a, b))
             if "Counter" in c.index:
                 entry.counter = (c.fields[c.index["Counter"]][1], 0xFF)
@@ -633,6 +639,18 @@ class CanBackend(HardwareInterface):
         self._update_health()
         self._cycle += 1
         return self.sensors
+
+    def on_tare(self) -> None:
+        """The force slot's offset is its calibration's less the tare (once configured)."""
+        where = getattr(self, "_f_slot", None)
+        if where is None:
+            return
+        fid, j, b = where
+        entry = self.rx[fid]
+        slots = list(entry.slots)
+        i, start, mask, sbit, a, _ = slots[j]
+        slots[j] = (i, start, mask, sbit, a, b - self.force_tare)
+        entry.slots = tuple(slots)
 
     def read_holding(self) -> SensorFrame:
         """Between tests: the frames drained into the readings, the cycle count and health

@@ -34,6 +34,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Discriminator, Field, Tag, create_model, model_validator
 
 from hal.base import (
+    ESTOP_CHAIN,
     Channel,
     Channels,
     CommandFrame,
@@ -309,6 +310,12 @@ class SimRigConfig(Settings):
     # reference from rest (docs/daemon.md, "Independent tests"); false: the truth carries on
     # from the last test, as a real specimen's does
     reset_at_start: bool = True
+    # the load cell's zero offset (N, added to every force reading): what ``rtht tare`` takes
+    load_cell_zero: Finite = 0.0
+    # the hardware e-stop chain input (the ``estop_chain`` monitor channel): null, none
+    # declared; ``open`` is the fault (a pressed e-stop button): it reads 0, refused by
+    # ``checks.estop_chain``
+    estop_chain: Literal["closed", "open"] | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -364,6 +371,7 @@ SENSORS = (
     Channel("x2", "monitor", "m", "mass A"),
     Channel("x_r2", "excitation_displacement", "m", "excitation actuator (a) rod"),
 )
+CHAIN = Channel(ESTOP_CHAIN, "monitor", "1", "hardware e-stop chain: 1 closed, 0 open")
 INTERFACE = Channel("u", "interface", "m", "interface actuator (b) command")
 EXCITATION = Channel("u_r2", "excitation", "m", "excitation actuator (a) command, plays r2")
 
@@ -505,11 +513,12 @@ class SimBackend(HardwareInterface):
     def channels(cls, settings: dict[str, Any]) -> Channels:
         """x1, f, x2 and u; x_r2 and u_r2 too unless the rig has no excitation actuator. An
         assembled rig: x1, f and u."""
+        chain = (CHAIN,) if settings.get("estop_chain") else ()
         if _assembled(settings):
-            return Channels(SENSORS[:2], (INTERFACE,))
+            return Channels((*SENSORS[:2], *chain), (INTERFACE,))
         if settings.get("excitation_actuator", {}) is not None:
-            return Channels(SENSORS, (INTERFACE, EXCITATION))
-        return Channels(SENSORS[:3], (INTERFACE,))
+            return Channels((*SENSORS, *chain), (INTERFACE, EXCITATION))
+        return Channels((*SENSORS[:3], *chain), (INTERFACE,))
 
     @classmethod
     def truth_fields(
@@ -569,6 +578,10 @@ class SimBackend(HardwareInterface):
         self._held = [0.0, 0.0]  # the commands held between tests (a test's frame, once run)
         self._hold_ns = 0  # when the rig was last stepped while holding (0: from now on)
         self._hold_max = max(1, round(HOLD_CATCH_UP_S / self.dt))
+        self._f_zero = float(self.settings.get("load_cell_zero", 0.0))
+        chain = self.settings.get("estop_chain")
+        if chain:
+            self.sensors[ESTOP_CHAIN] = 1.0 if chain == "closed" else 0.0
         self._sample()
         self.on_activate()
 
@@ -624,7 +637,7 @@ class SimBackend(HardwareInterface):
 
     def _sample(self) -> None:
         rig, v = self.rig, self.sensors.values
-        v[0], v[1] = rig.x1_meas, rig.f_meas
+        v[0], v[1] = rig.x1_meas, rig.f_meas + self._f_zero - self.force_tare
         if self._monitor:
             v[2] = rig.x2_meas
         if self._two:

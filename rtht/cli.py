@@ -265,7 +265,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_client(args: argparse.Namespace) -> int:
-    """status | start | stop | abort | estop | reset: one request to the daemon."""
+    """status | start | stop | abort | estop | reset | tare: one request to the daemon."""
     import json
 
     from rtht.daemon.client import ClientError, default_socket, request
@@ -472,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("estop", "e-stop: hydraulics off at once"),
         ("reset", "clear a fault-stop or e-stop so the next test may start"),
         ("ack", "acknowledge the previous run's unclean end the daemon reports"),
+        ("tare", "take the load cell's zero: the held force reading, the rig at rest"),
     ):
         cl = sub.add_parser(name, help=text)
         if name == "start":

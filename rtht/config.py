@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from pydantic_core import PydanticCustomError
 
 import hal
+from hal.base import ESTOP_CHAIN
 from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
 from hal.sim import (  # noqa: F401 - the sim rig's models, re-exported for rtht's users
     ActuatorConfig,
@@ -584,6 +585,34 @@ class DaemonConfig(Model):
     at_rest: AtRestConfig = AtRestConfig()  # a START needs the rig at rest
 
 
+class Band(Model):
+    """A channel's band for a pre-test check: ``min <= reading <= max`` (SI units)."""
+
+    min: Finite
+    max: Finite
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Band:
+        if self.min > self.max:
+            raise ValueError(f"min {self.min:g} above max {self.max:g}")
+        return self
+
+
+class ChecksConfig(Model):
+    """``checks``: the pre-test checks a daemon START runs on the readings while holding
+    (docs/daemon.md, "Pre-test checks"); a failed one refuses the START in one line.
+
+    ``bands``: sensor channel -> band (any declared channel, ``monitor`` ones such as a
+    hydraulic ``pressure`` too); ``health``: the frame's health must be OK; ``tare``: N, the
+    most |force| the load cell may read at rest (its zero, taken with ``rtht tare``);
+    ``estop_chain``: the backend's ``estop_chain`` input must read closed (1)."""
+
+    bands: dict[str, Band] = {}
+    health: bool = True
+    tare: PositiveFloat | None = None
+    estop_chain: bool = False
+
+
 class LiveConfig(Model):
     """``live``: the Foxglove live stream (docs/live.md). The section's presence turns it on
     (``live: {}`` for the defaults); the logger process then serves the log's topics and
@@ -617,6 +646,7 @@ class RigConfig(Model):
     log_dir: str = "logs"
     daemon: DaemonConfig = DaemonConfig()
     live: LiveConfig | None = None  # the Foxglove live stream; off without the section
+    checks: ChecksConfig | None = None  # pre-test checks at a daemon START; none without it
 
     @model_validator(mode="wrap")
     @classmethod
@@ -813,9 +843,30 @@ def _backend_check(rig: RigConfig, part: Any, origin: str | Path, at: str) -> No
     settings = backend_settings(rig)
     try:
         with np.errstate(all="ignore"):
-            hal.backend_class(rig.backend).check_settings(settings, 1.0 / rig.loop.rate_hz, part)
+            cls = hal.backend_class(rig.backend)
+            cls.check_settings(settings, 1.0 / rig.loop.rate_hz, part)
+            sensors = cls.channels(settings).sensors
     except (hal.HalError, ValueError) as exc:
         raise ConfigError(f"{origin}: {at}{_one_line(exc)}") from None
+    try:
+        check_checks(rig, sensors)
+    except ConfigError as exc:
+        raise ConfigError(f"{origin}: {at}{exc}") from None
+
+
+def check_checks(rig: RigConfig, sensors: tuple[hal.Channel, ...]) -> None:
+    """The rig's ``checks`` name only sensor channels its backend declares (``sensors``):
+    ConfigError otherwise. ``rtht check`` and the loop process (before it serves) call it."""
+    cfg, names = rig.checks, [c.name for c in sensors]
+    if cfg is None:
+        return
+    for name in cfg.bands:
+        if name not in names:
+            raise ConfigError(f"checks.bands: no sensor channel {name!r} (declared: "
+                              f"{', '.join(names)})")  # fmt: skip
+    if cfg.estop_chain and ESTOP_CHAIN not in names:
+        raise ConfigError(f"checks.estop_chain: the {rig.backend} backend declares no "
+                          f"{ESTOP_CHAIN!r} input (declared: {', '.join(names)})")  # fmt: skip
 
 
 def _one_line(exc: BaseException) -> str:

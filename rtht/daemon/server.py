@@ -72,7 +72,7 @@ RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
 LOOP_START_S = 120.0  # at start-up: a loaded host may take long to spawn and configure it
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = (
-    "status", "start", "stop", "abort", "estop", "reset", "ack", "history", "shutdown")
+    "status", "start", "stop", "abort", "estop", "reset", "ack", "history", "shutdown", "tare")
 # the commands that act (journaled with the requester's uid); status and history only read
 JOURNALED = ("start", "stop", "abort", "estop", "reset", "ack", "shutdown", "tare")
 HISTORY_MAX = 1000  # records one history reply may carry (about 300 kB)
@@ -707,6 +707,15 @@ class Daemon:
                     f"{ESTOP_CONFIRM_S:g} s (heartbeat {age:.1f} s old): use the hardware "
                     "e-stop",
                 })  # fmt: skip
+
+    def cmd_tare(self, req: dict, answer: Answer) -> Reply | None:
+        """``rtht tare``: the loop takes the held force reading as the load cell's zero
+        (RealtimeLoop._tare: refused unless the rig holds at rest); never during a test."""
+        if self.handle is not None or self.pending is not None:
+            return {"ok": False, "error": "tare refused: a test is running"}
+        if self.restart is not None or self.host is None:
+            return {"ok": False, "error": "the loop process is restarting (reset)"}
+        return self._to_loop(Command.TARE, "operator", answer)
 
     def cmd_reset(self, req: dict, answer: Answer) -> Reply | None:
         if self.handle is not None or self.pending is not None:

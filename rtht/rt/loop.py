@@ -33,6 +33,7 @@ from typing import Any
 
 import hal
 from hal import Lifecycle
+from hal.base import ESTOP_CHAIN
 from rtht.config import (
     AT_REST_BLOCKS,
     AT_REST_OF_LIMITS,
@@ -40,6 +41,7 @@ from rtht.config import (
     RigConfig,
     TestConfig,
     backend_settings,
+    check_checks,
     check_duration,
     validate,
 )
@@ -173,6 +175,7 @@ def loop_main(spec: LoopSpec) -> None:
             print(f"rtht loop: warning: {line}", file=sys.stderr, flush=True)
         backend = hal.create(rig.backend, backend_settings(rig), 1.0 / rig.loop.rate_hz)
         backend.configure()
+        checks = PretestChecks(rig, backend)  # a check naming no declared channel: not started
     except Exception as exc:  # the supervisor reads why from the reply
         status.acknowledge(0, Result.BAD_ARGUMENT, f"loop could not start: {exc}")
         w = status.begin()
@@ -180,7 +183,7 @@ def loop_main(spec: LoopSpec) -> None:
         status.end()
         return
     try:
-        RealtimeLoop(rig, backend, rt, block, status, spec.supervisor_pid).serve()
+        RealtimeLoop(rig, backend, rt, block, status, spec.supervisor_pid, checks).serve()
     finally:
         backend.close()
         w = status.begin()
@@ -197,8 +200,12 @@ class RealtimeLoop:
         block: SharedBlock,
         status: StatusBlock,
         supervisor_pid: int,
+        checks: PretestChecks | None = None,
     ) -> None:
         self.rig, self.backend, self.rt = rig, backend, rt
+        self.checks = checks or PretestChecks(rig, backend)
+        self.tare_path = os.path.join(rig.log_dir, TARE_FILE)
+        backend.set_force_tare(load_tare(self.tare_path))
         self.status, self.mailbox = status, Mailbox(block)
         self.events = EventWriter(event_ring(block))
         self.recorder = RingRecorder(cycle_ring(block))
@@ -255,6 +262,8 @@ class RealtimeLoop:
                     return
                 elif code in (Command.STOP, Command.ABORT):
                     self.status.acknowledge(seq, Result.OK, "no test running")
+                elif code == Command.TARE:
+                    self._tare(seq)
                 else:
                     self.status.acknowledge(seq, Result.BAD_ARGUMENT, "unknown command")
             if os.getppid() != self.supervisor_pid:
@@ -275,11 +284,42 @@ class RealtimeLoop:
                 self.hold.unmeasured = True
                 return now
             values = frame.values
+            self.hold.frame = frame
             self.hold.add(now, values[0], values[1])
         except Exception as exc:  # noqa: BLE001 - the idle loop must never die of a read
             self.hold.clear()
             self.hold.error = exception_summary(exc)
         return now
+
+    def _tare(self, seq: int) -> None:
+        """``rtht tare``: the mean force over the at-rest window (the rig at rest, as a START
+        judges it) becomes the load cell's zero, saved beside the logs for later loops."""
+        hold, ack = self.hold, self.status.acknowledge
+        if self.state == State.ESTOP:
+            ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) first")
+            return
+        if hold.unmeasured:
+            ack(seq, Result.REJECTED, "tare refused: the backend gives no readings while holding")
+            return
+        now = self._hold_sample()
+        got = hold.measure(now)
+        if got is None or not hold.at_rest(got):
+            ack(seq, Result.REJECTED, "tare refused: " + hold.refusal(got))
+            return
+        old = self.backend.force_tare
+        offset = old + hold.mean_force(now)
+        if not math.isfinite(offset):
+            ack(seq, Result.REJECTED, f"tare refused: the force reads {offset!r}")
+            return
+        try:
+            save_tare(self.tare_path, offset)
+        except OSError as exc:
+            ack(seq, Result.REJECTED, f"tare refused: cannot save {self.tare_path}: {exc}")
+            return
+        self.backend.set_force_tare(offset)
+        hold.clear()  # readings before the tare are off by the old zero
+        ack(seq, Result.OK, f"tare: load cell zero {offset:.6g} N (was {old:.6g} N), "
+            f"saved in {self.tare_path}")  # fmt: skip
 
     def _await_rest(self, seq: int) -> str:
         """Before a daemon START: the rig at rest over the window (AtRestConfig), or why the
@@ -437,8 +477,11 @@ class RealtimeLoop:
             ack(seq, Result.REJECTED, "e-stopped: reset (restart the loop process) to run again")
             return "rejected"
         self.hold.values, self.hold.waited = None, 0.0
+        checked: list[dict[str, Any]] | None = None
         if _sequenced(arg):  # a daemon START: the rig must be at rest first
             why_not = self._await_rest(seq)
+            if not why_not and self.checks.declared:  # then the rig file's pre-test checks
+                checked, why_not = self.checks.run(self.hold)
             if why_not:
                 ack(seq, Result.REJECTED, why_not)
                 return "rejected"
@@ -486,6 +529,14 @@ class RealtimeLoop:
         self.recorder.begin(test_id, epoch, cycle.record)
         for line in self.rt.warnings:
             self.event(LEVEL_WARNING, "warning.rt", line, {"rt": self.rt.bits})
+        if checked is not None:
+            self.event(
+                LEVEL_INFO,
+                "checks",
+                "pre-test checks passed: "
+                + ", ".join(f"{c['check']} {c['value']:.4g}" for c in checked),
+                {"checks": checked},
+            )
         first = State.RAMP_IN if plan.n_in else State.RUNNING
         details: dict[str, Any] = {
             "state": first.label,
@@ -831,7 +882,7 @@ class RealtimeLoop:
             ack(seq, Result.OK)
             cause = arg.decode("utf-8", "replace")[:200] or "operator"
             return {Command.STOP: "stop", Command.ABORT: "abort"}.get(code, "shutdown"), cause
-        if code == Command.START:
+        if code in (Command.START, Command.TARE):
             ack(seq, Result.REJECTED, "a test is running")
         else:
             ack(seq, Result.BAD_ARGUMENT, "unknown command")
@@ -917,6 +968,7 @@ class HoldWindow:
         self.values: tuple[float, float] | None = None  # as judged at the last START
         self.waited = 0.0  # s that START waited (the window filling, the rig settling)
         self.unmeasured = False  # the backend gives no readings while holding (read_holding)
+        self.frame: hal.SensorFrame | None = None  # the last reading while holding
         self.clear()
 
     def clear(self) -> None:
@@ -955,6 +1007,15 @@ class HoldWindow:
         dv = max(abs(mx[b + 1] - mx[b]) for b in range(nb - 1))
         return dv / (self.window_s / nb), max(mf) - min(mf)
 
+    def mean_force(self, now: int) -> float:
+        """The force's mean over the window ending ``now`` (the tare and its check)."""
+        start, total, n = now - self.window_ns, 0.0, 0
+        for j in range(self.count):
+            if start <= self.t[j] <= now:
+                total += self.f[j]
+                n += 1
+        return total / n if n else math.nan
+
     def at_rest(self, got: tuple[float, float]) -> bool:
         return got[0] <= self.velocity and got[1] <= self.force_range  # NaN: not at rest
 
@@ -977,6 +1038,96 @@ class HoldWindow:
         return {"velocity": self.values[0], "velocity_max": self.velocity,
                 "force_range": self.values[1], "force_range_max": self.force_range,
                 "window": self.window_s, "waited": self.waited}  # fmt: skip
+
+
+TARE_FILE = "rtht-tare.json"  # in log_dir: the load cell's zero, kept across restarts
+
+
+def load_tare(path: str) -> float:
+    """The saved load cell zero (N); 0 without a file. An unreadable file is said on stderr
+    and taken as 0: ``checks.tare`` then catches a zero that is off."""
+    try:
+        with open(path, "rb") as f:
+            offset = float(json.loads(f.read(4096))["force_offset"])
+    except FileNotFoundError:
+        return 0.0
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        _say(f"warning: tare file {path} unreadable ({exception_summary(exc)}): zero 0 N")
+        return 0.0
+    return offset if math.isfinite(offset) else 0.0
+
+
+def save_tare(path: str, offset: float) -> None:
+    """Write the zero atomically and durably (a crash leaves the old file or the new)."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump({"force_offset": offset, "time": time.time()}, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(os.path.dirname(path) or ".", os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class PretestChecks:
+    """The rig file's ``checks`` (docs/daemon.md, "Pre-test checks"), judged at a daemon
+    START on the readings while holding, after the at-rest check; precomputed here, where a
+    check naming no declared channel stops the loop from starting."""
+
+    def __init__(self, rig: RigConfig, backend: hal.HardwareInterface) -> None:
+        cfg = rig.checks
+        self.declared = cfg is not None
+        self.bands: list[tuple[int, str, str, float, float]] = []
+        self.health = self.chain = False
+        self.tare: float | None = None
+        if cfg is None:
+            return
+        sensors = backend.declared.sensors
+        check_checks(rig, sensors)  # ConfigError: a check naming no declared channel
+        names = [c.name for c in sensors]
+        for name, band in cfg.bands.items():
+            i = names.index(name)
+            self.bands.append((i, name, sensors[i].unit, band.min, band.max))
+        self.chain = cfg.estop_chain
+        self.chain_i = names.index(ESTOP_CHAIN) if self.chain else 0
+        self.health, self.tare = cfg.health, cfg.tare
+        self.backend = backend
+
+    def run(self, hold: HoldWindow) -> tuple[list[dict[str, Any]], str]:
+        """Every check as {check, value, bound, unit, ok}, and the refusal line (empty: all
+        passed) naming each failed check with its value and bound."""
+        frame = hold.frame
+        if hold.unmeasured or frame is None:
+            return [], "pre-test checks refused: the backend gives no readings while holding"
+        values, out = frame.values, []
+        if self.health:
+            h = int(frame.health)
+            text = self.backend.health_text()
+            out.append({"check": "health", "value": h, "bound": "0", "unit": "",
+                        "ok": h == 0, "text": text})  # fmt: skip
+        for i, name, unit, lo, hi in self.bands:
+            v = values[i]
+            out.append({"check": f"band.{name}", "value": v, "bound": f"[{lo:g}, {hi:g}]",
+                        "unit": unit, "ok": lo <= v <= hi})  # fmt: skip
+        if self.tare is not None:
+            f = hold.mean_force(time.perf_counter_ns())
+            out.append({"check": "tare", "value": f, "bound": f"|f| <= {self.tare:g}",
+                        "unit": "N", "ok": abs(f) <= self.tare})  # fmt: skip
+        if self.chain:
+            v = values[self.chain_i]
+            out.append({"check": "estop_chain", "value": v, "bound": "closed (1)", "unit": "",
+                        "ok": v >= 0.5})  # fmt: skip
+        failed = [c for c in out if not c["ok"]]
+        if not failed:
+            return out, ""
+        return out, "pre-test check failed: " + "; ".join(
+            f"{c['check']} {c['value']:.4g}{(' ' + c['unit']) if c['unit'] else ''} "
+            f"(must be {c['bound']})"
+            for c in failed
+        ) + " (checks)"
 
 
 def _build_beating(loop: RealtimeLoop, build):

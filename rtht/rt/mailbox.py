@@ -37,6 +37,7 @@ class Command(IntEnum):
     ABORT = 3  # end the running test now as a fault-stop; argument: the cause, UTF-8
     # 4 was ESTOP: e-stop is the mailbox's own word now (Mailbox.estop), never queued
     SHUTDOWN = 5  # end any test, close the HAL, exit the loop process
+    TARE = 6  # between tests: the held force reading becomes the load cell's zero (rtht tare)
 
 
 class Phase(IntEnum):
