@@ -356,10 +356,21 @@ def cmd_history(args: argparse.Namespace) -> int:
 
     if not 1 <= args.n <= 1000:
         raise CliError(f"-n {args.n}: must be from 1 to 1000")
-    try:
-        reply = request(args.socket or default_socket(), {"cmd": "history", "n": args.n})
-    except ClientError as exc:
-        raise CliError(str(exc)) from None
+    if args.journal:  # the file itself: a daemon that is down (or will not start) is no help
+        from rtht.daemon.journal import read_tail
+
+        if not os.path.isfile(args.journal):
+            raise CliError(f"{args.journal}: no journal there")
+        tail = read_tail(Path(args.journal))
+        if tail.error:
+            raise CliError(tail.error)
+        reply = {"ok": True, "path": args.journal, "notes": tail.notes(),
+                 "records": tail.records[-args.n :]}  # fmt: skip
+    else:
+        try:
+            reply = request(args.socket or default_socket(), {"cmd": "history", "n": args.n})
+        except ClientError as exc:
+            raise CliError(str(exc)) from None
     if args.json:
         print(json.dumps(reply))
     elif not reply["ok"]:
@@ -485,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     hi.add_argument("-n", type=int, default=20, metavar="N", help="last N records (default 20)")
     hi.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
     hi.add_argument("--json", action="store_true", help="print the reply as JSON")
+    hi.add_argument("--journal", metavar="PATH", help="read this journal file, not the daemon")
     hi.set_defaults(func=cmd_history)
     wa = sub.add_parser("watch", help="live dashboard of the daemon: state, progress, metrics")
     wa.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")

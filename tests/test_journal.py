@@ -95,6 +95,11 @@ def test_after_a_sigkill_the_unclean_end_is_reported_until_ack(tmp_path):
     d.proc.kill()
     d.proc.wait()
     _wait_gone(killed["loop_pid"])  # the orphaned loop ramps to hold and ends its log
+    # with no daemon up, the file itself: the killed run's last record is its test's start
+    path = tmp_path / "logs" / JOURNAL_NAME
+    offline = cli("history", "--journal", str(path), "-n", "2", "--json")
+    assert offline.returncode == 0, offline.stderr
+    assert [r["event"] for r in json.loads(offline.stdout)["records"]] == ["command", "test.start"]
     d2 = Served(tmp_path)  # the same rig: log dir, journal and socket
     try:
         st = d2.status()
@@ -124,7 +129,7 @@ def test_after_a_sigkill_the_unclean_end_is_reported_until_ack(tmp_path):
     ack = next(r for r in recs if r["event"] == "ack")
     assert ack["uid"] == os.getuid() and ack["acknowledged"][0]["pid"] == d.proc.pid
     # the next daemon finds nothing to report: the ack and a clean end
-    assert unacknowledged(read_tail(tmp_path / "logs" / JOURNAL_NAME)) == ([], None)
+    assert unacknowledged(read_tail(path)) == ([], None)
 
 
 def test_an_unacknowledged_unclean_end_is_carried_across_a_clean_restart(tmp_path):
@@ -224,6 +229,8 @@ def _settle(j: Journal) -> None:
 def test_history_refuses_bad_input_in_one_line(tmp_path):
     out = cli("history", "-n", "0", "--socket", str(tmp_path / "none.sock"))
     assert out.returncode == 2 and out.stderr == "rtht: error: -n 0: must be from 1 to 1000\n"
+    out = cli("history", "--journal", str(tmp_path / "none.jsonl"))
+    assert out.returncode == 2 and out.stderr.endswith("none.jsonl: no journal there\n")
     d = Served(tmp_path)
     try:
         for n in ("5", 0, 1001, True, None):
