@@ -101,3 +101,28 @@ def test_rtht_check_refuses_a_check_no_channel_answers(tmp_path) -> None:
         check_rig(load_rig(path), path)
     check_rig(load_rig(rig_file(tmp_path, checks={"estop_chain": True},
                                 sim={"estop_chain": "closed"})), path)  # fmt: skip
+
+
+def test_the_can_backend_applies_the_tare_at_its_force_calibration() -> None:
+    from test_can import FIG12, Device, backend_for, no_emulator, on_can, rig_data
+
+    data = no_emulator(rig_data(sensors={"f": {"signal": "LC_Force.Force", "offset": 0.5}}))
+    device = Device(data["can"]["channel"])
+    backend = backend_for(on_can(FIG12, data))
+    try:
+        backend.configure()
+        device.quiet()
+        untared = {}
+        for force in (12.5, -2.0):
+            device.send("LC_Force", Force=force, Counter=255)
+            untared[force] = backend.read_holding()["f"]
+        zero = untared[12.5]
+        backend.set_force_tare(zero)  # as the loop does with the saved zero, after configure
+        device.send("LC_Force", Force=12.5, Counter=255)
+        assert backend.read_holding()["f"] == pytest.approx(0.0, abs=1e-9)
+        device.send("LC_Force", Force=-2.0, Counter=255)
+        assert backend.read()["f"] == pytest.approx(untared[-2.0] - zero, abs=1e-9)
+        assert abs(zero) > 10.0  # the map's calibration made a reading that needed the tare
+    finally:
+        backend.close()
+        device.close()
