@@ -12,8 +12,9 @@ import sys
 import time
 from pathlib import Path
 
-from daemon_util import LIMIT_S, REPO, SINE_TEST, Served
+from daemon_util import LIMIT_S, REPO, SINE_TEST, Served, rig_file
 from disk_util import fill, small_disk
+from test_loop_defence import env_for, failing_site, with_backend  # noqa: F401 - a fixture
 
 from rtht.daemon.journal import JOURNAL_NAME, Journal, read_tail, unacknowledged
 from rtht.log.reader import open_log
@@ -238,5 +239,31 @@ def test_history_refuses_bad_input_in_one_line(tmp_path):
             assert reply == {"ok": False, "error": "history needs 'n': an integer from 1 to "
                              "1000"}, reply  # fmt: skip
         assert d.req({"cmd": "ack"}) == {"ok": True, "message": "nothing to acknowledge"}
+    finally:
+        assert d.close() == 0
+
+
+def test_a_daemon_that_does_not_start_journals_only_that(tmp_path, failing_site):  # noqa: F811
+    """Its loop never held the rig, so it judges no run: ``daemon.start_failed`` with the
+    error, no start; the next daemon still reports the run before it, once."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    old = {"t": 1.0, "event": "daemon.start", "pid": 4242, "version": "x", "unacknowledged": []}
+    (logs / JOURNAL_NAME).write_text(json.dumps(old) + "\n")
+    rig = with_backend(rig_file(tmp_path))
+    r = subprocess.run(
+        [sys.executable, "-m", "rtht.cli", "serve", "--config", str(rig),
+         "--socket", str(tmp_path / "s.sock")],
+        capture_output=True, text=True, cwd=REPO, timeout=LIMIT_S, start_new_session=True,
+        env={**os.environ, **env_for(failing_site, "configure:0")},
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    recs = journal(tmp_path)
+    assert [x["event"] for x in recs] == ["daemon.start", "daemon.start_failed"], recs
+    assert "loop process did not start" in recs[1]["error"]
+    d = Served(tmp_path)
+    try:
+        u = d.status()["unclean_end"]
+        assert u["pid"] == 4242 and u["unacknowledged"] == 1, u
     finally:
         assert d.close() == 0

@@ -182,6 +182,7 @@ class Daemon:
         self.history_reads: list[tuple[Any, Answer, float]] = []  # (TailRequest, answer, by)
         self._end_reason: str | None = None  # why the daemon is ending (shutdown, SIGTERM)
         self._ended_by: BaseException | None = None
+        self._journal_started = False  # this run's daemon.start is recorded
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -201,8 +202,9 @@ class Daemon:
             from rtht.doctor import log_checks
 
             log_checks(self.rig.loop, log)  # host readiness, one doctor.<item> line each
-            self._open_journal()
+            self.journal.open()  # a start that fails is journaled too
             self._start_loop()
+            self._journal_start()  # the rig is ours now: no other daemon's run is live
             log(f"serving {self.path} (rig '{self.rig.name}', backend {self.rig.backend})")
             self.notify.ready(self.state_text())
             while not self._done():
@@ -227,15 +229,17 @@ class Daemon:
         log(f"exit {self.exit_code}")
         return self.exit_code
 
-    def _open_journal(self) -> None:
+    def _journal_start(self) -> None:
         """Read the journal's tail (bounded), carry the unclean ends nobody acknowledged (the
-        last run's own, if it did not end cleanly), and record this start."""
+        last run's own, if it did not end cleanly), and record this start. Done once the loop
+        holds the rig lock, so the run judged is over (a second daemon started beside a live
+        one waits on that lock and fails: ``daemon.start_failed``, never a start)."""
         tail = read_tail(self.journal.path)
         for text in tail.notes():
             log(text)
             self.note("warning", "daemon.journal", text)
         self.unclean, new = unacknowledged(tail)
-        self.journal.open()
+        self._journal_started = True
         self.journal.record(
             "daemon.start", version=package_version(), config_digest=config_digest(self.rig),
             rig=self.rig.name, socket=str(self.path), unacknowledged=self.unclean,
@@ -249,12 +253,15 @@ class Daemon:
             self.note("warning", "daemon.unclean_end", text)
 
     def _close_journal(self) -> None:
-        """The end record: clean after a shutdown request or SIGTERM, and after a start-up
-        failure (nothing was left running); not after the loop was lost or a crash."""
+        """The end record: clean after a shutdown request or SIGTERM; not after the loop was
+        lost or a crash. A daemon that never started its loop records only that."""
         exc = self._ended_by
-        if isinstance(exc, DaemonError):
-            clean, code, why = True, 2, f"did not start: {exc}"
-        elif exc is not None and not isinstance(exc, SystemExit):
+        if not self._journal_started:
+            why = str(exc) if exc is not None else "ended"
+            self.journal.record("daemon.start_failed", version=package_version(), error=why)
+            self.journal.close()
+            return
+        if exc is not None and not isinstance(exc, SystemExit):
             clean, code, why = False, None, f"crashed: {type(exc).__name__}: {exc}"
         else:
             code = self.exit_code
