@@ -89,6 +89,9 @@ BUILD_BEAT_S = 0.005  # heartbeat period while a START is built
 # 100 Hz the wait for the next deadline is cut into slices of this (heartbeat published after
 # each), so an e-stop, stop or abort is acted on within it (docs/realtime.md, "Latency").
 SLICE_NS = 10_000_000
+# A START waits for a full at-rest window this long beyond window + wait: the idle poll may
+# stall past a block on a loaded host, leaving it empty, and the window fills again.
+WINDOW_GRACE_NS = 5_000_000_000
 # A new loop waits this long for the rig lock of an earlier one (a killed daemon's orphaned
 # loop ramping to hold, its logger ending the log) before it refuses to start.
 RIG_LOCK_WAIT_S = 60.0
@@ -340,11 +343,14 @@ class RealtimeLoop:
             if hold.error:
                 return f"cannot read the rig while holding: {hold.error}"
             got = hold.measure(now)
-            if got is not None and hold.at_rest(got):
-                hold.values, hold.waited = got, (now - begin) * 1e-9
-                return ""
-            if now >= deadline or (got is not None and not hold.wait_ns):
-                return hold.refusal(got)
+            if got is not None:
+                if hold.at_rest(got):
+                    hold.values, hold.waited = got, (now - begin) * 1e-9
+                    return ""
+                if not hold.wait_ns or now >= deadline:
+                    return hold.refusal(got)
+            elif now >= deadline + WINDOW_GRACE_NS:
+                return hold.refusal(None)
             w = self.status.begin()
             w[HEARTBEAT] = now
             self.status.end()
