@@ -629,13 +629,17 @@ class CanBackend(HardwareInterface):
             self._detail = self._explain()
         return health
 
-    def read(self) -> SensorFrame:
+    def _drain(self) -> None:
+        """Every frame waiting (at most MAX_DRAIN) into the readings."""
         recv, handle = self._recv, self._handle
         for _ in range(MAX_DRAIN):
             msg = recv(0.0)
             if msg is None:
                 break
             handle(msg)
+
+    def read(self) -> SensorFrame:
+        self._drain()
         self._update_health()
         self._cycle += 1
         return self.sensors
@@ -655,12 +659,7 @@ class CanBackend(HardwareInterface):
     def read_holding(self) -> SensorFrame:
         """Between tests: the frames drained into the readings, the cycle count and health
         left alone (staleness is counted in a test's reads), for the at-rest check."""
-        recv, handle = self._recv, self._handle
-        for _ in range(MAX_DRAIN):
-            msg = recv(0.0)
-            if msg is None:
-                break
-            handle(msg)
+        self._drain()
         return self.sensors
 
     def write(self, commands: CommandFrame) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ctypes
 import signal
+import time
 
 _PR_SET_PDEATHSIG = 1
 _libc = ctypes.CDLL(None, use_errno=True)
@@ -21,3 +22,20 @@ def die_with_parent() -> None:
 
 #: keyword arguments for every ``subprocess`` call that starts a daemon or a loop
 DIE_WITH_PARENT = {"preexec_fn": die_with_parent}
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_gone(pid: int, limit: float = 120.0) -> None:
+    """Wait until ``pid`` has ended; fail after ``limit`` seconds (no timing claim)."""
+    end = time.monotonic() + limit
+    while alive(pid):
+        assert time.monotonic() < end, f"process {pid} never ended"
+        time.sleep(0.05)

@@ -9,11 +9,11 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from daemon_util import LIMIT_S, REPO, SINE_TEST, Served, rig_file
 from disk_util import fill, small_disk
+from procs import wait_gone
 from test_loop_defence import env_for, failing_site, with_backend  # noqa: F401 - a fixture
 
 from rtht.daemon.journal import JOURNAL_NAME, Journal, read_tail, unacknowledged
@@ -32,21 +32,6 @@ def journal(tmp_path: Path) -> list[dict]:
 def cli(*argv: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "rtht.cli", *argv], capture_output=True,
                           text=True, cwd=REPO, timeout=LIMIT_S)  # fmt: skip
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _wait_gone(pid: int) -> None:
-    end = time.monotonic() + LIMIT_S
-    while _alive(pid):
-        assert time.monotonic() < end, f"process {pid} never ended"
-        time.sleep(0.05)
 
 
 def unclean_events(log_path: str) -> list[dict]:
@@ -95,7 +80,7 @@ def test_after_a_sigkill_the_unclean_end_is_reported_until_ack(tmp_path):
     killed = d.wait_cycles(300)
     d.proc.kill()
     d.proc.wait()
-    _wait_gone(killed["loop_pid"])  # the orphaned loop ramps to hold and ends its log
+    wait_gone(killed["loop_pid"])  # the orphaned loop ramps to hold and ends its log
     # with no daemon up, the file itself: the killed run's last record is its test's start
     path = tmp_path / "logs" / JOURNAL_NAME
     offline = cli("history", "--journal", str(path), "-n", "2", "--json")

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from daemon_util import LIMIT_S
+from procs import alive
 
 TESTS = Path(__file__).resolve().parent
 
@@ -30,14 +31,6 @@ def test_serves_until_killed(tmp_path):
     os.write(int(os.environ["PIDS_FD"]), (json.dumps(pids) + "\\n").encode())
     time.sleep(600)
 '''
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
@@ -62,13 +55,13 @@ def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
             line = pipe.readline() if ready else ""  # the inner test runs its daemon's test
         assert line, "the inner test never started its daemon"
         pids = json.loads(line)
-        assert len(pids) >= 2 and all(map(_alive, pids))
+        assert len(pids) >= 2 and all(map(alive, pids))
         proc.kill()  # pytest dies at once: no teardown, no reaper
         proc.wait(LIMIT_S)
         end = time.monotonic() + LIMIT_S
-        while any(map(_alive, pids)) and time.monotonic() < end:
+        while any(map(alive, pids)) and time.monotonic() < end:
             time.sleep(0.1)
-        assert not [p for p in pids if _alive(p)], "left behind"
+        assert not [p for p in pids if alive(p)], "left behind"
     finally:
         with contextlib.suppress(ProcessLookupError):  # the inner pytest, had it hung
             os.killpg(proc.pid, signal.SIGKILL)

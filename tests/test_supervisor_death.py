@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from daemon_util import LIMIT_S, REPO, SINE_TEST, SPAWNED, Served, assert_safe, hold_of
-from procs import DIE_WITH_PARENT
+from procs import DIE_WITH_PARENT, alive, wait_gone
 
 from rtht.daemon.client import ClientError, request
 from rtht.log.reader import open_log
@@ -32,21 +32,6 @@ RAMP_RATE = 0.5  # the daemon's default: a ramp moves at most this fraction of t
 VELOCITY = 5.0  # daemon_util.LIMITS
 # A stopped old loop (the restart test) must not trip its deadline rules first.
 PATIENT_LOOP = {"lateness_bound": 600.0, "max_consecutive_misses": 10_000_000}
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _wait_gone(pid: int) -> None:
-    end = time.monotonic() + LIMIT_S
-    while _alive(pid):
-        assert time.monotonic() < end, f"process {pid} never ended"
-        time.sleep(0.05)
 
 
 def _served(tmp_path: Path, **kw) -> Served:
@@ -97,8 +82,8 @@ def test_sigkill_of_the_supervisor_ramps_to_hold_and_the_log_names_it(tmp_path):
     st = _running(d)
     d.proc.kill()
     d.proc.wait()
-    _wait_gone(st["loop_pid"])
-    _wait_gone(st["logger_pid"])
+    wait_gone(st["loop_pid"])
+    wait_gone(st["logger_pid"])
     assert_supervisor_ramp(open_log(st["log"]))
 
 
@@ -115,8 +100,8 @@ def test_watchdog_abort_and_systemd_signals_to_every_process_still_ramp(tmp_path
     os.killpg(group, signal.SIGHUP)
     d.proc.kill()  # an aborting daemon might still ramp out itself: make it a hard death
     d.proc.wait()
-    _wait_gone(st["loop_pid"])
-    _wait_gone(st["logger_pid"])
+    wait_gone(st["loop_pid"])
+    wait_gone(st["logger_pid"])
     assert_supervisor_ramp(open_log(st["log"]))
 
 
@@ -167,9 +152,9 @@ def test_a_restarted_daemon_waits_for_the_old_loop_before_driving_the_rig(tmp_pa
         assert new.poll() is None, err.read_text()
         assert time.monotonic() < end, err.read_text()
         time.sleep(0.05)
-    assert not _alive(old_loop)
+    assert not alive(old_loop)
     assert s["loop_pid"] != old_loop
-    _wait_gone(st["logger_pid"])
+    wait_gone(st["logger_pid"])
     assert_supervisor_ramp(open_log(st["log"]))
     new.send_signal(signal.SIGTERM)
     assert new.wait(60) == 0
