@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from scenario_util import wide_deadlines
 
 from rtht.config import load_scenario
 from rtht.log.reader import open_log
@@ -138,12 +139,12 @@ def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
 
 def test_case_1_runs_at_4096_hz_in_the_real_time_loop(tmp_path, rtht_cli):
     """``rtht sim rths-benchmark-case1.yaml --realtime``: the loop process at 4096 Hz, the
-    reference logged beside it (a shared VM may stall: the log up to a deadline fault counts;
-    the lateness itself is bench/loop_latency.py's to measure, not this test's)."""
+    reference logged beside it (the deadline rules widened: a shared VM's stall tripped them
+    within 400 cycles; the lateness itself is bench/loop_latency.py's to measure)."""
     out = tmp_path / "rt.mcap"
-    path = SCENARIOS / "rths-benchmark-case1.yaml"
+    path = wide_deadlines(SCENARIOS / "rths-benchmark-case1.yaml", tmp_path)
     proc = rtht_cli("sim", path, "--realtime", "--duration", "2", "--out", out)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr
     log = open_log(out)
     assert log.cycles.size > 400
     dt = np.median(np.diff(log.cycles["t"]))
