@@ -3,7 +3,7 @@
 #
 # Copies a debootstrap tree (Debian bookworm minbase with systemd, python3, python3-venv; by
 # default /var/lib/machines/rtht-deb, left untouched), installs the committed repository into
-# the copy as the README says (/opt/rtht, its venv from PyPI with requirements.lock, the rtht
+# the copy as the README says (/opt/rtht, its venv from PyPI with constraints.txt, the rtht
 # user and rtht-operators group, deploy/rtht.service, deploy/rig-sim.yaml as /etc/rtht/rig.yaml),
 # boots it with `systemd-nspawn -b`, starts a test, SIGSTOPs the daemon so WatchdogSec expires
 # (systemd then SIGABRTs it), and checks that the orphaned loop ramped to hold, the log is
@@ -66,7 +66,7 @@ sed -e 's#^log_dir:.*#log_dir: /var/lib/rtht/logs#' \
     -e 's#^  group:.*#  group: rtht-operators#' \
     "$REPO/deploy/rig-sim.yaml" > "$WORK/opt/rtht/rig-under-unit.yaml"
 
-say "install (venv from PyPI with requirements.lock, user, unit)"
+say "install (venv from PyPI with constraints.txt, user, unit)"
 # the host's pip setup, where it has one: its CA bundle (a TLS-intercepting proxy), a local
 # wheel directory
 BINDS=
@@ -82,7 +82,7 @@ systemd-nspawn -q --register=no --keep-unit -D "$WORK" $BINDS \
     python3 -m venv /opt/rtht/.venv
     [ -f /opt/rtht/host-ca.crt ] && export PIP_CERT=/opt/rtht/host-ca.crt
     [ -n "$PIP_FIND_LINKS" ] || unset PIP_FIND_LINKS
-    PIP_CONSTRAINT=/opt/rtht/requirements.lock /opt/rtht/.venv/bin/pip install -q /opt/rtht
+    PIP_CONSTRAINT=/opt/rtht/constraints.txt /opt/rtht/.venv/bin/pip install -q /opt/rtht
     install -d -o rtht -g rtht /etc/rtht /var/lib/rtht /var/lib/rtht/logs
     cp /opt/rtht/rig-under-unit.yaml /etc/rtht/rig.yaml
     /opt/rtht/.venv/bin/rtht check /etc/rtht/rig.yaml

@@ -78,7 +78,7 @@ class Installed:
         build = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist)]
         if can_build_without_isolation():
             build.append("--no-build-isolation")
-        lock = {"PIP_CONSTRAINT": str(ROOT / "requirements.lock")}  # pins the build's setuptools
+        lock = {"PIP_CONSTRAINT": str(ROOT / "constraints.txt")}  # pins the build's setuptools
         run(build + [str(src)], env={**os.environ, **lock}, timeout=300)
         (self.wheel,) = dist.glob("rtht-*.whl")
         run([sys.executable, "-m", "venv", "--without-pip", str(self.venv)], timeout=120)
