@@ -11,10 +11,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from daemon_util import LIMIT_S, REPO, SINE_TEST, Served, rig_file
+from daemon_util import LIMIT_S, REPO, SINE_TEST, Served
 from disk_util import fill, small_disk
 from procs import wait_gone
-from test_loop_defence import env_for, failing_site, with_backend  # noqa: F401 - a fixture
+from test_loop_defence import failing_site, serve_unconfigurable  # noqa: F401 - a fixture
 
 from rtht.daemon.journal import JOURNAL_NAME, Journal, read_tail, unacknowledged
 from rtht.log.reader import open_log
@@ -235,13 +235,7 @@ def test_a_daemon_that_does_not_start_journals_only_that(tmp_path, failing_site)
     logs.mkdir()
     old = {"t": 1.0, "event": "daemon.start", "pid": 4242, "version": "x", "unacknowledged": []}
     (logs / JOURNAL_NAME).write_text(json.dumps(old) + "\n")
-    rig = with_backend(rig_file(tmp_path))
-    r = subprocess.run(
-        [sys.executable, "-m", "rtht.cli", "serve", "--config", str(rig),
-         "--socket", str(tmp_path / "s.sock")],
-        capture_output=True, text=True, cwd=REPO, timeout=LIMIT_S, start_new_session=True,
-        env={**os.environ, **env_for(failing_site, "configure:0")},
-    )  # fmt: skip
+    r = serve_unconfigurable(tmp_path, failing_site)
     assert r.returncode == 2, r.stderr
     recs = journal(tmp_path)
     assert [x["event"] for x in recs] == ["daemon.start", "daemon.start_failed"], recs

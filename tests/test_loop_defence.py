@@ -35,6 +35,7 @@ from daemon_util import (
     log_of,
     rig_file,
 )
+from procs import DIE_WITH_PARENT
 
 import rtht.config
 from rtht.config import RigConfig, validate
@@ -316,15 +317,20 @@ def test_loop_host_start_waits_through_a_status_block_held_mid_write(tmp_path):
         host.shutdown()
 
 
-def test_serve_start_up_failure_is_one_line_and_exit_2(tmp_path, failing_site):
-    """A loop whose HAL cannot be configured: rtht serve says so in one line and exits 2."""
+def serve_unconfigurable(tmp_path: Path, site: Path) -> subprocess.CompletedProcess:
+    """``rtht serve`` on a failing-sim rig whose HAL cannot be configured, run to its exit."""
     rig = with_backend(rig_file(tmp_path))
-    r = subprocess.run(
+    return subprocess.run(
         [sys.executable, "-m", "rtht.cli", "serve", "--config", str(rig),
          "--socket", str(tmp_path / "s.sock")],
         capture_output=True, text=True, cwd=REPO, timeout=LIMIT_S, start_new_session=True,
-        env={**os.environ, **env_for(failing_site, "configure:0")},
+        env={**os.environ, **env_for(site, "configure:0")}, **DIE_WITH_PARENT,
     )  # fmt: skip
+
+
+def test_serve_start_up_failure_is_one_line_and_exit_2(tmp_path, failing_site):
+    """A loop whose HAL cannot be configured: rtht serve says so in one line and exits 2."""
+    r = serve_unconfigurable(tmp_path, failing_site)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr, r.stderr
     errors = [line for line in r.stderr.splitlines() if "error:" in line]

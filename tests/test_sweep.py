@@ -695,10 +695,9 @@ def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper
         assert not (tmp_path / "o.csv").exists()
 
 
-def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys):
-    """The plan runs check_run, the one validation path: an actuator too stiff for the rig's
-    RK4 step validates as a scenario, and only building the rig refuses it (at af4ecec the
-    dry run counted it as a run to do, and the run itself then failed)."""
+def stiff_sweep(tmp_path: Path) -> Path:
+    """Two runs, the second with an actuator too stiff for the rig's RK4 step: it validates
+    as a scenario, and only building the rig (check_run) refuses it."""
     path = tmp_path / "stiff.yaml"
     path.write_text(yaml.safe_dump({
         "name": "stiff",
@@ -706,6 +705,14 @@ def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys)
         "parameters": {"bw": {"values": [20.0, 1.0e5]}},
         "set": {"test.duration": 0.1, "rig.sim.interface_actuator.bandwidth": "bw"},
     }))  # fmt: skip
+    return path
+
+
+def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys):
+    """The plan runs check_run, the one validation path: an actuator too stiff for the rig's
+    RK4 step validates as a scenario, and only building the rig refuses it (at af4ecec the
+    dry run counted it as a run to do, and the run itself then failed)."""
+    path = stiff_sweep(tmp_path)
     assert main(["sweep", str(path), "--dry-run"]) == 1  # one run refused
     dry = capsys.readouterr().out
     assert "2 runs" in dry and "refused: 1" in dry, dry
@@ -715,13 +722,7 @@ def test_a_run_rtht_sim_would_refuse_is_refused_by_the_dry_run(tmp_path, capsys)
 def test_a_run_rtht_sim_would_refuse_is_that_runs_error_row(tmp_path, capsys):
     """Without --dry-run the check runs in the worker, before its run: the refused run is an
     error row naming the cause, the other runs."""
-    path = tmp_path / "stiff.yaml"
-    path.write_text(yaml.safe_dump({
-        "name": "stiff",
-        "scenario": str(SCENARIOS / "sdof-boucwen-elcentro.yaml"),
-        "parameters": {"bw": {"values": [20.0, 1.0e5]}},
-        "set": {"test.duration": 0.1, "rig.sim.interface_actuator.bandwidth": "bw"},
-    }))  # fmt: skip
+    path = stiff_sweep(tmp_path)
     out = tmp_path / "res" / "stiff"
     assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--quiet"]) == 1
     with open(tmp_path / "res" / "stiff.csv") as f:

@@ -333,12 +333,8 @@ class RealtimeLoop:
         begin = time.perf_counter_ns()
         deadline = begin + hold.window_ns + hold.wait_ns
         while not hold.unmeasured:
-            if self._estop_if_requested() or self.state == State.ESTOP:
-                return "e-stop requested while waiting for the rig to come to rest"
-            if self.mailbox.withdrawn() == seq:
-                return "withdrawn by the supervisor (stop or abort while waiting for rest)"
-            if os.getppid() != self.supervisor_pid:
-                return "the supervisor died while the test waited for the rig to come to rest"
+            if why := self._start_gone(seq, "while the test waited for the rig to come to rest"):
+                return why
             now = self._hold_sample()
             if hold.error:
                 return f"cannot read the rig while holding: {hold.error}"
@@ -462,16 +458,23 @@ class RealtimeLoop:
             raise ConfigError(f"cannot hold: excitation actuator at {x_r2!r} m")
         return x1, x_r2
 
+    def _start_gone(self, seq: int, during: str) -> str:
+        """Why START ``seq`` must not go on (empty: it may): an e-stop, its withdrawal by the
+        supervisor, or the supervisor's death, ``during`` a wait before it runs."""
+        if self._estop_if_requested() or self.state == State.ESTOP:
+            return f"e-stop requested {during}"
+        if self.mailbox.withdrawn() == seq:
+            return f"withdrawn by the supervisor (stop or abort {during})"
+        if os.getppid() != self.supervisor_pid:
+            return f"the supervisor died {during}"
+        return ""
+
     def _start_vetoed(self, seq: int, start_by: int | None) -> str:
         """Why a built START must not run (empty: it may). Checked after the build, which may
         take long, and right before the HAL is activated: a START the supervisor gave up on,
         withdrew or e-stopped never runs later."""
-        if self._estop_if_requested() or self.state == State.ESTOP:
-            return "e-stop requested while the test was being prepared"
-        if self.mailbox.withdrawn() == seq:
-            return "withdrawn by the supervisor (stop or abort while it was being prepared)"
-        if os.getppid() != self.supervisor_pid:
-            return "the supervisor died while the test was being prepared"
+        if why := self._start_gone(seq, "while the test was being prepared"):
+            return why
         if start_by is not None and time.monotonic_ns() > start_by:
             return "not started: the loop could not begin it before its start deadline"
         return ""
