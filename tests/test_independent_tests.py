@@ -16,8 +16,8 @@ import pytest
 from daemon_util import REPO, SINE_TEST, Served, log_of
 
 import hal
+from rtht import config
 from rtht.config import ConfigError, RigConfig, backend_settings, validate
-from rtht.config import TestConfig as Test
 from rtht.model import numerical_part
 
 FIG12 = str(REPO / "sims/scenarios/fig12-mcsmd-case1-initial-gains-noise.yaml")
@@ -178,7 +178,7 @@ def _sim_backend(reset: bool) -> hal.HardwareInterface:
 def test_the_sim_backend_restarts_its_truth_at_each_test_unless_told_not_to(tmp_path):
     """prepare (each test's) puts the sim rig back as built, noise included; with
     ``reset_at_start: false`` it carries on as a real specimen would."""
-    part = numerical_part(Test.model_validate({**SINE_TEST, "excitation": {}}))
+    part = numerical_part(config.TestConfig.model_validate({**SINE_TEST, "excitation": {}}))
     for reset in (True, False):
         b = _sim_backend(reset)
         b.prepare(part)
