@@ -1,7 +1,7 @@
 """Every compensator on the RTHS benchmark's four cases, configured by one procedure.
 
 For each case (``sims/scenarios/rths-benchmark-caseN.yaml``) the compensators are configured
-by the rules of :mod:`rtht.compensators.design` from that case's own plant and frame (never
+by the rules of :mod:`rtht.control.blocks.design` from that case's own plant and frame (never
 by hand per case), written as scenario files to ``sims/scenarios/benchmark/`` (the shipped
 settings), run on the nominal plant and scored by J1-J9 (``rtht.metrics.benchmark_criteria``,
 as ``rtht replay`` computes them). ``--perturbed N`` also runs each file on N perturbed plants
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rtht.compensators.design import HEADER, case_settings
 from rtht.config import load_scenario
+from rtht.control.blocks.design import HEADER, case_settings
 from rtht.log.reader import open_log
 from rtht.metrics import benchmark_criteria
 from rtht.runner import run_fast

@@ -1,4 +1,4 @@
-"""Per-call cost of the compensator building blocks (rtht.compensators) in the loop:
+"""Per-call cost of the compensator building blocks (rtht.control.blocks) in the loop:
 DiscreteTF.step against scipy.signal.lfilter called per sample with zi (the naive way),
 PolynomialExtrapolator.step, ATSIdentifier.update + command (mean, median, and the slowest
 position in the window, where a once-per-window O(window) recompute would show; ours has
@@ -16,7 +16,7 @@ import time
 import numpy as np
 from scipy.signal import lfilter
 
-from rtht.compensators import ATSIdentifier, DiscreteTF, PolynomialExtrapolator, zoh
+from rtht.control.blocks import ATSIdentifier, DiscreteTF, PolynomialExtrapolator, zoh
 
 DT = 1e-3
 REPEATS = 5

@@ -23,7 +23,7 @@ the interlock checks the command's rate, and a controller with a proportional te
 noisy measurement (pi_lead's kp = 2, the feedforward's PI) makes that rate as noisy as the
 measurement (about 0.5 m/s at 4 sigma), far above the rod's own speed (docs/physical.md).
 Each compensator is configured for this plant by the rules of
-:mod:`rtht.compensators.design`, computed from the plant's (num, den) and the scenario's frame,
+:mod:`rtht.control.blocks.design`, computed from the plant's (num, den) and the scenario's frame,
 never tuned against the results.
 
     python bench/compensators.py [--seconds 60] [--cases case1,case2,csi]
@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rtht.compensators.design import X_PAPER
-from rtht.compensators.design import compensators as csi_compensators
-from rtht.compensators.design import design as csi_design
 from rtht.config import TestConfig, load_scenario
+from rtht.control.blocks.design import X_PAPER
+from rtht.control.blocks.design import compensators as csi_compensators
+from rtht.control.blocks.design import design as csi_design
 from rtht.log.reader import open_log
 from rtht.metrics import delay_xcorr, nrms_pct
 from rtht.runner import run_fast
@@ -81,7 +81,7 @@ def compensators(mcsmd: dict) -> dict[str, dict]:
 
 
 def print_design(d: dict, dt: float) -> None:
-    from rtht.compensators.extrapolation import lagrange_weights
+    from rtht.control.blocks.extrapolation import lagrange_weights
 
     num, den = d["plant"]
     print("CSI plant u -> x (fifth order): num", np.array2string(num, precision=6))

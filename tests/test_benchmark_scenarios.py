@@ -124,8 +124,8 @@ def test_without_the_benchmarks_timing_the_fidelity_criteria_come_out_low(tmp_pa
 @pytest.mark.parametrize("case", [1, 2, 3, 4])
 def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
     """sims/scenarios/benchmark/ holds every compensator's settings for each case as the rules
-    of rtht.compensators.design give them from the case's plant and frame: nothing by hand."""
-    from rtht.compensators.design import ROSTER, case_settings
+    of rtht.control.blocks.design give them from the case's plant and frame: nothing by hand."""
+    from rtht.control.blocks.design import ROSTER, case_settings
 
     generated = case_settings(SCENARIOS / f"rths-benchmark-case{case}.yaml")
     assert [slug for slug, _, _ in generated] == [slug for slug, _, _ in ROSTER]

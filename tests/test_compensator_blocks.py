@@ -1,4 +1,4 @@
-"""Compensator building blocks (rtht.compensators) against analytic expectations: Tustin's
+"""Compensator building blocks (rtht.control.blocks) against analytic expectations: Tustin's
 frequency warping and scipy's bilinear transform, ZOH step invariance, the DF2T filter
 against lfilter, Lagrange extrapolation's exactness and remainder bound, and the ATS
 identifier against the exact inverse of ZOH-discretized plants."""
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete, lfilter
 
-from rtht.compensators import (
+from rtht.control.blocks import (
     ATSIdentifier,
     DiscreteTF,
     PolynomialExtrapolator,
@@ -21,7 +21,7 @@ from rtht.compensators import (
     tustin,
     zoh,
 )
-from rtht.compensators.discrete import _loop_kernel
+from rtht.control.blocks.discrete import _loop_kernel
 
 DT = 1e-3
 

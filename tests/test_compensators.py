@@ -12,9 +12,9 @@ import pytest
 from scipy.signal import cont2discrete
 
 from rtht import config
-from rtht.compensators.discrete import frequency_response, tustin
 from rtht.config import ConfigError, load_scenario, validate
 from rtht.control import make_compensator
+from rtht.control.blocks.discrete import frequency_response, tustin
 from rtht.log.reader import open_log
 from rtht.runner import run_fast
 
@@ -129,9 +129,9 @@ def test_the_feedforward_times_its_plant_is_unity_in_the_band(plant):
 def test_a_stage_chain_equals_its_stages_applied_by_hand():
     """mcsmd, then a gain, a discrete lead and an extrapolator: the generated chain gives
     exactly what the law followed by each block gives."""
-    from rtht.compensators.discrete import DiscreteTF
-    from rtht.compensators.extrapolation import PolynomialExtrapolator
     from rtht.control import make_controller
+    from rtht.control.blocks.discrete import DiscreteTF
+    from rtht.control.blocks.extrapolation import PolynomialExtrapolator
 
     dt = 1e-3
     stages = [

@@ -147,7 +147,7 @@ def test_the_benchmarks_pi_is_unstable_at_rest_on_the_mr_damper(tmp_path):
     it would be stable. The run agrees: a limit cycle near 20 Hz, which the damper's yield
     bounds, grown alike from the sensors' noise or from a 1e-9 m one, with 4 RK4 substeps or
     16: neither the noise nor the integrator makes it."""
-    from rtht.compensators.design import pi_lead_loop_at_rest
+    from rtht.control.blocks.design import pi_lead_loop_at_rest
 
     def gain_at_phase_crossover(sc, kp, ki) -> tuple[float, float]:
         f = np.linspace(5.0, 60.0, 11001)

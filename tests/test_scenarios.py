@@ -380,7 +380,7 @@ def test_a_shipped_scenario_at_rest_stays_at_rest_within_its_sensor_noise(tmp_pa
 def test_the_mr_damper_frames_feedforward_is_the_design_rules_output():
     """The scenario's controller is design.py's fitted inverse of its own plant about rest
     (the damper before it yields), not numbers by hand: recomputed here from the file."""
-    from rtht.compensators.design import design
+    from rtht.control.blocks.design import design
 
     sc = load_scenario(SCENARIOS / "frame3-mrdamper-elcentro.yaml")
     ctrl = sc.test.controller

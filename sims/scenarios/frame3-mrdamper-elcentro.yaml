@@ -10,7 +10,7 @@
 # 1.0 V (passive-on): about 1 kN at the velocities here, so the damper is a few per cent of
 # the story's force. The actuator drives mass and damper, and the damper's own dynamics
 # (CSI) now shape the transfer system: there is no k_e to hold the rod, the inner loop does.
-# Controller: the fitted feedforward of rtht/compensators/design.py (the benchmark compensators'
+# Controller: the fitted feedforward of rtht/control/blocks/design.py (the benchmark compensators'
 # rule: a second-order inverse of the plant matched at DC and at the frame's first mode),
 # computed from this rig's plant about rest, where the damper has not yielded: a 28.6 kN s/m
 # dashpot (design.specimen_stiffness; tests/test_scenarios.py checks the numbers are the

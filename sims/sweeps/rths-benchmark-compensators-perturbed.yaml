@@ -1,5 +1,5 @@
 # rtht's compensators on the RTHS benchmark's perturbed plants: every compensator of
-# sims/scenarios/benchmark/ (configured on the NOMINAL plant by rtht/compensators/design.py)
+# sims/scenarios/benchmark/ (configured on the NOMINAL plant by rtht/control/blocks/design.py)
 # on 10 random transfer systems in each of the four cases, 280 runs. The perturbation is
 # rths-benchmark-perturbed.yaml's (the notes' four parameters, the reference unchanged). Draw d
 # of scenario i is SeedSequence(2020, spawn_key=(i, d)): each compensator meets its own 10

@@ -22,9 +22,6 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import ClassVar
 
-from rtht.compensators.ats import ATSIdentifier
-from rtht.compensators.discrete import DiscreteTF, tustin, zoh
-from rtht.compensators.extrapolation import PolynomialExtrapolator
 from rtht.config import (
     ConfigError,
     ControllerConfig,
@@ -33,6 +30,9 @@ from rtht.config import (
     Stage,
     strip_zeros,
 )
+from rtht.control.blocks.ats import ATSIdentifier
+from rtht.control.blocks.discrete import DiscreteTF, tustin, zoh
+from rtht.control.blocks.extrapolation import PolynomialExtrapolator
 from sims.linear import define
 
 NAN = float("nan")

@@ -6,9 +6,9 @@ All of them do their work at construction (configure time); the per-cycle calls 
 Python on floats, allocation-free, for the 1-4 kHz loop.
 """
 
-from rtht.compensators.ats import ATSIdentifier
-from rtht.compensators.discrete import DiscreteTF, frequency_response, tustin, zoh
-from rtht.compensators.extrapolation import PolynomialExtrapolator, lagrange_weights
+from rtht.control.blocks.ats import ATSIdentifier
+from rtht.control.blocks.discrete import DiscreteTF, frequency_response, tustin, zoh
+from rtht.control.blocks.extrapolation import PolynomialExtrapolator, lagrange_weights
 
 __all__ = [
     "ATSIdentifier",

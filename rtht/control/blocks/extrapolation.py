@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from rtht.compensators.discrete import _compile, _lincomb
+from rtht.control.blocks.discrete import _compile, _lincomb
 
 
 def lagrange_weights(order: int, s: float) -> tuple[float, ...]:
