@@ -38,7 +38,7 @@ def time_backend(backend: hal.HardwareInterface, n: int, split_emulator: bool) -
     emulator = getattr(backend, "emulator", None) if split_emulator else None
     write = backend.write
     if emulator is not None:  # the CAN backend's own write; the emulator stepped untimed
-        from hal.can import CanBackend
+        from hal.can.backend import CanBackend
 
         write = CanBackend.write.__get__(backend)
     cmd, clock, out = backend.new_commands(), time.perf_counter_ns, []

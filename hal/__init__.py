@@ -42,8 +42,8 @@ ENTRY_POINT_GROUP = "rtht.hal"
 #: Built-in backends: name -> (module, class).
 BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("hal.sim", "SimBackend"),
-    "can": ("hal.can", "CanBackend"),
-    "can-emulated": ("hal.can", "EmulatedCanBackend"),
+    "can": ("hal.can.backend", "CanBackend"),
+    "can-emulated": ("hal.can.emulated", "EmulatedCanBackend"),
 }
 
 

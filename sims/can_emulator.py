@@ -20,7 +20,7 @@ Faults injected from ``emulator.faults``: frame loss (%), added latency (cycles)
 sensor signal, silence, and bus-off (an error frame, then silence).
 
 This module knows nothing of rtht or hal: settings arrive as plain mappings, complete (the
-``can`` section as validated by ``hal.can.CanConfig``, every default filled in).
+``can`` section as validated by ``hal.can.settings.CanConfig``, every default filled in).
 """
 
 from __future__ import annotations

@@ -24,7 +24,9 @@ from hypothesis import strategies as st
 
 import hal
 from hal.base import Health
-from hal.can import CanBackend, FrameCodec, frame_bits
+from hal.can.backend import CanBackend
+from hal.can.busload import frame_bits
+from hal.can.codec import FrameCodec
 from rtht.cli import main
 from rtht.config import (
     ConfigError,

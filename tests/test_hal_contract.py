@@ -312,7 +312,7 @@ def test_a_built_in_name_cannot_be_taken_by_an_entry_point(monkeypatch):
     hal._plugins.cache_clear()
     try:
         assert "can" not in hal._plugins()
-        assert hal.backend_class("can").__module__ == "hal.can"
+        assert hal.backend_class("can").__module__ == "hal.can.backend"
     finally:
         hal._plugins.cache_clear()
 

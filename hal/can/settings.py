@@ -1,0 +1,131 @@
+"""The ``can`` section of a rig file: bus, DBC, signal map, health thresholds, the emulator.
+
+Pydantic only (no python-can, no cantools), so validating a rig file opens nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+
+from hal.settings import FilePath, Finite, NonNegFloat, PositiveFloat, Settings
+
+ROD_CHANNELS = ("x1", "x_r2")  # the actuators' rods, whose motion gates frozen_motion
+
+
+class CanSignalMap(Settings):
+    """One HAL channel on one DBC signal: ``hal = sign * scale * dbc + offset`` (SI units).
+
+    The load cell's sign convention lives here (``sign: -1`` for a compression-positive cell).
+    ``frozen_cycles`` flags a sensor whose value stops changing for that many cycles (a stuck
+    transducer); leave it unset for noise-free simulated sensors, which repeat at rest.
+    ``frozen_motion`` (m) flags it only once an actuator rod (x1, or x_r2 where mapped) has
+    also moved that far (max - min) while the value stood still: a load cell on the specimen
+    must change as a rod moves it, while a noise-free emulated one repeats at rest
+    (docs/can.md, "A stuck load cell").
+    """
+
+    signal: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
+    scale: Finite = 1.0
+    offset: Finite = 0.0
+    sign: Literal[1, -1] = 1
+    frozen_cycles: int | None = Field(default=None, ge=2)
+    frozen_motion: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _nonzero(self) -> CanSignalMap:
+        if self.scale == 0.0:
+            raise ValueError("scale must not be zero")
+        if self.frozen_motion is not None and self.frozen_cycles is None:
+            raise ValueError("frozen_motion needs frozen_cycles")
+        return self
+
+
+class CanFaultsConfig(Settings):
+    """Faults the CAN rig emulator injects (times in s from the emulator's first cycle)."""
+
+    frame_loss_pct: float = Field(default=0.0, ge=0.0, le=100.0)
+    seed: int = 0
+    latency_cycles: int = Field(default=0, ge=0, le=1000)
+    stuck_signal: (
+        Literal["IF_Feedback.Position", "EX_Feedback.Position", "LC_Force.Force"] | None
+    ) = None
+    stuck_after: NonNegFloat = 0.0
+    silence_after: NonNegFloat | None = None
+    bus_off_after: NonNegFloat | None = None
+
+
+class CanEmulatorConfig(Settings):
+    """The CAN rig emulator (sims.can_emulator) playing the rig's ``sim`` section: in the
+    controller's process with backend ``can-emulated``, or standalone (``rtht emulate-rig``)."""
+
+    heartbeat_cycles: int = Field(default=10, ge=1)
+    controller_timeout_cycles: int = Field(default=100, ge=1)
+    load_cell_sign: Literal[1, -1] = -1  # the emulated cell reads compression positive
+    faults: CanFaultsConfig = CanFaultsConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "in_process" in data:
+            raise ValueError(
+                "'in_process' is gone: backend 'can-emulated' runs the emulator in the "
+                "controller's process, backend 'can' never does (rtht emulate-rig runs one apart)"
+            )
+        return data
+
+
+class CanConfig(Settings):
+    """The ``can`` backend: python-can bus, DBC file, signal map and health thresholds."""
+
+    interface: str = Field(default="socketcan", min_length=1)
+    channel: str | int = "can0"
+    bitrate: int = Field(default=1_000_000, gt=0)
+    fd: bool = False
+    data_bitrate: int = Field(default=5_000_000, gt=0)  # CAN FD data phase (with fd only)
+    options: dict[str, Any] = {}  # extra keyword arguments for can.Bus
+    dbc: FilePath  # relative to the file that names it
+    sync: bool = False
+    heartbeat_cycles: int = Field(default=10, ge=1)
+    heartbeat_timeout_cycles: int = Field(default=30, ge=1)
+    answer_timeout: PositiveFloat = 1.0
+    malformed_tolerance: int = Field(default=0, ge=0)
+    sensors: dict[Literal["x1", "f", "x2", "x_r2", "pressure", "estop_chain"], CanSignalMap]
+    commands: dict[Literal["u", "u_r2"], CanSignalMap]
+    status: list[str] = ["IF_Status", "EX_Status", "LC_Status"]
+    emulator: CanEmulatorConfig = CanEmulatorConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_emulator(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("emulator", 0) is None:
+            return {k: v for k, v in data.items() if k != "emulator"}  # null: the defaults
+        return data
+
+    @model_validator(mode="after")
+    def _channels(self) -> CanConfig:
+        missing = [c for c in ("x1", "f") if c not in self.sensors]
+        missing += [c for c in ("u",) if c not in self.commands]
+        if missing:
+            raise ValueError(f"map needs channels {missing}")
+        rods = [c for c in ROD_CHANNELS if c in self.sensors]
+        bad = [c for c in rods if self.sensors[c].frozen_motion is not None]
+        if bad:
+            raise ValueError(
+                f"sensors.{bad[0]}.frozen_motion: it is the rods' ({', '.join(rods)}) motion, "
+                "which gates the channels they drive (f, x2), not the rods themselves"
+            )
+        if "u_r2" not in self.commands and not self.sync:
+            raise ValueError(
+                "a map without u_r2 (one actuator) needs sync: true: without SYNC the devices "
+                "sample on the excitation actuator's command frame, which it never sends"
+            )
+        return self
+
+    def resolved(self, base: Path) -> CanConfig:
+        """The DBC path made absolute, relative to ``base`` (the directory of the file)."""
+        if Path(self.dbc).is_absolute():
+            return self
+        return self.model_copy(update={"dbc": str((Path(base) / self.dbc).resolve())})
