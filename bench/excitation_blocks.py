@@ -14,8 +14,8 @@ from array import array
 
 import numpy as np
 
-from rtht.config import Sweep
 from rtht.excitation import BLOCK, ExcitationTable, sample
+from rtht.excitation.models import Sweep
 
 
 def whole_table(sig, dt: float, n: int) -> tuple[array, array, array]:

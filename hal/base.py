@@ -49,11 +49,12 @@ from typing import Any, ClassVar, final
 from pydantic import BaseModel
 
 from hal.settings import NoSettings
+from rtht.errors import RthtError  # the one error root (standard library only)
 
 NAN = float("nan")
 
 
-class HalError(Exception):
+class HalError(RthtError):
     """A backend that cannot be configured or driven; the message is for the operator."""
 
 

@@ -10,10 +10,12 @@ import os
 import sys
 from pathlib import Path
 
+from rtht.errors import RthtError
+
 EXIT_OK, EXIT_FAULT, EXIT_BAD_INPUT = 0, 1, 2
 
 
-class CliError(Exception):
+class CliError(RthtError):
     """Bad input from the command line; printed as one line, exit code 2."""
 
 
@@ -81,13 +83,9 @@ def _sim_fast(scenario, out: Path, duration: float | None) -> tuple[str | None, 
 
 def _sim_realtime(scenario, out: Path, duration: float | None) -> tuple[str | None, int]:
     """Paced at rig.loop.rate_hz in the loop and logger processes: (fault, log overflows)."""
-    from rtht.rt.host import HostError
     from rtht.rt.run import run_realtime
 
-    try:
-        result = run_realtime(scenario, out, duration, progress=_progress)
-    except HostError as exc:
-        raise CliError(str(exc)) from None
+    result = run_realtime(scenario, out, duration, progress=_progress)  # HostError: one line
     print(f"ran {result.cycles}/{result.planned} cycles in real time ({result.state})")
     failed = result.fault or not result.completed
     return (str(result.fault or result.state) if failed else None), result.log_overflows
@@ -199,7 +197,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 rp.export(r, out, names)
         if args.plot:
             rp.plot(r, args.plot)
-    except (rp.ReplayError, OSError, McapError) as exc:  # (SchemaError arrives as ReplayError)
+    except (OSError, McapError) as exc:  # a ReplayError is an RthtError: one line in main
         raise CliError(str(exc)) from None
     _warn_log(m)
     return EXIT_OK
@@ -268,7 +266,7 @@ def cmd_client(args: argparse.Namespace) -> int:
     """status | start | stop | abort | estop | reset | tare: one request to the daemon."""
     import json
 
-    from rtht.daemon.client import ClientError, default_socket, request
+    from rtht.daemon.client import default_socket, request
 
     req: dict = {"cmd": args.command}
     path = args.socket or default_socket()
@@ -281,13 +279,10 @@ def cmd_client(args: argparse.Namespace) -> int:
         req["test"] = str(Path(args.test).resolve())  # the daemon's cwd is not ours
         if args.duration is not None:
             req["duration"] = args.duration
-    try:
-        if ignored is not None:
-            print(_ignored_rig_note(args.test, ignored, request(path, {"cmd": "status"})),
-                  file=sys.stderr)  # fmt: skip
-        reply = request(path, req)
-    except ClientError as exc:
-        raise CliError(str(exc)) from None
+    if ignored is not None:  # a ClientError (no daemon, not the protocol) is one line
+        print(_ignored_rig_note(args.test, ignored, request(path, {"cmd": "status"})),
+              file=sys.stderr)  # fmt: skip
+    reply = request(path, req)
     if args.json:
         print(json.dumps(reply))
     elif not reply["ok"]:
@@ -351,7 +346,7 @@ def cmd_history(args: argparse.Namespace) -> int:
     """The daemon's journal, most recent last (docs/daemon.md, "The journal")."""
     import json
 
-    from rtht.daemon.client import ClientError, default_socket, request
+    from rtht.daemon.client import default_socket, request
     from rtht.daemon.journal import format_record
 
     if not 1 <= args.n <= 1000:
@@ -367,10 +362,7 @@ def cmd_history(args: argparse.Namespace) -> int:
         reply = {"ok": True, "path": args.journal, "notes": tail.notes(),
                  "records": tail.records[-args.n :]}  # fmt: skip
     else:
-        try:
-            reply = request(args.socket or default_socket(), {"cmd": "history", "n": args.n})
-        except ClientError as exc:
-            raise CliError(str(exc)) from None
+        reply = request(args.socket or default_socket(), {"cmd": "history", "n": args.n})
     if args.json:
         print(json.dumps(reply))
     elif not reply["ok"]:
@@ -385,12 +377,12 @@ def cmd_history(args: argparse.Namespace) -> int:
 
 def cmd_watch(args: argparse.Namespace) -> int:
     """A terminal dashboard of the daemon's status until Ctrl-C (which leaves the test be)."""
-    from rtht.daemon.client import ClientError, default_socket
+    from rtht.daemon.client import default_socket
     from rtht.watch import watch
 
     try:
         return watch(args.socket or default_socket(), args.interval)
-    except (ClientError, ValueError) as exc:
+    except ValueError as exc:  # (a ClientError is an RthtError: one line in main)
         raise CliError(str(exc)) from None
 
 
@@ -507,24 +499,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# Bad input raised by modules that only some handlers import (module, class). They are looked
-# up in sys.modules when an exception arrives, never imported here: the client path (estop,
-# stop, abort, status, watch) imports neither, so an e-stop does not wait for scipy
-# (docs/user-guide.md, "The client path imports nothing heavy").
-_LAZY_BAD_INPUT = (("rtht.yamlsafe", "ConfigError"), ("hal.base", "HalError"))
-
-
-def _is_bad_input(exc: BaseException) -> bool:
-    """Whether ``exc`` is the operator's bad input (one line, exit 2) rather than a bug."""
-    if isinstance(exc, CliError | FileExistsError):
-        return True
-    for module, name in _LAZY_BAD_INPUT:
-        loaded = sys.modules.get(module)  # not loaded: the handler cannot have raised it
-        if loaded is not None and isinstance(exc, getattr(loaded, name)):
-            return True
-    return False
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -536,9 +510,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
-    except Exception as exc:
-        if not _is_bad_input(exc):
-            raise
+    except (RthtError, FileExistsError) as exc:  # every rtht error is one line (rtht.errors)
         print(f"rtht: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

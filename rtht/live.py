@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, TextIO
 
 from rtht.config import LiveConfig
+from rtht.errors import RthtError
 from rtht.log.schema import (
     LOG_SCHEMA,
     LOG_SCHEMA_NAME,
@@ -124,7 +125,7 @@ def _sdk_lines() -> RateLimitedLines:
     return handler
 
 
-class LiveError(Exception):
+class LiveError(RthtError):
     """The live stream could not start (port in use, foxglove-sdk missing); the test goes on."""
 
 

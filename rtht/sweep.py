@@ -63,6 +63,7 @@ from rtht.config import (
     resolve_rig,
     validate,
 )
+from rtht.errors import RthtError
 
 MAX_RUNS = 100_000  # a typo in runs or a grid must not queue a week of simulation
 MAX_EXPR_CHARS = 1_000
@@ -75,7 +76,7 @@ class SweepError(ConfigError):
     """A sweep that cannot run (bad file, unknown path, unreachable scheduler): one line."""
 
 
-class ExprError(ValueError):
+class ExprError(RthtError, ValueError):
     """An expression the evaluator refuses or cannot evaluate: one line."""
 
 

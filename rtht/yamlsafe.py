@@ -14,11 +14,13 @@ from typing import Any
 
 import yaml
 
+from rtht.errors import RthtError
+
 MAX_YAML_BYTES = 4 << 20  # a rig or test file is kilobytes; this bounds what is read at all
 MAX_YAML_NODES = 1_000_000  # nodes after alias expansion (a "billion laughs" has 10**9)
 
 
-class ConfigError(Exception):
+class ConfigError(RthtError):
     """A configuration file that cannot be used; the message is one line for the operator."""
 
 

@@ -20,6 +20,7 @@ from scipy.signal import cont2discrete
 
 import hal
 from hal import Channel, Channels, HalError
+from hal.sim import EmulatedConfig
 from rtht import config
 from rtht.config import ConfigError, load_scenario
 from rtht.cycle import rig_layout
@@ -282,7 +283,7 @@ def test_a_ground_motion_is_refused_on_a_rig_whose_reference_ignores_it():
     it would be a reference of another test, so the test is refused, not judged against it."""
     sc = load_scenario(FRAME3)
     rig = sc.rig.model_copy(
-        update={"sim": sc.rig.sim.model_copy(update={"emulated": config.EmulatedConfig()})}
+        update={"sim": sc.rig.sim.model_copy(update={"emulated": EmulatedConfig()})}
     )
     with pytest.raises(ConfigError, match="test.excitation: the paper rig's emulated system is"):
         rig_layout(sc.test, rig)

@@ -16,21 +16,17 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
+from hal.sim import EmulatedConfig, SpecimenConfig
 from rtht.cli import main
 from rtht.config import (
     ConfigError,
-    EmulatedConfig,
-    RampedSine,
-    Sine,
-    SpecimenConfig,
-    Sweep,
-    TimeHistory,
     load_any,
     load_rig,
     load_scenario,
     parse_yaml,
 )
 from rtht.excitation import ExcitationTable, read_time_history, sample
+from rtht.excitation.models import RampedSine, Sine, Sweep, TimeHistory
 from sims import EmulatedPart, Specimen
 from sims import reference as ref
 

@@ -19,7 +19,6 @@ from rtht import config
 from rtht.cli import main
 from rtht.config import (
     ConfigError,
-    RecordedMotion,
     load_scenario,
     load_test,
     validate,
@@ -33,6 +32,7 @@ from rtht.excitation import (
     read_record,
     sample,
 )
+from rtht.excitation.models import RecordedMotion
 
 REPO = Path(__file__).resolve().parents[1]
 ELCENTRO = REPO / "sims" / "motions" / "elcentro_ns_chopra.csv"

@@ -16,11 +16,13 @@ import pwd
 import socket
 from typing import Any
 
+from rtht.errors import RthtError
+
 DEFAULT_SOCKET = "/run/rtht/rtht.sock"
 MAX_REPLY = 1 << 22  # a status reply is a few kB; a peer that sends more is not the daemon
 
 
-class ClientError(Exception):
+class ClientError(RthtError):
     """No daemon answering, or a reply that is not the protocol; one line."""
 
 

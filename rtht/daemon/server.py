@@ -28,12 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from rtht.config import (
-    EXCITATION_INPUTS,
     ConfigError,
-    RecordedMotion,
     RigConfig,
     TestConfig,
-    TimeHistory,
     check_duration,
     check_inputs,
     check_run,
@@ -52,6 +49,8 @@ from rtht.daemon.journal import (
     unacknowledged,
 )
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
+from rtht.errors import RthtError
+from rtht.excitation.models import EXCITATION_INPUTS, RecordedMotion, TimeHistory
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.logfiles import new_log_path
@@ -82,7 +81,7 @@ LIVE_EVERY_S = 0.2  # the last second's metrics are recomputed at most this ofte
 LEVELS = ("unknown", "debug", "info", "warning", "error", "fatal")  # rtht.log.schema LEVEL_*
 
 
-class DaemonError(Exception):
+class DaemonError(RthtError):
     """The daemon cannot start (socket, group, loop); one line for the operator."""
 
 

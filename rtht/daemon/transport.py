@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from rtht.config import DaemonConfig
+from rtht.errors import RthtError
 
 MAX_OUT = 1 << 20  # reply bytes queued for a client that does not read: then it is dropped
 LINES_PER_TURN = 32  # requests served from one client before the others get their turn
@@ -40,7 +41,7 @@ _PEERCRED = struct.Struct("3i")
 Reply = dict[str, Any]
 
 
-class TransportError(Exception):
+class TransportError(RthtError):
     """The socket cannot be served (bind, group); one line for the operator."""
 
 

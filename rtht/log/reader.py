@@ -65,6 +65,8 @@ from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Metadata, Schema
 
+from rtht.errors import RthtError
+
 from .schema import (
     CDR_HEADER,
     METADATA_CRC_KEY,
@@ -290,7 +292,7 @@ class _Topic:
         return self.out
 
 
-class SchemaError(ValueError):
+class SchemaError(RthtError, ValueError):
     """A message whose size or header does not match its schema, in a chunk whose CRC holds, or
     a schema that is not a flat fixed-size message: the file is not an rtht log this reader
     can decode (not damage, not a truncation)."""

@@ -13,13 +13,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import ValidationError
 
-from rtht.config import RigConfig, SimRigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
+from rtht.config import RigConfig, TestConfig, migrate_rig_v1, migrate_test_v1
+from rtht.errors import RthtError
 from rtht.log.reader import LogData, ReadLimits, SchemaError, open_log
 from rtht.log.schema import CYCLE_CORE_FIELDS, TOPIC_CYCLE, TOPIC_MODEL, TOPIC_SIM, loads_bounded
+
+if TYPE_CHECKING:  # the sim backend's model; its module is loaded when a rig is validated
+    from hal.sim import SimRigConfig
 
 #: Channels that the emulated-system recomputation provides when the log has no /rtht/sim.
 EMULATED = ("x_r2", "emu_x1", "emu_x2", "emu_f")
@@ -31,7 +36,7 @@ MODEL_PREFIX = "model."
 SIM_PREFIX = "sim."
 
 
-class ReplayError(ValueError):
+class ReplayError(RthtError, ValueError):
     """Bad replay input (window, channel, file); printed as one line."""
 
 

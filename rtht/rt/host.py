@@ -21,6 +21,7 @@ import numpy as np
 
 from rtht.config import RigConfig, TestConfig
 from rtht.cycle import rig_layout
+from rtht.errors import RthtError
 from rtht.log.schema import LogLayout
 from rtht.safety import Flag, State
 
@@ -56,7 +57,7 @@ def lock_paths(rig: RigConfig) -> tuple[str, str]:
     return str(base / RIG_LOCK), str(base / LOG_LOCK)
 
 
-class HostError(Exception):
+class HostError(RthtError):
     """The loop or logger process could not be started or stopped answering."""
 
 

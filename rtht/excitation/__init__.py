@@ -2,7 +2,8 @@
 
 The cycle only indexes precomputed arrays, so no sample can be lost or computed late, and a
 recorded ground motion costs the same per cycle as a sine. Blocks keep memory and build time
-independent of the test's duration.
+independent of the test's duration. The signals' settings are :mod:`rtht.excitation.models`
+(imported by the config, which this package does not import).
 """
 
 from __future__ import annotations
@@ -17,9 +18,8 @@ from pathlib import Path
 import numpy as np
 from numpy.polynomial import Polynomial
 
-from rtht.config import (
+from rtht.excitation.models import (
     MAX_HISTORY_BYTES,
-    ConfigError,
     NoExcitation,
     RampedSine,
     RecordedMotion,
@@ -27,8 +27,8 @@ from rtht.config import (
     Sine,
     Sweep,
     TimeHistory,
-    read_regular,
 )
+from rtht.yamlsafe import ConfigError, read_regular
 
 
 def sample(sig: Signal, t: np.ndarray, history: History = None) -> tuple[np.ndarray, np.ndarray]:
