@@ -40,8 +40,9 @@ from __future__ import annotations
 import math
 import numbers
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -217,7 +218,10 @@ class Sensor:
         uniform = spec.noisy and spec.noise == "uniform"
         self._rng = random.Random(spec.seed) if uniform else None
         self._gen = np.random.default_rng(spec.seed) if gaussian else None
-        self._gen_state0 = None if self._gen is None else self._gen.bit_generator.state
+        # the generator's state at its seed, restored by reset (empty: no generator to restore)
+        self._gen_state0: Mapping[str, Any] = (
+            {} if self._gen is None else self._gen.bit_generator.state
+        )
         self._draws = np.empty(BLOCK if gaussian else 0)
         self._block: list[float] = [0.0] * len(self._draws)
         self._buf: list[float] = [0.0] * spec.delay

@@ -123,7 +123,9 @@ _CDR_LE = int(np.frombuffer(CDR_HEADER, "<u4")[0])
 _PROBE = 8  # repetitions checked before trusting a pattern for the rest of the chunk
 
 # What a cut-off or damaged tail raises while being parsed.
-_DAMAGE = (McapError, struct.error, ValueError, UnicodeDecodeError, EOFError)
+_DAMAGE: tuple[type[Exception], ...] = (
+    McapError, struct.error, ValueError, UnicodeDecodeError, EOFError
+)
 if zstandard is not None:
     _DAMAGE = (*_DAMAGE, zstandard.ZstdError)
 
@@ -772,11 +774,11 @@ def _scan(
                     crc = _crc_through(f, ln, zlib.crc32(head, crc))
                     if op == OP_CHUNK:
                         f.seek(at + 9)
-                        times = _TIMES.unpack(f.read(_TIMES.size))
+                        t0, t1 = _TIMES.unpack(f.read(_TIMES.size))
                         f.seek(at + 9 + ln)
                         cap = scan.max_chunk
                         why = f"chunk record of {ln} bytes, over the cap of {cap} a chunk"
-                        bad.append((at, 9 + ln, *times, why))
+                        bad.append((at, 9 + ln, t0, t1, why))
                     continue
                 content = f.read(ln)
                 if len(content) < ln:
@@ -788,9 +790,11 @@ def _scan(
                         except _BadChunk as exc:
                             if not exc.framed:
                                 raise _Stream(str(exc)) from None
-                            bad.append((at, 9 + ln, *_TIMES.unpack_from(content), str(exc)))
+                            t0, t1 = _TIMES.unpack_from(content)
+                            bad.append((at, 9 + ln, t0, t1, str(exc)))
                         else:
-                            good.append((at, *_TIMES.unpack_from(content)))
+                            t0, t1 = _TIMES.unpack_from(content)
+                            good.append((at, t0, t1))
                 elif op == OP_CHANNEL:
                     scan.channel(content)
                 elif op == OP_SCHEMA:

@@ -231,7 +231,9 @@ def cycle_layout(declared: Sequence[tuple[str, str]]) -> MessageLayout:
 
 def model_layout(dofs: Sequence[str]) -> MessageLayout:
     """/rtht/model: ``seq``, then every DOF's displacement, by DOF name (in lower case)."""
-    spec = (("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),)
+    spec: tuple[tuple[str, str, str], ...] = (
+        ("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),
+    )
     spec += tuple((dof_field(d), "float64", f"m, displacement of DOF {d}") for d in dofs)
     return MessageLayout(
         MODEL_SCHEMA_NAME, "rtht: numerical substructure displacements, one per cycle.", spec
@@ -240,7 +242,9 @@ def model_layout(dofs: Sequence[str]) -> MessageLayout:
 
 def sim_layout(truth: Sequence[tuple[str, str]]) -> MessageLayout:
     """/rtht/sim: ``seq``, then the simulated rig's true values (name, comment)."""
-    spec = (("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),)
+    spec: tuple[tuple[str, str, str], ...] = (
+        ("seq", "uint64", "cycle index k, same as /rtht/cycle seq"),
+    )
     spec += tuple((n, "float64", c) for n, c in truth)
     return MessageLayout(SIM_SCHEMA_NAME, "rtht: simulated rig truth, one per cycle.", spec)
 

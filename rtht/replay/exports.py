@@ -36,7 +36,7 @@ def export(rp: Replay, out: str | Path, names: tuple[str, ...] = DEFAULT_EXPORT)
     out = Path(out)
     cols = {n: rp.window(n) for n in names}
     if out.suffix == ".npz":
-        np.savez(out, **cols)
+        np.savez(out, allow_pickle=False, **cols)  # numeric columns: nothing to pickle
         return
     table = np.column_stack([cols[n].astype(float) for n in names])  # ints exact below 2**53
     fmt = ["%d" if np.issubdtype(cols[n].dtype, np.integer) else "%.17g" for n in names]

@@ -95,4 +95,5 @@ class PhaseProfiler:
 
     def dump(self, path: str | Path) -> None:
         count = min(self.k + 1, self.n)
-        np.savez(path, **{p: np.frombuffer(a, np.int64)[:count] for p, a in self.arrays.items()})
+        cols = {p: np.frombuffer(a, np.int64)[:count] for p, a in self.arrays.items()}
+        np.savez(path, allow_pickle=False, **cols)  # int64 columns: nothing to pickle
