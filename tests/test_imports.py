@@ -84,7 +84,9 @@ def test_every_public_error_is_an_rtht_error():
     for module, name in found:
         try:
             cls = getattr(importlib.import_module(module), name)
-        except ImportError as exc:  # an optional stack this machine lacks (python-can, ...)
+        except ModuleNotFoundError as exc:  # an optional stack this machine lacks (python-can)
+            if (exc.name or "").split(".")[0] in ("rtht", "hal", "sims"):
+                raise
             pytest.skip(f"{module}: {exc}")
         if not issubclass(cls, RthtError):
             outside.append(f"{module}.{name}")
