@@ -183,12 +183,13 @@ class ChunkedWriter:
         self,
         channel_id: int,
         log_time: int,
-        data: bytes | bytearray,
+        data: bytes | bytearray | memoryview,
         publish_time: int,
         sequence: int = 0,
     ) -> None:
         """Append one message to the chunk in progress (closing it when it is full).
 
+        ``data`` is bytes-like (a view in byte format: its length is its size).
         ``channel_id`` must be registered; times are uint64 nanoseconds, ``sequence`` uint32
         (``struct.error`` otherwise, with nothing written)."""
         head = _pack_message_head(

@@ -285,7 +285,7 @@ class LogWriter:
         self._closed = True
         raw = self._file.raw
         with contextlib.suppress(OSError, ValueError):
-            _cut(raw.fileno(), self._flushed)
+            _cut(self._file.fileno(), self._flushed)  # the raw file's descriptor
         with contextlib.suppress(OSError, ValueError):
             raw.close()  # first: the buffered close below then cannot write its buffer
         with contextlib.suppress(OSError, ValueError):

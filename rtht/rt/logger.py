@@ -38,6 +38,7 @@ import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING, LogLayout
 from rtht.log.writer import RESERVE_S, LogWriter, reserve_bytes
@@ -55,6 +56,9 @@ from .ring import (
     event_ring,
 )
 from .shm import SharedBlock
+
+if TYPE_CHECKING:  # imported when the rig has a live section: not at start
+    from rtht.live import LiveStream
 
 FLUSH_S = 0.5
 IDLE_SLEEP_S = 0.002
@@ -173,19 +177,18 @@ class Drain:
         self.writer = LogWriter(spec.out, spec.metadata, spec.layout, reserve=reserve)
         self._full_said = False
         self._loop_pid = 0  # from the status block, once read
-        self.live = None  # rtht.live.LiveStream, when the rig has a live section and it started
+        self.live: LiveStream | None = None  # when the rig has a live section and it started
 
     def _start_live(self) -> None:
         """Serve the live stream if the rig asks for it; say in the log (and on stderr) where,
         or why not. Never fails the logger."""
         from rtht.live import EVENT_STARTED, LiveError, LiveStream, live_config
 
+        error: str | None = None
         try:
             cfg = live_config(self.spec.metadata)
         except ValueError as exc:  # a rig file validated by the supervisor: defensive
             cfg, error = None, f"bad live section: {exc}"
-        else:
-            error = None
         if cfg is not None:
             try:
                 self.live = LiveStream.start(cfg, self.spec.layout, self.spec.rate_hz)
@@ -285,7 +288,7 @@ class Drain:
         if self.live is not None:
             self.live.event(t_ns, level, name, message)
             if self.live.error is not None:
-                self._live_failed()
+                self._live_failed(self.live)
 
     def _loop_lost(self) -> bool:
         """The loop process is gone, or has not beaten for a long time. A loop that is only
@@ -336,13 +339,13 @@ class Drain:
                 if not seq % every:
                     publish(t, cycle, model, sim)
             if live.error is not None:
-                self._live_failed()
+                self._live_failed(live)
         ring.release(head)
         return head - tail
 
-    def _live_failed(self) -> None:
+    def _live_failed(self, live: LiveStream) -> None:
         """Publishing failed: the stream stops, the log says why, the test goes on."""
-        live, self.live = self.live, None
+        self.live = None
         live.close()
         self.writer.event(
             time.time_ns(),
