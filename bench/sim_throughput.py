@@ -57,7 +57,7 @@ CSI_TARGET = 50_000.0  # cycles/s: the 41.2 s record at 4096 Hz in under 3.5 s
 
 def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     """The same test as a plain numpy per-step loop; returns (cycles/s, x_num trajectory)."""
-    from hal.sim import build_rig
+    from sims import build_rig
 
     test, rig_cfg = scenario.test, scenario.rig
     dt = 1.0 / rig_cfg.loop.rate_hz

@@ -45,9 +45,10 @@ from hal.base import (
     SensorFrame,
 )
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
+from sims import ASSEMBLED, TWO_MASS, build_rig, rig_family
 from sims.actuators import ServoHydraulic
-from sims.rig import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen, build_rig
 from sims.specimens import MRDamper
+from sims.two_mass import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen
 
 # --- settings: the rig file's ``sim`` section --------------------------------------------------
 # Physical defaults come from sims (the reference rig, the paper's actuators): one source.
@@ -323,7 +324,7 @@ class SimRigConfig(Settings):
         """An assembled rig has no paper-only section: refused when given, else none."""
         if not isinstance(data, dict):
             return data
-        if _kind_of(data.get("specimen"), "two_mass") == "two_mass":
+        if rig_family(_kind_of(data.get("specimen"), TWO_MASS)) == TWO_MASS:
             return data
         given = [k for k in _PAPER_ONLY if data.get(k) is not None]
         if given:
@@ -356,7 +357,7 @@ class SimRigConfig(Settings):
 
     @property
     def assembled(self) -> bool:
-        return self.specimen.kind != "two_mass"
+        return rig_family(self.specimen.kind) == ASSEMBLED
 
 
 # --- the backend -------------------------------------------------------------------------------
@@ -411,7 +412,8 @@ def fault_schedule(settings: dict[str, Any], dt: float) -> list[tuple[int, int, 
 
 
 def _assembled(settings: dict[str, Any]) -> bool:
-    return settings.get("specimen", {}).get("kind", "two_mass") != "two_mass"
+    """Whether a ``sim`` mapping's rig is of the assembled family (sims.rig_family decides)."""
+    return rig_family(settings.get("specimen", {}).get("kind")) == ASSEMBLED
 
 
 def truth_fields(

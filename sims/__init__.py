@@ -4,23 +4,42 @@ The "truth" that tests compare the controller against is computed here, with no 
 controller's own code: actuators, the physical specimen, the emulated (whole) system and sensor
 noise.
 
-The names below are loaded on first use, so that ``sims.reference`` (the reference rig's
-parameters, which rtht's config reads for its defaults) costs no numpy/scipy import.
+Two rig families, and this module is the one place that chooses between them
+(:func:`rig_family`, :func:`build_rig`): the paper's two-mass rig (:mod:`sims.two_mass`, for
+the ``two_mass`` specimen, the default) and rigs assembled from parts (:mod:`sims.assembly`,
+for every other specimen kind). A family's module is imported on first use, so that
+``sims.reference`` (the reference rig's parameters, which rtht's config reads for its
+defaults) costs no numpy/scipy import.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+import importlib
+from collections.abc import Mapping
+from typing import Any
 
-if TYPE_CHECKING:
-    from sims.rig import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen, build_rig
+TWO_MASS, ASSEMBLED = "two_mass", "assembled"
+#: family -> (module, builder from a ``sim`` settings mapping and the cycle period)
+FAMILIES = {
+    TWO_MASS: ("sims.two_mass", "build_two_mass"),
+    ASSEMBLED: ("sims.assembly", "build_assembled"),
+}
 
-__all__ = ["Actuator", "EmulatedPart", "Noise", "SimulatedRig", "Specimen", "build_rig"]
+
+def rig_family(specimen_kind: str | None) -> str:
+    """The family that builds a rig with this specimen kind: ``two_mass`` for the paper's
+    specimen (also when no kind is given), ``assembled`` for any other."""
+    return TWO_MASS if specimen_kind in (None, TWO_MASS) else ASSEMBLED
 
 
-def __getattr__(name: str) -> Any:
-    if name in __all__:
-        from sims import rig
+def build_rig(settings: Mapping[str, Any], dt: float) -> Any:
+    """The simulated rig of a ``sim`` settings mapping (the rig file's ``sim`` section, as
+    validated by ``hal.sim.SimRigConfig``), built by its family.
 
-        return getattr(rig, name)
-    raise AttributeError(f"module 'sims' has no attribute {name!r}")
+    Shared by the HAL's sim backend, the CAN rig emulator and replay, so all play the same rig.
+    """
+    module, builder = FAMILIES[rig_family((settings.get("specimen") or {}).get("kind"))]
+    return getattr(importlib.import_module(module), builder)(settings, dt)
+
+
+__all__ = ["ASSEMBLED", "FAMILIES", "TWO_MASS", "build_rig", "rig_family"]

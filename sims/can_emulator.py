@@ -34,7 +34,7 @@ from typing import Any
 import can
 import cantools
 
-from sims.rig import build_rig
+from sims import build_rig
 
 BOOT, READY, ENABLED, FAULT, ESTOP = range(5)
 FAULT_HEARTBEAT, FAULT_ESTOP = 1, 8

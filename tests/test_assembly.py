@@ -14,10 +14,10 @@ from scipy.signal import cont2discrete, freqz
 
 from sims.actuators import FirstOrder, ServoHydraulic, TransferFunction
 from sims.assembly import AssembledRig, reference_system, rig_system
-from sims.rig import Actuator, EmulatedPart, SimulatedRig, Specimen
 from sims.sensors import SensorSpec
 from sims.specimens import BoucWen, Linear, MRDamper
 from sims.system import compile_stepper
+from sims.two_mass import Actuator, EmulatedPart, SimulatedRig, Specimen
 
 # The RTHS benchmark (../shared/benchmarks/rths-benchmark.md), case 1.
 K_FRAME = np.array(

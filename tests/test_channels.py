@@ -235,7 +235,7 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
 
 
 def test_the_anchor_of_a_one_actuator_rig_never_moves_whatever_is_commanded():
-    from sims.rig import Actuator, SimulatedRig, Specimen
+    from sims.two_mass import Actuator, SimulatedRig, Specimen
 
     rig = SimulatedRig(Specimen(), Actuator(), None, None, 1e-3)
     for _ in range(2000):

@@ -27,8 +27,8 @@ from rtht.config import (
 )
 from rtht.excitation import ExcitationTable, read_time_history, sample
 from rtht.excitation.models import RampedSine, Sine, Sweep, TimeHistory
-from sims import EmulatedPart, Specimen
 from sims import reference as ref
+from sims.two_mass import EmulatedPart, Specimen
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from sims import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen
 from sims.linear import compile_update, compose_substeps, zoh
+from sims.two_mass import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen
 
 DT = 1e-3
 SPEC = Specimen()  # the reference rig (sims.reference): m_A = 1, k_a = 100, k_c = 235
@@ -428,7 +428,7 @@ def test_noise_is_uniform_within_its_amplitude(meas, true, amp):
 
 @pytest.mark.parametrize("ideal", [False, True], ids=["first-order", "ideal"])
 def test_bulk_run_of_the_emulated_system_equals_stepping(ideal):
-    from sims import Actuator, EmulatedPart, SimulatedRig, Specimen
+    from sims.two_mass import Actuator, EmulatedPart, SimulatedRig, Specimen
 
     def rig():
         return SimulatedRig(Specimen(), Actuator(), Actuator(ideal=ideal), EmulatedPart(), 1e-3)

@@ -280,18 +280,10 @@ def _first_order(settings: Mapping[str, Any]) -> Actuator:
     )
 
 
-def build_rig(settings: Mapping[str, Any], dt: float):
-    """Build the simulated rig from a ``sim`` settings mapping (the rig file's ``sim`` section):
-    the paper's two-mass rig (:class:`SimulatedRig`), or for any other specimen kind an
-    assembled one (:class:`sims.assembly.AssembledRig`).
-
-    Shared by the HAL's sim backend and the CAN rig emulator, so both play the same rig.
-    """
-    specimen = dict(settings.get("specimen", {}))
-    if specimen.pop("kind", "two_mass") != "two_mass":
-        from sims.assembly import build_assembled
-
-        return build_assembled(settings, dt)
+def build_two_mass(settings: Mapping[str, Any], dt: float) -> SimulatedRig:
+    """The paper's two-mass rig from a ``sim`` settings mapping whose specimen is ``two_mass``
+    (built through :func:`sims.build_rig`, which chooses the family)."""
+    specimen = {k: v for k, v in settings.get("specimen", {}).items() if k != "kind"}
     em = settings.get("emulated")
     ex = settings.get("excitation_actuator", {})
     return SimulatedRig(
