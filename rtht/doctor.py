@@ -117,7 +117,8 @@ def fmt_cpus(cpus: set[int] | list[int]) -> str:
     s = sorted(cpus)
     if not s:
         return "none"
-    out, start = [], s[0]
+    out: list[str] = []
+    start: int | None = s[0]  # None past the last run (the sentinel below)
     for a, b in zip(s, s[1:] + [None], strict=True):
         if b != a + 1:
             out.append(f"{start}" if start == a else f"{start}-{a}")
@@ -213,7 +214,7 @@ def cpuset_cpus(root: Path) -> tuple[str, set[int]] | None:
         path = path.strip().lstrip("/")
         if "cpuset" in ctrls.split(","):
             base = _path(root, "sys/fs/cgroup/cpuset")
-            names = ("cpuset.effective_cpus", "cpuset.cpus")
+            names: tuple[str, ...] = ("cpuset.effective_cpus", "cpuset.cpus")
         elif hid == "0" and ctrls == "":
             base = _path(root, "sys/fs/cgroup")
             names = ("cpuset.cpus.effective",)
@@ -797,6 +798,7 @@ def check_probe(loop: Any = None, seconds: float = PROBE_S) -> Finding:
     proc = ctx.Process(target=probe_main, args=(tx, spec, seconds), name="rtht-doctor-probe")
     proc.start()
     tx.close()
+    got: dict[str, Any]  # the probe's answer: numbers and flags by name, or an error
     try:
         got = rx.recv() if rx.poll(seconds + 60.0) else {"error": "no answer from the probe"}
     except EOFError:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -87,7 +87,12 @@ def mck_matrices(
         kr = np.array(sub.base_stiffness if sub.base_stiffness is not None else np.zeros(n))
         cr = np.array(sub.base_damping if sub.base_damping is not None else np.zeros(n))
     iota = np.array(sub.ground_influence if sub.ground_influence is not None else np.ones(n))
-    idx = sub.dofs.index(sub.interface) if isinstance(sub.interface, str) else sub.interface
+    if isinstance(sub.interface, str):
+        if sub.dofs is None:  # refused when the config is read: a named interface needs dofs
+            raise ValueError(f"interface {sub.interface!r} is named, but there are no dofs")
+        idx = sub.dofs.index(sub.interface)
+    else:
+        idx = sub.interface
     return m, c, k, kr, cr, iota, idx % n
 
 
@@ -204,7 +209,9 @@ def numpy_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, np.n
     return advance, w[:n2]
 
 
-KERNELS = {"unrolled": unrolled_kernel, "numpy": numpy_kernel}
+# A kernel: ``advance`` and the state it updates in place (a list of floats or an array).
+Kernel = Callable[[np.ndarray, int, int, Any], tuple[Callable, list[float] | np.ndarray]]
+KERNELS: dict[str, Kernel] = {"unrolled": unrolled_kernel, "numpy": numpy_kernel}
 
 
 class NumericalModel:

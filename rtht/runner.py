@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
+from typing import Any
 
 import hal
 from rtht.config import RigConfig, Scenario, TestConfig, backend_settings
@@ -194,9 +196,10 @@ class _StopOnInterrupt:
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        # the SIGINT handler before ours (what signal.signal returns), put back on exit
+        self._previous: Callable[[int, FrameType | None], Any] | int | None = None
 
-    def _handler(self, signum, frame) -> None:
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
         self.requested = True
 
     def __enter__(self) -> _StopOnInterrupt:
