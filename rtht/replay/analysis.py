@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -123,6 +124,33 @@ def benchmark_report(rp: Replay) -> dict[str, float | None] | None:
     return {k: _num(v) for k, v in js.items()}
 
 
+def paused_spans(rp: Replay) -> tuple[np.ndarray, dict[str, Any] | None]:
+    """The window's records outside pauses (a boolean mask) and what was left out: each
+    paused span (``rtht pause``: the ramp to hold, the hold, the ramp back; state paused) by
+    its records and log time. None when the window has no paused record (every log before
+    pauses existed: its report keeps its keys)."""
+    state = rp.window("state")
+    paused = state == int(State.PAUSED)
+    if not paused.any():
+        return ~paused, None
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], paused.astype(np.int8), [0]))))
+    seq = rp.window("seq")
+    spans = [
+        {"first_record": int(seq[a]), "last_record": int(seq[b - 1]), "records": int(b - a),
+         "s": (b - a) * rp.dt, "t_s": _num(rp.window("t")[a])}
+        for a, b in zip(edges[::2], edges[1::2], strict=True)
+    ]  # fmt: skip
+    n = int(paused.sum())
+    return ~paused, {"spans": spans, "records": n, "excluded_s": n * rp.dt}
+
+
+def without(rp: Replay, keep: np.ndarray) -> Replay:
+    """The replay's window with only the ``keep`` records: the model's time stood still while
+    paused, so the running records before and after a pause join up."""
+    channels = {k: v[rp.i0 : rp.i1][keep] for k, v in rp.channels.items()}
+    return dataclasses.replace(rp, channels=channels, i0=0, i1=int(keep.sum()))
+
+
 def analyse(rp: Replay) -> dict[str, Any]:
     """The summary as one JSON-ready dict with the stable keys of docs/replay.md. A metric of
     a channel the log does not have (the gains of a direct controller) is None, as for a
@@ -190,6 +218,14 @@ def analyse(rp: Replay) -> dict[str, Any]:
         "missed_deadlines": int(late.sum()),
         "max_consecutive_misses": longest_run(late),
     }
+    # the metrics of the test's response leave paused spans out (docs/replay.md, "Pauses")
+    keep, paused = paused_spans(rp)
+    if paused is not None:
+        out["paused"] = paused
+        rp = without(rp, keep)
+        w = rp.window
+        t = w("t")
+        n = int(t.size)
     x_num, x_meas = w("x_num"), w("x_meas")
     ti = tracking_indicator(x_num, x_meas)
     fei = frequency_evaluation_index(x_num, x_meas, rp.dt)

@@ -105,6 +105,14 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
     rows += [(label, sep.join(_item(*it) for it in items)) for label, (sep, items) in _bench(m)]
     if m["window_s"]:
         rows.insert(4, ("window", f"{m['window_s'][0]:g} to {m['window_s'][1]:g} s"))
+    if "paused" in m:  # only a log with a pause has the key
+        p = m["paused"]
+        at = ", ".join(f"{_f(s['t_s'], ' s')} for {_f(s['s'], ' s')}" for s in p["spans"])
+        rows.insert(
+            [r[0] for r in rows].index("states") + 1,
+            ("paused", f"{len(p['spans'])} span(s) at t {at}: {_f(p['excluded_s'], ' s')} "
+             f"({p['records']} records) excluded from the metrics below"),
+        )  # fmt: skip
     return rows
 
 

@@ -50,6 +50,7 @@ from rtht.log.schema import LEVEL_ERROR, LEVEL_INFO, LEVEL_WARNING
 from rtht.safety import (
     TRIP_FLAGS,
     Flag,
+    Interlocks,
     State,
     exception_summary,
     raised_in,
@@ -62,9 +63,12 @@ from .mailbox import (
     ESTOP_ACK,
     ESTOP_WORD,
     HEARTBEAT,
+    JOG_END,
+    JOG_RESULTS,
     MAX_LATENESS,
     MISSES,
     OVERFLOWS,
+    PAUSE_FROM,
     PHASE,
     PID,
     RUN_END,
@@ -75,6 +79,7 @@ from .mailbox import (
     Phase,
     Result,
     StatusBlock,
+    float_bits,
 )
 from .profile import ENV as PROFILE_ENV
 from .profile import PhaseProfiler
@@ -267,6 +272,13 @@ class RealtimeLoop:
                     self.status.acknowledge(seq, Result.OK, "no test running")
                 elif code == Command.TARE:
                     self._tare(seq)
+                elif code in (Command.PAUSE, Command.RESUME):
+                    what = "pause" if code == Command.PAUSE else "resume"
+                    why = f"{what} refused: no test running"
+                    self.status.acknowledge(seq, Result.REJECTED, why)
+                elif code == Command.JOG:
+                    if self._jog_guarded(seq, arg) == "shutdown":
+                        return
                 else:
                     self.status.acknowledge(seq, Result.BAD_ARGUMENT, "unknown command")
             if os.getppid() != self.supervisor_pid:
@@ -323,6 +335,141 @@ class RealtimeLoop:
         hold.clear()  # readings before the tare are off by the old zero
         ack(seq, Result.OK, f"tare: load cell zero {offset:.6g} N (was {old:.6g} N), "
             f"saved in {self.tare_path}")  # fmt: skip
+
+    # --- jog (docs/daemon.md, "Jog") ---------------------------------------------------------
+
+    def _jog_guarded(self, seq: int, arg: bytes) -> str:
+        """:meth:`jog`; an exception in it e-stops the HAL (as a test's would), the loop
+        serves on. Returns why the jog ended."""
+        try:
+            return self.jog(seq, arg)
+        except Exception as exc:  # noqa: BLE001 - the loop process must never die of a jog
+            text = f"fault.internal: jog: {exception_summary(exc)} in {raised_where(exc)}"
+            print(f"rtht loop: {text}: e-stop", file=sys.stderr, flush=True)
+            self._hal_estop()
+            self.state = State.ESTOP
+            if self.status.words[STATUS_FIELDS.index("cmd_ack")] != seq:
+                self.status.acknowledge(seq, Result.REJECTED, f"{text}: e-stop")
+            self.status.set_end("internal", text)
+            self._jog_end("internal", math.nan, int(Flag.INTERNAL), State.ESTOP)
+            return "internal"
+
+    def _jog_args(self, arg: bytes) -> tuple[float, float, int]:
+        """(target m, rate m/s, command index) of a JOG, or ConfigError saying why not."""
+        try:
+            data = json.loads(arg)
+            to, rate, actuator = float(data["to"]), float(data["rate"]), data["actuator"]
+        except (ValueError, TypeError, KeyError):
+            raise ConfigError("jog needs 'to' (m), 'rate' (m/s) and 'actuator'") from None
+        stroke, cap = self.rig.limits.stroke, jog_rate(self.rig)
+        if not math.isfinite(to) or abs(to) > stroke:
+            raise ConfigError(f"jog refused: --to {to:g} m lies beyond the stroke "
+                              f"(+/-{stroke:g} m, limits.stroke)")  # fmt: skip
+        if not (math.isfinite(rate) and 0.0 < rate <= cap):
+            raise ConfigError(f"jog refused: --rate {rate:g} m/s: must be above 0 and at most "
+                              f"{cap:g} m/s (daemon.jog_rate)")  # fmt: skip
+        if actuator == "interface":
+            return to, rate, 0
+        if actuator == "excitation":
+            je = self.backend.declared.excitation
+            if not je:
+                raise ConfigError("jog refused: the rig declares no excitation actuator")
+            return to, rate, je
+        raise ConfigError(f"jog refused: actuator {actuator!r}: interface or excitation")
+
+    def jog(self, seq: int, arg: bytes) -> str:
+        """Move one actuator's command from where it is to the target at the jog's rate, the
+        other held, under the interlocks on every cycle (stroke, force, non-finite values,
+        sensor health); a stop ends the move where it is, an e-stop e-stops. Between tests
+        only; no log (the journal records it). Returns why it ended (JOG_RESULTS)."""
+        ack = self.status.acknowledge
+        if self.state == State.ESTOP:
+            ack(seq, Result.REJECTED, "jog refused: e-stopped: reset (restart the loop) first")
+            return "rejected"
+        try:
+            to, rate, j = self._jog_args(arg)
+        except ConfigError as exc:
+            ack(seq, Result.REJECTED, str(exc))
+            return "rejected"
+        backend = self.backend
+        backend.activate()
+        try:
+            x1, x_r2 = self._hold_position()
+        except ConfigError as exc:
+            backend.deactivate()
+            ack(seq, Result.REJECTED, f"jog refused: {exc}")
+            return "rejected"
+        dt = 1.0 / self.rig.loop.rate_hz
+        locks = Interlocks(self.rig.limits, dt, adaptive=False)
+        frame = backend.new_commands()
+        cv, je = frame.values, backend.declared.excitation
+        here = [x1, x_r2]  # command index 0 and je: the positions they hold at
+        i = 0 if j == 0 else 1
+        start = here[i]
+        steps = max(1, math.ceil(abs(to - start) / (rate * dt)))
+        drive = backend.drive
+        drive.r1_dot = drive.xg_ddot = drive.xg_ddot_next = 0.0
+        prior = self.state
+        self.state = State.JOG
+        self._publish(state=State.JOG)
+        ack(seq, Result.OK, f"jog: the {'interface' if j == 0 else 'excitation'} actuator from "
+            f"{start:.6g} m to {to:.6g} m at {rate:g} m/s ({steps * dt:.3g} s); rtht stop ends "
+            "it")  # fmt: skip
+        clock, mbox = time.perf_counter_ns, self.mailbox
+        t0 = clock() + START_LEAD_NS
+        dt_ns = 1e9 * dt
+        result, flags, sent = "reached", 0, start
+        for step in range(1, steps + 1):
+            self.sleeper.sleep_until(t0 + int(step * dt_ns))
+            s = backend.read()
+            v = s.values
+            flags = locks.check_sensors(v[0], v[1], s.health)
+            here[i] = start + (to - start) * step / steps if step < steps else to
+            if locks.beyond_stroke(here[0], here[1]):  # never expected: both ends inside
+                flags |= Flag.STROKE_COMMAND
+            if flags & TRIP_FLAGS:  # the offending command is not sent: hold at the last
+                code, text, _ = locks.describe(flags, {
+                    "u": here[0], "u_r2": here[1], "x_meas": v[0], "f_meas": v[1],
+                    "x_num": math.nan, "k": 0.0, "kr": 0.0, "health": float(s.health)})
+                health = backend.health_text() if flags & Flag.SENSOR_HEALTH else ""
+                self.status.set_end("trip", f"{code}: jog: {text}{': ' + health if health else ''}")
+                result = "trip"
+                break
+            cv[0] = here[0]
+            if je:
+                cv[je] = here[1]
+            backend.write(frame)
+            sent = here[i]
+            w = self.status.begin()
+            w[HEARTBEAT] = clock()
+            self.status.end()
+            if self._estop_if_requested():
+                return self._jog_end("estop", sent, 0, State.ESTOP)
+            if mbox.seq() != self.last_seq:
+                self.last_seq = mseq = mbox.seq()
+                _, code_, _ = mbox.read()
+                if code_ in (Command.STOP, Command.ABORT, Command.SHUTDOWN):
+                    ack(mseq, Result.OK, f"jog stopped at {sent:.6g} m")
+                    result = "shutdown" if code_ == Command.SHUTDOWN else "stopped"
+                    break
+                ack(mseq, Result.REJECTED, "a jog is running: rtht stop ends it")
+            if os.getppid() != self.supervisor_pid:
+                result = "orphaned"
+                break
+        backend.deactivate()
+        self._jog_end(result, sent, int(flags & TRIP_FLAGS) if result == "trip" else 0,
+                      State.FAULT_STOP if result == "trip" else prior)  # fmt: skip
+        return result
+
+    def _jog_end(self, result: str, u: float, flags: int, state: State) -> str:
+        """Publish the jog's end for the supervisor: why, where its command ended, what
+        tripped it."""
+        self.state = state
+        self._publish(
+            state=state, jog_end=self.status.words[JOG_END] + 1,
+            jog_result=JOG_RESULTS.index(result), jog_pos=float_bits(u), jog_flags=flags,
+        )  # fmt: skip
+        return result
 
     def _await_rest(self, seq: int) -> str:
         """Before a daemon START: the rig at rest over the window (AtRestConfig), or why the
@@ -672,6 +819,9 @@ class RealtimeLoop:
                             elif plan.state == State.RAMP_IN and seq + 1 == plan.n_in:
                                 running = True
                                 self._publish(state=State.RUNNING)
+                            elif plan.resuming and seq + 1 == plan.seq0 + plan.n:
+                                running = True  # the ramp back is done: the model goes on
+                                end = self._resumed(plan, cycle, seq + 1, k, n)
                         seq += 1
                         if late > dt_ns:
                             misses += 1
@@ -714,13 +864,32 @@ class RealtimeLoop:
                     if mwords[0] != last_seq:
                         last_seq = self.last_seq = mwords[0]
                         cmd, self.cause = self._command_in_test(last_seq)
-                        if cmd == "abort" and (running or plan.state != State.FAULT_STOP):
+                        if cmd == "pause":
+                            if why := self._pause_refusal(running, plan):
+                                self.status.acknowledge(last_seq, Result.REJECTED, why)
+                            else:
+                                running = False
+                                self.status.acknowledge(last_seq, Result.OK, (
+                                    f"paused at t={k * cycle.dt:.3f} s (record {seq}): ramp "
+                                    "to hold in place, the model and the adaptation frozen"))
+                                end = self._pause(plan, cycle, seq, k)
+                                if sliced:
+                                    t0 = clock() - int(seq * dt_ns_f)
+                        elif cmd == "resume":
+                            if why := self._resume_refusal(plan):
+                                self.status.acknowledge(last_seq, Result.REJECTED, why)
+                            elif self._resume(plan, cycle, seq, last_seq):
+                                running = True  # no distance to ramp back: on at once
+                                end = self._resumed(plan, cycle, seq, k, n)
+                            elif sliced:
+                                t0 = clock() - int(seq * dt_ns_f)
+                        elif cmd == "abort" and (running or plan.state != State.FAULT_STOP):
                             reason, running = cmd, False
                             end = self._fault(plan, cycle, seq, cmd, {})
                             if sliced:  # the ramp starts now, not at the next deadline
                                 t0 = clock() - int(seq * dt_ns_f)
                         elif cmd in ("stop", "shutdown") and (
-                            running or plan.state == State.RAMP_IN
+                            running or plan.state in (State.RAMP_IN, State.PAUSED)
                         ):
                             reason, running = cmd, False
                             self.event(
@@ -813,6 +982,86 @@ class RealtimeLoop:
         self._publish(state=plan.state, **self._run_end(seq))
         return end
 
+    # --- pause and resume (docs/daemon.md, "Pause, hold and resume"; rare: may allocate) ----
+
+    def _pause_refusal(self, running: bool, plan: RampPlan) -> str:
+        if running:
+            return ""
+        if plan.state == State.PAUSED:
+            return "pause refused: already paused" + (" (resuming)" if plan.resuming else "")
+        if plan.state == State.FAULT_STOP:
+            return "pause refused: the test is fault-stopping"
+        return f"pause refused: the test is in {State(plan.state).label}, not running"
+
+    @staticmethod
+    def _resume_refusal(plan: RampPlan) -> str:
+        if plan.state != State.PAUSED:
+            return "resume refused: not paused"
+        return "resume refused: already resuming" if plan.resuming else ""
+
+    @staticmethod
+    def _frozen(cycle: Cycle) -> dict[str, Any]:
+        """What a pause freezes: the model's whole state and the law's own numbers (its
+        stages' states are closures, and nothing calls them while paused)."""
+        law = cycle.controller
+        return {
+            "model": list(cycle.model.state),
+            "controller": {k: v for k, v in vars(law).items() if type(v) is float},
+        }
+
+    def _pause(self, plan: RampPlan, cycle: Cycle, seq: int, k: int) -> int:
+        """Freeze the model at running cycle ``k`` and ramp from the last command to hold at
+        the actuators' measured position (within the stroke). Returns the new record count:
+        none, as the pause holds until a resume, stop, fault or e-stop ends it."""
+        last = cycle.last_command
+        v = self.backend.sensors.values
+        rod = self.backend.declared.excitation_rod
+        stroke = self.rig.limits.stroke
+
+        def inside(x: float, fallback: float) -> float:
+            return min(max(x, -stroke), stroke) if math.isfinite(x) else fallback
+
+        to = (inside(v[0], last[0]), inside(v[rod], last[1]) if rod else last[1])
+        cycle.pause(k)
+        n_ramp = plan.pause(seq, last, to)
+        t = k * cycle.dt
+        text = (f"paused ({self.cause}) at t={t:.3f} s (record {seq}): ramp to hold at "
+                f"{to[0]:.6g} m over {n_ramp} cycles; model and adaptation frozen")  # fmt: skip
+        self.event(LEVEL_INFO, "command.pause", text, {
+            "cause": self.cause, "t": t, "record": seq, "running_cycles": k, "command": last,
+            "hold": to, "ramp_cycles": n_ramp, **self._frozen(cycle),
+        })  # fmt: skip
+        self._publish(state=State.PAUSED, pause_from=seq + 1)
+        return sys.maxsize
+
+    def _resume(self, plan: RampPlan, cycle: Cycle, seq: int, mseq: int) -> bool:
+        """Ramp from the last command back to the command the model froze at; True when
+        there is no distance to ramp (the model goes on at once)."""
+        back = cycle.paused_command
+        self.status.acknowledge(mseq, Result.OK, (
+            f"resuming at record {seq}: ramp back to {back[0]:.6g} m, then the model goes on "
+            f"from t={cycle.k_paused * cycle.dt:.3f} s"))  # before anything that may raise
+        plan.resumed_at = seq
+        return plan.resume(seq, cycle.last_command, back) == 0
+
+    def _resumed(self, plan: RampPlan, cycle: Cycle, seq: int, k: int, n: int) -> int:
+        """The ramp back is done: running cycle ``k`` is record ``seq``. Returns the new
+        record count (the test's remaining cycles after it)."""
+        began = self.status.words[PAUSE_FROM] - 1
+        cycle.resume(seq)
+        plan.state, plan.resuming = State.RUNNING, False  # idle until the next ramp begins
+        paused = cycle.seq0 - plan.n_in  # the test's records in pauses, this one included
+        self.event(LEVEL_INFO, "command.resume", (
+            f"resumed ({self.cause}) at t={k * cycle.dt:.3f} s (record {seq}) after "
+            f"{seq - began} paused records ({(seq - began) * cycle.dt:.3f} s)"), {
+            "cause": self.cause, "t": k * cycle.dt, "record": seq, "running_cycles": k,
+            "paused_from": began, "paused_to": seq - 1, "paused_records": seq - began,
+            "requested_at": plan.resumed_at, "ramp_cycles": plan.n,
+            "command": cycle.paused_command, **self._frozen(cycle),
+        })  # fmt: skip
+        self._publish(state=State.RUNNING, pause_from=0, paused=paused, planned=n + cycle.seq0)
+        return seq + n - k
+
     def _run_end(self, seq: int) -> dict[str, int]:
         """The status word ``run_end`` (1 + the records when the running phase ended: the
         test's progress stops there), set once per test by the first ramp-out or fault."""
@@ -891,7 +1140,12 @@ class RealtimeLoop:
             ack(seq, Result.OK)
             cause = arg.decode("utf-8", "replace")[:200] or "operator"
             return {Command.STOP: "stop", Command.ABORT: "abort"}.get(code, "shutdown"), cause
-        if code in (Command.START, Command.TARE):
+        if code in (Command.PAUSE, Command.RESUME):  # acknowledged by the caller, once acted on
+            cause = arg.decode("utf-8", "replace")[:200] or "operator"
+            return ("pause" if code == Command.PAUSE else "resume"), cause
+        if code == Command.JOG:
+            ack(seq, Result.REJECTED, "jog refused: a test is running")
+        elif code in (Command.START, Command.TARE):
             ack(seq, Result.REJECTED, "a test is running")
         else:
             ack(seq, Result.BAD_ARGUMENT, "unknown command")
@@ -1047,6 +1301,16 @@ class HoldWindow:
         return {"velocity": self.values[0], "velocity_max": self.velocity,
                 "force_range": self.values[1], "force_range_max": self.force_range,
                 "window": self.window_s, "waited": self.waited}  # fmt: skip
+
+
+JOG_OF_VELOCITY = 0.01  # daemon.jog_rate's default: this share of limits.velocity
+
+
+def jog_rate(rig: RigConfig) -> float:
+    """The fastest ``rtht jog`` (m/s): ``daemon.jog_rate``, by default 1 % of the velocity
+    limit, and never above a ramp's ``ramp_rate * velocity``."""
+    lim, cfg = rig.limits.velocity, rig.daemon
+    return min(cfg.jog_rate or JOG_OF_VELOCITY * lim, cfg.ramp_rate * lim)
 
 
 TARE_FILE = "rtht-tare.json"  # in log_dir: the load cell's zero, kept across restarts
@@ -1233,10 +1497,29 @@ class RampPlan:
             return 0
         return max(math.ceil(time_s / self.dt - 1e-9), math.ceil(dist / self.max_step), 1)
 
+    resuming = False  # the ramp under way is a resume's, back to the frozen command
+    resumed_at = 0  # the record the last resume was asked at
+
     def begin(self, seq0, a, b, n, state, final) -> int:
         self.seq0, self.a, self.b, self.n = seq0, a, b, n
         self.state, self.final = state, final
+        self.resuming = False
         return seq0 + n
+
+    def pause(self, seq: int, last: tuple[float, float], to: tuple[float, float]) -> int:
+        """Ramp from the last command to ``to`` (hold in place) over ``ramp_out`` at least,
+        then hold there; returns the ramp's cycles."""
+        n = self.cycles(last, to, self.seqc.ramp_out)
+        self.begin(seq, last, to, n, State.PAUSED, State.PAUSED)
+        return n
+
+    def resume(self, seq: int, last: tuple[float, float], back: tuple[float, float]) -> int:
+        """Ramp from the last command back to ``back`` (the command the model froze at) over
+        ``ramp_in`` at least; returns the ramp's cycles, the last of them at ``back``."""
+        n = self.cycles(last, back, self.seqc.ramp_in)
+        self.begin(seq, last, back, n, State.PAUSED, State.PAUSED)
+        self.resuming = True
+        return n
 
     def ramp_out(self, seq: int, last: tuple[float, float]) -> int:
         n = self.cycles(last, self.hold, self.seqc.ramp_out)

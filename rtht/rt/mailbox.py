@@ -23,6 +23,8 @@ supervisor computes them from the records in the cycle ring (:meth:`LoopHost.las
 
 from __future__ import annotations
 
+import math
+import struct
 import time
 from dataclasses import dataclass
 from enum import IntEnum
@@ -38,6 +40,9 @@ class Command(IntEnum):
     # 4 was ESTOP: e-stop is the mailbox's own word now (Mailbox.estop), never queued
     SHUTDOWN = 5  # end any test, close the HAL, exit the loop process
     TARE = 6  # between tests: the held force reading becomes the load cell's zero (rtht tare)
+    PAUSE = 7  # in a test: ramp to hold in place, the model and the adaptation frozen
+    RESUME = 8  # in a paused test: ramp back to the frozen command, the model continues
+    JOG = 9  # between tests: move one actuator; argument JSON {"to": m, "rate": m/s, "actuator"}
 
 
 class Phase(IntEnum):
@@ -83,6 +88,12 @@ STATUS_FIELDS = (
     "run_end",
     "rt_cpu",
     "rt_priority",
+    "pause_from",
+    "paused",
+    "jog_end",
+    "jog_result",
+    "jog_pos",
+    "jog_flags",
 )
 (
     _LOCK,
@@ -110,6 +121,12 @@ STATUS_FIELDS = (
     RUN_END,
     RT_CPU,
     RT_PRIORITY,
+    PAUSE_FROM,
+    PAUSED,
+    JOG_END,
+    JOG_RESULT,
+    JOG_POS,
+    JOG_FLAGS,
 ) = range(len(STATUS_FIELDS))
 assert len(STATUS_FIELDS) <= STATUS_WORDS
 
@@ -148,6 +165,19 @@ REASONS = (
 )
 
 
+# Why the last jog ended (status word ``jog_result``).
+JOG_RESULTS = ("", "reached", "stopped", "trip", "estop", "orphaned", "shutdown", "internal")
+
+
+def float_bits(x: float) -> int:
+    """A float as a status word (its IEEE bits)."""
+    return int.from_bytes(struct.pack("<d", x), "little")
+
+
+def bits_float(w: int) -> float:
+    return struct.unpack("<d", int(w).to_bytes(8, "little"))[0]
+
+
 @dataclass(frozen=True)
 class Status:
     phase: Phase
@@ -174,17 +204,26 @@ class Status:
     run_end: int = 0  # 1 + the records when the running phase ended (stop, fault, end); 0: not yet
     rt_cpu: int | None = None  # the CPU the loop is pinned to (None: not pinned)
     rt_priority: int = 0  # its SCHED_FIFO priority (0: not granted)
+    pause_from: int = 0  # 1 + the record the current (or last unresumed) pause began at; 0: none
+    paused: int = 0  # records of the test's resumed pauses (its ramps and holds)
+    jog_end: int = 0  # jogs ended so far (the supervisor sees a jog end when it changes)
+    jog_result: int = 0  # why the last jog ended (JOG_RESULTS)
+    jog_pos: float = math.nan  # where its actuator's command ended (m)
+    jog_flags: int = 0  # the interlock flags that tripped it (Flag), 0: none
 
     @property
     def running_cycles(self) -> int:
-        """Running cycles done so far (the test's progress; ramps and holds excluded)."""
+        """Running cycles done so far (the test's progress; ramps, holds and pauses
+        excluded)."""
         end = self.run_end - 1 if self.run_end else self.cycle
-        return max(0, min(end, self.cycle, self.planned) - self.ramp_in)
+        if self.pause_from:
+            end = min(end, self.pause_from - 1)
+        return max(0, min(end, self.cycle, self.planned) - self.ramp_in - self.paused)
 
     @property
     def test_cycles(self) -> int:
         """The test's planned running cycles (its duration at the rate)."""
-        return max(0, self.planned - self.ramp_in)
+        return max(0, self.planned - self.ramp_in - self.paused)
 
 
 class Mailbox:
@@ -304,4 +343,10 @@ class StatusBlock:
             run_end=words[RUN_END],
             rt_cpu=words[RT_CPU] - 1 if words[RT_CPU] else None,
             rt_priority=words[RT_PRIORITY],
+            pause_from=words[PAUSE_FROM],
+            paused=words[PAUSED],
+            jog_end=words[JOG_END],
+            jog_result=words[JOG_RESULT],
+            jog_pos=bits_float(words[JOG_POS]),
+            jog_flags=words[JOG_FLAGS],
         )
