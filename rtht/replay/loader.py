@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 from pydantic import ValidationError
@@ -25,6 +25,8 @@ from rtht.log.schema import CYCLE_CORE_FIELDS, TOPIC_CYCLE, TOPIC_MODEL, TOPIC_S
 
 if TYPE_CHECKING:  # the sim backend's model; its module is loaded when a rig is validated
     from hal.sim import SimRigConfig
+
+_Config = TypeVar("_Config", TestConfig, RigConfig)  # a logged config's model
 
 #: Channels that the emulated-system recomputation provides when the log has no /rtht/sim.
 EMULATED = ("x_r2", "emu_x1", "emu_x2", "emu_f")
@@ -100,28 +102,31 @@ def _configs(log: LogData) -> tuple[TestConfig | None, RigConfig | None, list[st
     """The logged test and rig, each None (and a problem said) when its metadata entry does
     not parse, nests too deep or is not a valid config: replay then runs on the cycles alone
     (dt from their ``t``), never on a config it could not check."""
-    md = log.metadata
-    test = rig = None
-    problems = []
-    for key, model in (("test", TestConfig), ("rig", RigConfig)):
-        value = None
-        if key in md:
-            try:
-                data = loads_bounded(md[key], f"metadata {key!r}")
-            except ValueError as exc:  # not JSON, or too deep (no RecursionError)
-                problems.append(f"{str(exc).splitlines()[0]}: not used")
-            else:
-                try:
-                    if md.get("config_version") is None:  # a version-1 log's shapes
-                        data = (migrate_test_v1 if key == "test" else migrate_rig_v1)(data)
-                    value = model.model_validate(data)
-                except (ValidationError, ValueError, TypeError, AttributeError):
-                    problems.append(f"metadata {key!r} is not a valid {model.__name__}: not used")
-        if key == "test":
-            test = value
-        else:
-            rig = value
+    problems: list[str] = []
+    test = _config(log.metadata, "test", TestConfig, problems)
+    rig = _config(log.metadata, "rig", RigConfig, problems)
     return test, rig, problems
+
+
+def _config(
+    md: dict[str, str], key: str, model: type[_Config], problems: list[str]
+) -> _Config | None:
+    """One of them: ``md[key]`` read as ``model``; None when it is absent or (said in
+    ``problems``) not usable."""
+    if key not in md:
+        return None
+    try:
+        data = loads_bounded(md[key], f"metadata {key!r}")
+    except ValueError as exc:  # not JSON, or too deep (no RecursionError)
+        problems.append(f"{str(exc).splitlines()[0]}: not used")
+        return None
+    try:
+        if md.get("config_version") is None:  # a version-1 log's shapes
+            data = (migrate_test_v1 if key == "test" else migrate_rig_v1)(data)
+        return model.model_validate(data)
+    except (ValidationError, ValueError, TypeError, AttributeError):
+        problems.append(f"metadata {key!r} is not a valid {model.__name__}: not used")
+        return None
 
 
 def emulate(
