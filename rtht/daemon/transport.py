@@ -163,6 +163,8 @@ class LineServer:
     def io(self, key: selectors.SelectorKey, mask: int) -> None:
         """One selector event: the listener, the wake-up fd, or a client."""
         if key.data == "listen":
+            if self.listener is None:  # registered by open() with the listener: a bug
+                raise RuntimeError("control socket: a listener event before open()")
             self._accept(self.listener)
         elif key.data == "signal":
             with contextlib.suppress(OSError):
