@@ -400,7 +400,7 @@ class RealtimeLoop:
             ack(seq, Result.REJECTED, f"jog refused: {exc}")
             return "rejected"
         dt = 1.0 / self.rig.loop.rate_hz
-        locks = Interlocks(self.rig.limits, dt, adaptive=False)
+        locks = Interlocks(self.rig.limits, dt, None)  # no law: no gain interlock
         frame = backend.new_commands()
         cv, je = frame.values, backend.declared.excitation
         here = [x1, x_r2]  # command index 0 and je: the positions they hold at
