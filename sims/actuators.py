@@ -18,6 +18,7 @@ Its ``force_limit`` saturates F. The CSI is the specimen's own dynamics in x and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -31,7 +32,7 @@ class FirstOrder:
     stroke: float | None = None  # m, end stops at ±stroke
     velocity: float | None = None  # m/s, rod speed saturation
 
-    kinematic = True
+    kinematic: ClassVar[Literal[True]] = True
 
     def __post_init__(self) -> None:
         if self.bandwidth <= 0.0:
@@ -71,7 +72,7 @@ class TransferFunction:
     num: tuple[float, ...]
     den: tuple[float, ...]
 
-    kinematic = True
+    kinematic: ClassVar[Literal[True]] = True
 
     def __post_init__(self) -> None:
         num, den = (
@@ -110,7 +111,7 @@ class ServoHydraulic:
     beta2: float = 9.9976e4
     force_limit: float | None = None  # N, |F| saturates there
 
-    kinematic = False
+    kinematic: ClassVar[Literal[False]] = False
 
     def build(self, b: Builder, u: str, x: Lin, v: Lin) -> Lin:
         """The valve and force states, driven by u and the attachment's x and ẋ; returns
