@@ -29,7 +29,7 @@ import random
 import time
 from collections import deque
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
@@ -41,6 +41,15 @@ FAULT_HEARTBEAT, FAULT_ESTOP = 1, 8
 DEVICES = ("IF", "EX", "LC")
 
 
+def _signals(m: cantools.database.can.Message, data: bytes | bytearray) -> Mapping[str, float]:
+    """cantools' decode of one frame of a plain message, choices off: signal name to number."""
+    v = m.decode(bytes(data), decode_choices=False)
+    if not isinstance(v, Mapping):  # a container message: the rig's DBC has none
+        raise ValueError(f"{m.name} is a container message")
+    # decode_choices=False: every value is a number (no NamedSignalValue, no str)
+    return cast(Mapping[str, float], v)
+
+
 class CanRigEmulator:
     """One node answering for both actuators and the load cell of the reference rig."""
 
@@ -48,7 +57,10 @@ class CanRigEmulator:
         emu = can_settings["emulator"]
         faults = emu["faults"]
         self.dt = dt
-        self.db = cantools.database.load_file(can_settings["dbc"])
+        db = cantools.database.load_file(can_settings["dbc"])
+        if not isinstance(db, cantools.database.can.Database):  # a CDD (diagnostics) file
+            raise ValueError(f"{can_settings['dbc']}: not a CAN database")
+        self.db = db
         self.rig = build_rig(sim, dt)
         self.sync = bool(can_settings["sync"])
         self.fd = bool(can_settings["fd"])
@@ -124,7 +136,7 @@ class CanRigEmulator:
         if m is None or msg.is_error_frame or len(msg.data) != m.length:
             return False
         try:
-            v = m.decode(msg.data, decode_choices=False)
+            v = _signals(m, msg.data)
         except Exception:  # a frame the hardware cannot parse is ignored, as a device would
             return False
         name = m.name
