@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 import hal
 from hal import Channels, HalError, HardwareInterface
+from rtht.codegen import define
 from rtht.config import ConfigError, MCKSubstructure, RigConfig, TestConfig, backend_settings
 from rtht.control import CONTROLLERS, make_compensator
 from rtht.excitation import ExcitationTable
@@ -29,7 +30,6 @@ from rtht.log.schema import (
 )
 from rtht.model import NumericalModel, NumericalSubstructure, dof_names, numerical_part
 from rtht.safety import Flag, Interlocks, State
-from sims.linear import define
 
 
 class Recorder(Protocol):

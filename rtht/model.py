@@ -152,10 +152,13 @@ def discrete_map(a: np.ndarray, b: np.ndarray, idx: int, dt: float) -> np.ndarra
     """The cycle's map G of [z_k, u_k] to [z_k+1, a_k+1] for the continuous (A, B) of
     :func:`continuous_state_space`, a being the interface acceleration at the end of the cycle
     (inputs still held); shape (2n + 1, 2n + 4)."""
-    from sims.linear import zoh  # scipy: only when a test is built
+    from scipy.signal import cont2discrete  # scipy: only when a test is built
 
     n2 = a.shape[0]
-    phi, gamma = zoh(a, b, dt)
+    # rtht's own discretization of its model (the simulated truth has sims.linear's): the
+    # step-invariant map of the inputs held over the cycle, scipy.signal's augmented expm
+    none = (np.zeros((0, n2)), np.zeros((0, b.shape[1])))
+    phi, gamma, *_ = cont2discrete((a, b, *none), dt, method="zoh")
     acc = n2 // 2 + idx  # the interface's row of z' = A z + B u is its acceleration
     g = np.zeros((n2 + 1, n2 + len(INPUTS)))
     g[:n2, :n2], g[:n2, n2:] = phi, gamma
@@ -176,7 +179,7 @@ def unrolled_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, l
     list z it updates in place; it sets ``model.x``, ``model.v``, ``model.a``. No loop, no
     allocation. The inputs come first in each sum (the summation order of the paper scenarios'
     pins)."""
-    from sims.linear import affine_source, define
+    from rtht.codegen import define, linear_source
 
     n2 = g.shape[0] - 1
     z = [0.0] * n2
@@ -186,7 +189,7 @@ def unrolled_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, l
     for i in range(n2 + 1):
         target = "model.a" if i == n2 else f"z[{i}]"
         target += " = model.x" if i == ix else " = model.v" if i == iv else ""
-        lines.append(f"    {target} = {affine_source([*g[i, n2:], *g[i, :n2]], names)}")
+        lines.append(f"    {target} = {linear_source([*g[i, n2:], *g[i, :n2]], names)}")
     return define("advance", lines, "rtht.model", {"z": z, "model": model}), z
 
 
@@ -270,7 +273,7 @@ class NumericalModel:
                 dst[...] = src
 
             return write
-        from sims.linear import define
+        from rtht.codegen import define
 
         zs = ", ".join(f"z[{i}]" for i in range(n))
         lines = ["def write():", f"    pack(buf, {offset}, {zs})"]

@@ -46,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from sims.codegen import define
+
 NOISE_KINDS = ("none", "gaussian", "uniform")
 # Gaussian draws per numpy refill. The per-call cost is flat from ~256 up (131 ns at 256, 128 at
 # 4096) but a refill is a pause in that one sample (9 us at 256, 118 us at 4096): keep it short.
@@ -233,9 +235,8 @@ class Sensor:
         self.source = _measure_source(
             gaussian, uniform, spec.range is not None, self.q is not None, spec.delay > 0
         )
-        namespace: dict = {}
-        exec(compile(self.source, "<sims.sensors.measure>", "exec"), namespace)  # noqa: S102
-        self.measure, self._restart = namespace["make"](
+        make = define("make", self.source.splitlines(), "sims.sensors")
+        self.measure, self._restart = make(
             self._block,
             self._refill,
             BLOCK,

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sims.linear import affine_source, check_constants, define, zoh
+from sims.codegen import affine_source, check_expression, define
+from sims.linear import zoh
 
 Lin = dict[str, float]  # an affine combination of symbols: {name: coefficient}
 
@@ -185,7 +186,7 @@ def check_finite(system: System) -> None:
                 raise ValueError(f"the rig's model is not finite: {what} {name!r} has inf or nan")
     for name, src in (*system.held, *system.terms):
         try:
-            check_constants(compile(src, "<term>", "eval"), f"the rig's term {name!r}")
+            check_expression(src, f"the rig's term {name!r}")
         except ValueError as exc:
             raise ValueError(f"the rig's model is not finite: {exc}") from None
 

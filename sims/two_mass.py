@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from sims import reference as ref
-from sims.linear import compile_update, compose_substeps, zoh
+from sims.codegen import compile_update
+from sims.linear import compose_substeps, zoh
 
 
 @dataclass(frozen=True)

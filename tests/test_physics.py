@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from sims.linear import compile_update, compose_substeps, zoh
+from sims.codegen import compile_update
+from sims.linear import compose_substeps, zoh
 from sims.two_mass import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen
 
 DT = 1e-3

@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from rtht.codegen import define, linear_source
+
 #: filters up to this order get generated straight-line code; above it, a loop
 UNROLL_MAX = 4
 
@@ -100,25 +102,6 @@ def frequency_response(num_z: Coeffs, den_z: Coeffs, f_hz: float, dt: float) -> 
     return complex(np.polyval(b, z) / np.polyval(a, z))
 
 
-def _term(coef: float, name: str, first: bool) -> str:
-    """`coef*name` as source, the sign folded into the operator; '' for an exact zero."""
-    if coef == 0.0:
-        return ""
-    mag = abs(coef)
-    body = name if mag == 1.0 else f"{mag!r}*{name}"
-    if coef < 0.0:
-        return f"-{body}" if first else f" - {body}"
-    return body if first else f" + {body}"
-
-
-def _lincomb(terms: Sequence[tuple[float, str]]) -> str:
-    """Source of sum(coef*name), exact zeros dropped, '0.0' if nothing is left."""
-    out = ""
-    for coef, name in terms:
-        out += _term(coef, name, not out)
-    return out or "0.0"
-
-
 def _source(b: Sequence[float], a: Sequence[float]) -> str:
     """Generated DF2T kernel of order len(a)-1, coefficients as float literals.
 
@@ -132,10 +115,11 @@ def _source(b: Sequence[float], a: Sequence[float]) -> str:
     lines.append("    def step(x):")
     if n:
         lines.append(f"        nonlocal {', '.join(names)}")
-    lines.append(f"        y = {_lincomb([(b[0], 'x'), (1.0 if n else 0.0, 'z0')])}")
+    lines.append(f"        y = {linear_source([b[0], 1.0 if n else 0.0], ['x', 'z0'])}")
     for i in range(n):
-        nxt = [(1.0, f"z{i + 1}")] if i + 1 < n else []
-        lines.append(f"        z{i} = {_lincomb([(b[i + 1], 'x'), (-a[i + 1], 'y'), *nxt])}")
+        nxt = [f"z{i + 1}"] if i + 1 < n else []
+        coefs = [b[i + 1], -a[i + 1], *(1.0 for _ in nxt)]
+        lines.append(f"        z{i} = {linear_source(coefs, ['x', 'y', *nxt])}")
     lines.append("        return y")
     lines.append("    def set_state(s):")
     if n:
@@ -149,15 +133,9 @@ def _source(b: Sequence[float], a: Sequence[float]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _compile(src: str, filename: str) -> tuple:
-    """Execute generated factory source and call its factory."""
-    from sims.linear import check_constants
-
-    ns: dict = {}
-    code = compile(src, filename, "exec")
-    check_constants(code, filename.strip("<>"))
-    exec(code, ns)  # noqa: S102 - our own generated source
-    return ns["_factory"]()
+def _build(source: str, what: str) -> tuple:
+    """The kernels of a generated ``_factory`` (rtht.codegen), made once per filter."""
+    return define("_factory", source.splitlines(), what)()
 
 
 def _loop_kernel(b: Sequence[float], a: Sequence[float]) -> tuple:
@@ -212,7 +190,7 @@ class DiscreteTF:
         self.order = len(a) - 1
         if self.order <= UNROLL_MAX:
             self.source: str | None = _source(b, a)
-            self.step, self._set, self._get = _compile(self.source, f"<DiscreteTF {id(self)}>")
+            self.step, self._set, self._get = _build(self.source, "DiscreteTF")
         else:
             self.source = None
             self.step, self._set, self._get = _loop_kernel(b, a)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from rtht.control.blocks.discrete import _compile, _lincomb
+from rtht.codegen import define, linear_source
 
 
 def lagrange_weights(order: int, s: float) -> tuple[float, ...]:
@@ -39,7 +39,7 @@ def _source(weights: list[tuple[float, ...]]) -> str:
     hist = [f"h{j}" for j in range(1, p + 1)]  # h_j = x_{k-j}
 
     def poly(d: int) -> str:
-        return _lincomb([(c, "x" if j == 0 else f"h{j}") for j, c in enumerate(weights[d])])
+        return linear_source(weights[d], ["x", *hist[:d]])
 
     lines = ["def _factory():", "    seen = 0"]
     lines += [f"    {h} = 0.0" for h in hist]
@@ -86,7 +86,8 @@ class PolynomialExtrapolator:
         self.weights = self._all[order]
         self.noise_gain = math.sqrt(sum(w * w for w in self.weights))
         self.source = _source(self._all)
-        self.step, self._reset = _compile(self.source, f"<PolynomialExtrapolator {id(self)}>")
+        make = define("_factory", self.source.splitlines(), "PolynomialExtrapolator")
+        self.step, self._reset = make()
 
     def reset(self) -> None:
         """Forget the history: the next sample starts over with a hold."""
