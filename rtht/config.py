@@ -12,7 +12,15 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    SerializeAsAny,
+    ValidationError,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 import hal
@@ -22,6 +30,8 @@ from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
 # The excitation's models live beside its sampler (rtht.excitation), no backend's are imported
 # here (hal.backend_class loads one when a rig names it), and the YAML guards live in
 # rtht.yamlsafe; the names other modules import from here stay here.
+from rtht.control import validate_settings
+from rtht.control.base import LawSettings
 from rtht.excitation.models import EXCITATION_INPUTS, ExcitationConfig, RecordedMotion, TimeHistory
 from rtht.log.schema import FIELD_NAME, dof_field
 from rtht.yamlsafe import MAX_YAML_BYTES as MAX_YAML_BYTES
@@ -129,174 +139,10 @@ Substructure = Annotated[ChainSubstructure | MCKSubstructure, Field(discriminato
 
 # --- controller -------------------------------------------------------------------------------
 
-
-class GainStage(Model):
-    """A stage after the feedback law: ``u' = gain * u + offset`` (a calibration, or the
-    trivial stage that proves the seam; the compensators issue adds delay compensators)."""
-
-    kind: Literal["gain"]
-    gain: Finite = 1.0
-    offset: Finite = 0.0
-
-
-class TransferFunction(Model):
-    """Numerator and denominator coefficients, in descending powers (of s, or of z)."""
-
-    num: list[Finite] = Field(min_length=1)
-    den: list[Finite] = Field(min_length=1)
-
-    @model_validator(mode="after")
-    def _proper(self) -> TransferFunction:
-        num, den = strip_zeros(self.num), strip_zeros(self.den)
-        if not den:
-            raise ValueError("den must not be all zeros")
-        if len(num) > len(den):
-            raise ValueError("improper: the numerator's degree exceeds the denominator's")
-        return self
-
-
-def strip_zeros(c: list[float]) -> list[float]:
-    """Coefficients without their leading zeros (the degree they really have)."""
-    i = 0
-    while i < len(c) and c[i] == 0.0:
-        i += 1
-    return c[i:]
-
-
-class TFStage(TransferFunction):
-    """A discrete transfer function on the command: given in s (discretized at configure time
-    by Tustin or ZOH at the loop rate) or in z (used as given). A controller designed
-    elsewhere, pasted in; a phase lead after MCSMD."""
-
-    kind: Literal["tf"]
-    domain: Literal["s", "z"] = "s"
-    method: Literal["tustin", "zoh"] = "tustin"
-
-
-class ExtrapolationStage(Model):
-    """Polynomial extrapolation (Horiuchi et al. 1999): the command becomes its own value
-    ``delay`` seconds ahead, predicted by the polynomial of ``order`` through its last
-    order + 1 samples (delay need not be a whole number of samples)."""
-
-    kind: Literal["extrapolation"]
-    order: int = Field(default=2, ge=1, le=3)
-    delay: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
-
-
-Stage = Annotated[GainStage | TFStage | ExtrapolationStage, Field(discriminator="kind")]
-
-
-class DirectControl(Model):
-    """``direct``: no compensation, the command is the model's next displacement."""
-
-    kind: Literal["direct"]
-    stages: list[Stage] = []
-
-
-class MCSControl(Model):
-    """``mcs``: substructuring MCS, the numerical model replaces the reference model, demand
-    r1 (paper eqs. 7-9). Adaptive gains K, K_r."""
-
-    kind: Literal["mcs"]
-    alpha: NonNegFloat = 5.0
-    beta: NonNegFloat | None = None  # default alpha / 10, the paper's ratio
-    c_e: NonNegFloat = 400.0
-    k0: Finite = 0.0
-    kr0: Finite = 0.0
-    stages: list[Stage] = []
-
-    @property
-    def beta_value(self) -> float:
-        return self.alpha / 10.0 if self.beta is None else self.beta
-
-
-class MCSMDControl(MCSControl):
-    """``mcsmd``: MCS with modified demand r' from the reference model b_m/(s + a_m)
-    (paper eqs. 16-24)."""
-
-    kind: Literal["mcsmd"]  # type: ignore[assignment]
-    a_m: PositiveFloat = 40.0
-    b_m: PositiveFloat = 40.0
-
-
-#: The RTHS benchmark's sample controller (Silva et al. 2020): the phase lead on the target.
-BENCHMARK_LEAD = TransferFunction(num=[50.8316, 8570.40], den=[1.0, 8570.40])
-
-
-class PILeadControl(Model):
-    """``pi_lead``: the RTHS benchmark's sample controller. A phase lead on the target (the
-    model's next displacement), then a PI (kp + ki/s) on lead output - measured displacement,
-    both by Tustin at the loop rate; the defaults are the benchmark's published ones."""
-
-    kind: Literal["pi_lead"]
-    lead: TransferFunction = BENCHMARK_LEAD
-    kp: Finite = 2.0
-    ki: Finite = 95.0
-    # next: the model's displacement at t_k+1, which rtht's cycle computes before every command
-    # (one sample of lead that every law gets); current: at t_k, as the benchmark's Simulink
-    # model samples its numerical substructure (docs/benchmark.md: its Table 3 needs it)
-    target: Literal["next", "current"] = "next"
-    stages: list[Stage] = []
-
-
-class FeedforwardControl(Model):
-    """``feedforward``: inverts a low-order model of the transfer system, ``plant`` = b0 /
-    (c2 s^2 + c1 s + c0) from command to rod displacement, with the numerical model's own
-    displacement, velocity and acceleration: u = (c0 x + c1 x' + c2 x'') / b0 (in the manner
-    of Chen and Ricles 2009's inverse compensation, and Phillips and Spencer 2013's model-based
-    feedforward), plus an optional PI feedback (kp, ki) on x_num - x_meas."""
-
-    kind: Literal["feedforward"]
-    plant: TransferFunction
-    kp: Finite = 0.0
-    ki: Finite = 0.0
-    stages: list[Stage] = []
-
-    @model_validator(mode="after")
-    def _invertible(self) -> FeedforwardControl:
-        num, den = strip_zeros(self.plant.num), strip_zeros(self.plant.den)
-        if len(num) != 1 or len(den) > 3 or not den[-1]:
-            raise ValueError(
-                "plant must be b0 / (c2 s^2 + c1 s + c0) (or first order) with c0 != 0: its "
-                "inverse is made of the model's displacement, velocity and acceleration"
-            )
-        return self
-
-
-class ATSControl(Model):
-    """``ats``: adaptive time-series compensation (Chae, Kazemibidokhti and Ricles 2013):
-    u = a0 x + a1 x' + a2 x'' of the target, a0..a2 identified online by least squares over a
-    moving window of the commands sent and the measured response, each clamped to its bounds."""
-
-    kind: Literal["ats"]
-    order: Literal[1, 2] = 2
-    window: int = Field(default=1000, ge=3, le=100_000)
-    initial: list[Finite] | None = None  # default (1, 0, 0): direct control until identified
-    bounds: list[tuple[Finite, Finite]] | None = None
-    min_excitation: float = Field(default=1e-3, ge=0.0, lt=1.0)
-    # m: no identification while the measured displacement's RMS over the window is below
-    # this (sensor noise alone would identify a0 = 0 in a quiet lead-in); 0: off
-    min_rms: NonNegFloat = 0.0
-    # Hz: the same low-pass on the commands and the measured displacement before the
-    # regression (null: none). Sensor noise, differenced, biases the fit (errors in variables);
-    # one filter on both sides leaves the identified input-output map unchanged.
-    filter_hz: PositiveFloat | None = None
-    stages: list[Stage] = []
-
-    @model_validator(mode="after")
-    def _sizes(self) -> ATSControl:
-        n = self.order + 1
-        for name in ("initial", "bounds"):
-            v = getattr(self, name)
-            if v is not None and len(v) != n:
-                raise ValueError(f"{name} needs {n} entries for order {self.order}")
-        return self
-
-
-ControllerConfig = Annotated[
-    DirectControl | MCSControl | MCSMDControl | PILeadControl | FeedforwardControl | ATSControl,
-    Field(discriminator="kind"),
-]
+#: ``test.controller``: the settings of the law its ``kind`` names, validated by that law's own
+#: model (each beside its law in rtht.control, found through rtht.control's registry) with the
+#: errors one tagged union of every law gave.
+ControllerConfig = Annotated[SerializeAsAny[LawSettings], PlainValidator(validate_settings)]
 
 
 def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
@@ -766,7 +612,7 @@ def check_run(
         with np.errstate(all="ignore"):
             NumericalModel(test.substructure, dt)
             law = make_compensator(test.controller, dt).law
-            Interlocks(rig.limits, dt, adaptive=bool(law.adaptive))
+            Interlocks(rig.limits, dt, law)
             n = cycle_count(duration if duration is not None else test.duration, dt)
             ex = test.excitation
             table = ExcitationTable(ex.r1, ex.r2, dt, n, xg=ex.ground_acceleration)

@@ -18,7 +18,7 @@ import hal
 from hal import Channels, HalError, HardwareInterface
 from rtht.codegen import define
 from rtht.config import ConfigError, MCKSubstructure, RigConfig, TestConfig, backend_settings
-from rtht.control import CONTROLLERS, make_compensator
+from rtht.control import law_class, make_compensator
 from rtht.excitation import ExcitationTable
 from rtht.log.schema import (
     CDR_HEADER,
@@ -86,7 +86,7 @@ def log_layout(
     if ex:
         c = channels.commands[ex]
         declared.append((c.name, f"{c.unit}, {c.doc}"))
-    ctrl = CONTROLLERS[test.controller.kind]
+    ctrl = law_class(test.controller.kind)
     if ctrl.needs_base and not has_base(test):
         raise ConfigError(
             f"test.controller: {test.controller.kind}'s demand is the base motion r1, and the "
@@ -184,7 +184,7 @@ class Cycle:
         self.excitation = ExcitationTable(
             ex.r1, ex.r2, dt, self.n_cycles, xg=ex.ground_acceleration
         )
-        self.interlocks = Interlocks(rig.limits, dt, adaptive=bool(ctrl.adaptive))
+        self.interlocks = Interlocks(rig.limits, dt, ctrl)  # its adaptive parameters
         self.commands = hal.new_commands()
         self._cv = self.commands.values  # the list the backend's write reads
         self._je = channels.excitation  # the excitation actuator's command index, 0: none
@@ -242,24 +242,23 @@ class Cycle:
         x_meas: float,
         f_meas: float,
         x_num: float,
-        k: float,
-        kr: float,
         health: int,
     ) -> None:
-        """Keep what tripped and the values that tripped it, for the fault event (rare)."""
+        """Keep what tripped and the values that tripped it, the law's adaptive parameters
+        by the names it declares among them, for the fault event (rare)."""
         self.trip_flags = flags
         self.trip_values = {
             "t": t, "u": u, "u_r2": u_r2, "x_meas": x_meas, "f_meas": f_meas, "x_num": x_num,
-            "k": k, "kr": kr, "health": float(health),
+            **self.interlocks.trip_values(self.controller), "health": float(health),
         }  # fmt: skip
 
     def record_hold_trip(self, flags: int, seq: int, u: float, u_r2: float) -> None:
         """A trip in a hold or ramp cycle: the model is frozen, the commands were the ramp's."""
-        s, ctrl = self.hal.sensors, self.controller
+        s = self.hal.sensors
         v = s.values
         self.record_trip(
             flags, self.hold_k(seq) * self.dt, u, u_r2, v[0], v[1], self.model.x + self.hold_u,
-            ctrl.k, ctrl.kr, s.health,
+            s.health,
         )  # fmt: skip
 
     def _sample(self, seq: int) -> None:
@@ -308,7 +307,7 @@ class Cycle:
 
     def step(self, k: int, lateness: float, t_wake_ns: int) -> int:
         """Run cycle k; return its trip flags (0 when every limit holds)."""
-        hal, model, ctrl, exc = self.hal, self.model, self.controller, self.excitation
+        hal, model, exc = self.hal, self.model, self.excitation
         s = hal.read()
         sv = s.values
         h, seq = self.hold_u, k + self.seq0
@@ -321,14 +320,13 @@ class Cycle:
         model.advance(r1, exc.r1_dot[i], xg, f_meas)
         u = self._command(x_num, x_meas, r1, exc.r1[i + 1], model.x, model.v, model.a) + h
         u_r2 = exc.r2[i + 1] + self.hold_u_r2
-        gk, gkr = ctrl.k, ctrl.kr
         x_num += h  # logged and checked in rig coordinates, like every position
         trip = self.interlocks.check(
-            u, self._u_prev, u_r2, self._u_r2_prev, x_abs, f_meas, x_num, gk, gkr, health
+            u, self._u_prev, u_r2, self._u_r2_prev, x_abs, f_meas, x_num, health
         )
         flags = trip
         if trip:
-            self.record_trip(trip, k * self.dt, u, u_r2, x_abs, f_meas, x_num, gk, gkr, health)
+            self.record_trip(trip, k * self.dt, u, u_r2, x_abs, f_meas, x_num, health)
             u, u_r2 = self._u_prev, self._u_r2_prev  # never send the offending command
             self.state = State.FAULT_STOP
         if lateness > self.dt:

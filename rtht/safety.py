@@ -9,7 +9,9 @@ the e-stop chain).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from enum import IntEnum, IntFlag
+from typing import Protocol
 
 from hal.base import Health
 from rtht.config import LimitsConfig
@@ -77,48 +79,72 @@ def _health_names(health: float) -> str:
     return ", ".join(names) if names else str(bits)
 
 
-class Interlocks:
-    """Per-cycle limit checks on plain floats, thresholds precomputed from the rig limits."""
+class Adaptive(Protocol):
+    """What the interlocks watch of a law: the names of its adaptive parameters (its class's
+    declaration, :class:`rtht.control.base.Controller`), each an attribute it updates."""
 
-    def __init__(self, limits: LimitsConfig, dt: float, adaptive: bool) -> None:
+    adaptive: tuple[str, ...]
+
+
+class Interlocks:
+    """Per-cycle limit checks on plain floats, thresholds precomputed from the rig limits.
+
+    The law's adaptive parameters (``law.adaptive``: MCS's K and K_r) are checked finite and
+    bounded by ``limits.gain_bound``, read from the law by the names it declares; ``check`` is
+    generated for them at configure time (no names, loop or tuple per cycle), and a law that
+    declares none has no gain interlock."""
+
+    def __init__(self, limits: LimitsConfig, dt: float, law: Adaptive | None = None) -> None:
         self.limits = limits
         self._stroke = limits.stroke
         self._dmax = limits.velocity * dt  # largest command step per cycle
         self._force = limits.force
         self._track = limits.tracking_error if limits.tracking_error is not None else math.inf
-        self._gain = limits.gain_bound if adaptive else math.inf
-        self._adaptive = adaptive
+        self.adaptive = adaptive = tuple(law.adaptive) if law is not None else ()
+        self.check = self._check_function(law, adaptive)
 
-    def check(
-        self,
-        u: float,
-        u_prev: float,
-        u_r2: float,
-        u_r2_prev: float,
-        x_meas: float,
-        f_meas: float,
-        x_num: float,
-        k: float,
-        kr: float,
-        health: int,
-    ) -> int:
-        """Return the trip flags for this cycle's candidate commands and measurements."""
-        flags = self.check_sensors(x_meas, f_meas, health)
-        total = u + u_r2 + x_num
-        if self._adaptive:
-            total += k + kr
-        if total - total != 0.0:  # NaN or infinity in a command, the model or a gain
-            flags |= Flag.NONFINITE
-        stroke = self._stroke
-        if abs(u) > stroke or abs(u_r2) > stroke:
-            flags |= Flag.STROKE_COMMAND
-        if abs(u - u_prev) > self._dmax or abs(u_r2 - u_r2_prev) > self._dmax:
-            flags |= Flag.VELOCITY
-        if abs(x_num - x_meas) > self._track:
-            flags |= Flag.TRACKING
-        if abs(k) > self._gain or abs(kr) > self._gain:
-            flags |= Flag.GAIN
-        return flags
+    def _check_function(
+        self, law: Adaptive | None, adaptive: tuple[str, ...]
+    ) -> Callable[[float, float, float, float, float, float, float, int], int]:
+        """``check(u, u_prev, u_r2, u_r2_prev, x_meas, f_meas, x_num, health)``: the trip
+        flags for this cycle's candidate commands and measurements, the law's adaptive
+        parameters read as ``law.<name>``."""
+        from rtht.codegen import define
+
+        gains = [f"g{i}" for i in range(len(adaptive))]
+        lines = [
+            "def check(u, u_prev, u_r2, u_r2_prev, x_meas, f_meas, x_num, health):",
+            "    flags = check_sensors(x_meas, f_meas, health)",
+            *(f"    {g} = law.{name}" for g, name in zip(gains, adaptive, strict=True)),
+            "    total = u + u_r2 + x_num",
+        ]
+        if gains:
+            lines.append(f"    total += {' + '.join(gains)}")
+        lines += [
+            "    if total - total != 0.0:  # NaN or infinity in a command, the model or a gain",
+            "        flags |= NONFINITE",
+            "    if abs(u) > stroke or abs(u_r2) > stroke:",
+            "        flags |= STROKE_COMMAND",
+            "    if abs(u - u_prev) > dmax or abs(u_r2 - u_r2_prev) > dmax:",
+            "        flags |= VELOCITY",
+            "    if abs(x_num - x_meas) > track:",
+            "        flags |= TRACKING",
+        ]
+        if gains:
+            lines += [f"    if {' or '.join(f'abs({g}) > gain' for g in gains)}:",
+                      "        flags |= GAIN"]  # fmt: skip
+        lines.append("    return flags")
+        namespace = {
+            "check_sensors": self.check_sensors, "law": law, "stroke": self._stroke,
+            "dmax": self._dmax, "track": self._track, "gain": self.limits.gain_bound,
+            "NONFINITE": Flag.NONFINITE, "STROKE_COMMAND": Flag.STROKE_COMMAND,
+            "VELOCITY": Flag.VELOCITY, "TRACKING": Flag.TRACKING, "GAIN": Flag.GAIN,
+        }  # fmt: skip
+        return define("check", lines, "rtht.safety", namespace)
+
+    def trip_values(self, law: object) -> dict[str, float]:
+        """The law's adaptive parameters by name, for a trip's event (rare path)."""
+        return {name: getattr(law, name) for name in self.adaptive}
 
     def beyond_stroke(self, u: float, u_r2: float) -> bool:
         """A command outside the stroke, or not a number (which no comparison catches)."""
@@ -151,8 +177,8 @@ class Interlocks:
             Flag.FORCE: f"force beyond {lim.force} N (f_meas={values['f_meas']:.6g})",
             Flag.TRACKING: f"tracking error beyond {lim.tracking_error} m "
             f"(x_num={values['x_num']:.6g}, x_meas={values['x_meas']:.6g})",
-            Flag.GAIN: f"adaptive gain beyond {lim.gain_bound} "
-            f"(k={values['k']:.6g}, kr={values['kr']:.6g})",
+            Flag.GAIN: f"adaptive gain beyond {lim.gain_bound} ("
+            + ", ".join(f"{n}={values[n]:.6g}" for n in self.adaptive) + ")",
             Flag.NONFINITE: "non-finite sensor or state value",
             Flag.SENSOR_HEALTH: f"sensor health bad ({_health_names(values.get('health', 0))})",
             Flag.DEADLINE: "too many deadline misses",

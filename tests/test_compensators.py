@@ -14,7 +14,9 @@ from scipy.signal import cont2discrete
 from rtht import config
 from rtht.config import ConfigError, load_scenario, validate
 from rtht.control import make_compensator
+from rtht.control.base import LawSettings
 from rtht.control.blocks.discrete import frequency_response, tustin
+from rtht.control.pi_lead import BENCHMARK_LEAD
 from rtht.log.reader import open_log
 from rtht.runner import run_fast
 
@@ -22,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 FIG11 = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"
 
 
-def controller(data: dict) -> config.ControllerConfig:
+def controller(data: dict) -> LawSettings:
     test = validate(
         config.TestConfig,
         {
@@ -73,7 +75,7 @@ def test_the_phase_lead_matches_its_continuous_response_at_the_design_points(dt)
     """The benchmark's lead G_T = (50.8316 s + 8570.40)/(s + 8570.40), by Tustin: its discrete
     response equals the continuous one within Tustin's frequency warping, under 0.1 % in
     magnitude and 0.1 degree in phase up to 20 Hz (the band a structural test excites)."""
-    lead = config.BENCHMARK_LEAD
+    lead = BENCHMARK_LEAD
     num_z, den_z = tustin(lead.num, lead.den, dt)
     for f in (0.5, 1.0, 5.0, 10.0, 20.0):
         s = 2j * math.pi * f

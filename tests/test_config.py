@@ -485,13 +485,18 @@ def test_a_rig_without_gain_bound_trips_past_the_shipped_rigs_bound(tmp_path):
     """One default for gain_bound, the 50 every shipped rig uses: a rig file that leaves it
     out trips an adaptive gain of 60 (it fell back to 100 once)."""
     from rtht.config import load_rig
+    from rtht.control import make_controller
+    from rtht.control.mcs import MCSControl
     from rtht.safety import Flag, Interlocks
 
     rig = tmp_path / "rig.yaml"
     rig.write_text("name: bare\nbackend: sim\n")
-    locks = Interlocks(load_rig(rig).limits, 1e-3, adaptive=True)
-    assert locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 60.0, 1.0, 0) & Flag.GAIN
-    assert not locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 49.0, 1.0, 0) & Flag.GAIN
+    law = make_controller(MCSControl(kind="mcs"), 1e-3)
+    locks = Interlocks(load_rig(rig).limits, 1e-3, law)
+    law.k, law.kr = 60.0, 1.0
+    assert locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0) & Flag.GAIN
+    law.k = 49.0
+    assert not locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0) & Flag.GAIN
     for shipped in sorted((Path(__file__).resolve().parents[1] / "deploy").glob("rig-*.yaml")):
         assert load_rig(shipped).limits.gain_bound == 50.0, shipped
 

@@ -13,8 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from rtht.config import DirectControl, MCSControl, MCSMDControl
-from rtht.control import DirectController, MCSController, MCSMDController, make_controller
+from rtht.control import make_controller
+from rtht.control.direct import DirectControl, DirectController
+from rtht.control.mcs import MCSControl, MCSController, MCSMDControl, MCSMDController
 from rtht.metrics import nrms_pct
 
 DT = 1e-3
@@ -162,8 +163,10 @@ def test_mcsmd_records_the_modified_demand_at_t_k():
 def test_direct_controller_sends_the_model_displacement():
     ctrl = DirectController(DirectControl(kind="direct"), DT)
     assert ctrl.command(0.01, 0.008, 0.0, 0.0, 0.0123, 0.4) == 0.0123
-    # it declares no fields: k, K_r, y_e (it has no C_e) and r' are logged as NaN
-    assert all(math.isnan(v) for v in (ctrl.k, ctrl.kr, ctrl.y_e, ctrl.r_prime))
+    # it declares no fields, and the base gives it none of MCS's (issue 23: no k, kr in the
+    # base): nothing of it is logged, nothing of it is bounded
+    assert ctrl.fields == ctrl.adaptive == ()
+    assert not any(hasattr(ctrl, f) for f in ("k", "kr", "y_e", "r_prime"))
 
 
 def test_beta_defaults_to_a_tenth_of_alpha():
@@ -218,8 +221,10 @@ def test_the_interlocks_bound_what_the_controller_declares_adaptive(tmp_path):
                                  "dampers": [1.0]},
             })  # fmt: skip
             with LogWriter(tmp_path / f"{ctrl['kind']}.mcap", {}, rig_layout(test, rig)) as w:
-                locks = Cycle(test, rig, backend, LogRecorder(w, 0, 1e-3)).interlocks
-            flags = locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3, 1.0, 0)
+                cycle = Cycle(test, rig, backend, LogRecorder(w, 0, 1e-3))
+            law, locks = cycle.controller, cycle.interlocks
+            law.k, law.kr = 1e3, 1.0  # on direct, attributes it does not declare: never read
+            flags = locks.check(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
             assert bool(flags & Flag.GAIN) == trips, ctrl
     finally:
         backend.close()

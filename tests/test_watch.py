@@ -23,7 +23,7 @@ from daemon_util import LIMIT_S, Served, log_of
 
 from rtht import watch as w
 from rtht.config import load_scenario
-from rtht.control import CONTROLLERS
+from rtht.control import law_class
 from rtht.cycle import rig_layout
 from rtht.rt.host import LoopHost, window_metrics
 from rtht.rt.mailbox import RT_FIFO, RT_MLOCK, RT_PINNED, spell_rt
@@ -228,7 +228,7 @@ def test_window_metrics_use_running_cycles_for_tracking_and_all_for_the_rest():
     rows["flags"][3] = int(Flag.LATE)
     rows["k"], rows["kr"] = -1.0, 2.0
     rows["k"][-1] = -1.5
-    m = window_metrics(rows, 1e-3, CONTROLLERS["mcsmd"].fields)
+    m = window_metrics(rows, 1e-3, law_class("mcsmd").fields)
     assert m["cycles"] == 10 and m["window"] == pytest.approx(0.01)
     assert m["tracking_rms"] == pytest.approx(np.sqrt(7 / 8)) and m["tracking_peak"] == 1.0
     assert m["force_peak"] == 3.0 and m["lateness_max"] == pytest.approx(9e-5)

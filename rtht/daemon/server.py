@@ -37,7 +37,7 @@ from rtht.config import (
     load_test,
     validate,
 )
-from rtht.control import CONTROLLERS
+from rtht.control import law_class
 from rtht.cycle import cycle_count
 from rtht.daemon.journal import (
     JOURNAL_NAME,
@@ -1050,7 +1050,7 @@ class Daemon:
             return self._live
         self._live_at = now
         try:
-            fields = CONTROLLERS[self.current_test.controller.kind].fields
+            fields = law_class(self.current_test.controller.kind).fields
             live = self.host.last_second(h.layout, h.test_id, fields)
         except Exception:  # noqa: BLE001 - the status must stay reachable without them
             self._watch_errors += 1

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from rtht.config import BENCHMARK_LEAD
+from rtht.control.pi_lead import BENCHMARK_LEAD
 
 X_PAPER = 9.2e-3  # m: peak of the paper Case 1 reference (fig12's emu_x1, its 20 mm excitation)
 PAPER_MCSMD = {"alpha": 5.0, "c_e": 400.0}  # the paper's weightings (beta = alpha / 10)
