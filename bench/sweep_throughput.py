@@ -1,15 +1,15 @@
 """Runs per second of ``rtht sweep`` on one worker and on every core, in one invocation.
 
 A Monte Carlo of ``--runs`` short runs (the specimen's k_e ~ N(1.19e6, 5e4), re-partitioned as
-the perturbed benchmark sweep does) of the RTHS benchmark's CSI rig under its sample
-controller (``sims/scenarios/rths-benchmark-case1.yaml``: the 3-DOF frame under El Centro x0.4
-at 4096 Hz, the servo-hydraulic actuator with control-structure interaction, the benchmark's
-sensors), each ``--seconds`` of simulated time, through :func:`rtht.sweep.run_sweep` exactly as
-``rtht sweep`` runs it: log written, replayed and analysed, the row appended and fsynced to the
-CSV as the run finishes, the Parquet at the end (in a temporary folder). First with one
-worker (in this process), then on a local process pool of ``--workers`` (default: every CPU),
-with the same inputs; each rate is runs over the sweep's whole wall time, the pool's start-up
-included. The rows of the two are checked equal (the same runs, whoever ran them).
+the perturbed benchmark sweep does) of the RTHS benchmark's CSI rig under its sample controller
+(``sims/scenarios/rths-benchmark-case1.yaml``: the 3-DOF frame under El Centro x0.4 at 4096 Hz,
+the servo-hydraulic actuator with control-structure interaction, the benchmark's sensors), each
+``--seconds`` of simulated time, through :func:`rtht.sweep.run.run_sweep` exactly as ``rtht
+sweep`` runs it: log written, replayed and analysed, the row appended and fsynced to the CSV as
+the run finishes, the Parquet at the end (in a temporary folder). First with one worker (in this
+process), then on a local process pool of ``--workers`` (default: every CPU), with the same
+inputs; each rate is runs over the sweep's whole wall time, the pool's start-up included. The
+rows of the two are checked equal (the same runs, whoever ran them).
 
     python bench/sweep_throughput.py [--runs 8] [--seconds 10] [--workers N]
 """
@@ -25,7 +25,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rtht.sweep import run_sweep, sweep_from_dict  # noqa: E402
+from rtht.sweep.run import run_sweep  # noqa: E402
+from rtht.sweep.spec import sweep_from_dict  # noqa: E402
 
 SCENARIO = REPO / "sims" / "scenarios" / "rths-benchmark-case1.yaml"
 

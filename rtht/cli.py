@@ -244,7 +244,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """A grid or Monte Carlo over scenario fields (docs/sweep.md): 1 if a run was not stable."""
-    from rtht.sweep import cli
+    from rtht.sweep.run import cli
 
     return cli(args)
 

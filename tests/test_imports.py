@@ -97,7 +97,7 @@ def test_errors_keep_the_bases_code_catches_them_by():
     from rtht.config import ConfigError
     from rtht.log.reader import SchemaError
     from rtht.replay.loader import ReplayError
-    from rtht.sweep import SweepError
+    from rtht.sweep.spec import SweepError
 
     assert issubclass(ReplayError, ValueError) and issubclass(SchemaError, ValueError)
     assert issubclass(SweepError, ConfigError)

@@ -26,18 +26,14 @@ from rtht.cli import main
 from rtht.config import load_scenario
 from rtht.cycle import cycle_count, rig_layout
 from rtht.log.writer import log_bytes_bound
-from rtht.sweep import (
-    ROW_BYTES,
-    TABLE_COPIES,
-    TABLE_MARGIN,
-    Expr,
-    ExprError,
+from rtht.sweep.expr import Expr, ExprError
+from rtht.sweep.run import ROW_BYTES, TABLE_COPIES, TABLE_MARGIN, run_sweep
+from rtht.sweep.spec import (
     SweepError,
     draw_inputs,
     get_path,
     load_sweep,
     plan,
-    run_sweep,
     set_path,
     sweep_from_dict,
 )
