@@ -138,7 +138,7 @@ class CanBackend(HardwareInterface):
             entry.slots = tuple(slots.get(fid, ()))
         self.rx = rx
         self.data_rx = tuple(e for e in rx.values() if not e.status)
-        self.tx = []
+        tx: list[TxFrame] = []
         for ch in (c.name for c in self.declared.commands):
             cal = st["commands"][ch]
             c, sig = field(cal["signal"])
@@ -152,8 +152,8 @@ class CanBackend(HardwareInterface):
                         f"command {ch}: stroke limit {stroke} m maps to {dbc_value:g} "
                         f"outside {c.name}.{sig} range [{lo:g}, {hi:g}]"
                     )
-            self.tx.append(TxFrame(c, sig, cal, self.fd))
-        self.tx = tuple(self.tx)
+            tx.append(TxFrame(c, sig, cal, self.fd))
+        self.tx = tuple(tx)
         self.sync = codec("SYNC") if st["sync"] else None
         self.ctrl = codec("CTRL_Enable")
         self._ctrl_cshift = self.ctrl.fields[self.ctrl.index["Counter"]][1]
@@ -415,16 +415,15 @@ class CanBackend(HardwareInterface):
                 send(msg, 0.0)
             except can.CanError:
                 self.counters["send_errors"] += 1
-        if self.sync is not None:
-            self._send_sync(counter)
+        if self._sync_msg is not None:  # built when the map syncs
+            self._send_sync(self._sync_msg, counter)
         self._last_counter = counter
         self._writes = k + 1
         if not k % self.hb_cycles:
             self._send_ctrl()
 
-    def _send_sync(self, counter: int) -> None:
-        msg = self._sync_msg
-        msg.data = bytes((counter,))  # a new payload: a queued frame is never changed
+    def _send_sync(self, msg: can.Message, counter: int) -> None:
+        msg.data = bytearray((counter,))  # a new payload: a queued frame is never changed
         try:
             self._send(msg, 0.0)
         except can.CanError:

@@ -19,11 +19,14 @@ from hal.base import HalError
 def load_dbc(path: str) -> cantools.database.can.Database:
     """The DBC at ``path``, strictly parsed; a HalError of one line if it is missing or bad."""
     try:
-        return cantools.database.load_file(path, database_format="dbc", strict=True)
+        db = cantools.database.load_file(path, database_format="dbc", strict=True)
     except FileNotFoundError:
         raise HalError(f"{path}: DBC file not found") from None
     except Exception as exc:  # cantools raises several parse error types
         raise HalError(f"{path}: cannot load DBC: {str(exc).splitlines()[0]}") from None
+    if not isinstance(db, cantools.database.can.Database):  # database_format="dbc" gives one
+        raise HalError(f"{path}: not a CAN database")
+    return db
 
 
 class FrameCodec:

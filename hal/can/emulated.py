@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from operator import attrgetter
+from typing import TYPE_CHECKING, Any
 
 from hal.base import Channels, CommandFrame, HalError, NumericalPart
 from hal.can.backend import CanBackend
+
+if TYPE_CHECKING:  # loaded at power-on: the emulator brings the sim rig (and scipy)
+    from sims.can_emulator import CanRigEmulator
 
 
 class EmulatedCanBackend(CanBackend):
@@ -35,8 +39,8 @@ class EmulatedCanBackend(CanBackend):
 
     def __init__(self, settings: dict[str, Any], dt: float) -> None:
         super().__init__(settings, dt)
-        self.emulator = None
-        self._truth = None
+        self.emulator: CanRigEmulator | None = None  # from power-on to close
+        self._truth: attrgetter | None = None
 
     def _power_on_devices(self) -> None:
         from hal.sim import truth_getter
@@ -55,8 +59,10 @@ class EmulatedCanBackend(CanBackend):
 
     def write(self, commands: CommandFrame) -> None:
         super().write(commands)
-        d = self.drive
-        self.emulator.step(d.r1, d.r1_dot, d.xg_ddot, d.xg_ddot_next)
+        d, emulator = self.drive, self.emulator
+        if emulator is None:
+            raise HalError("can-emulated: a write with the devices off (not configured, or closed)")
+        emulator.step(d.r1, d.r1_dot, d.xg_ddot, d.xg_ddot_next)
 
     @classmethod
     def check_settings(
@@ -83,7 +89,9 @@ class EmulatedCanBackend(CanBackend):
             prepare_reference(self.emulator.rig, self.settings["sim"], part)
 
     def truth(self):
-        return self._truth(self.emulator.rig) if self.emulator is not None else None
+        if self.emulator is None or self._truth is None:  # the devices off
+            return None
+        return self._truth(self.emulator.rig)
 
     def close_bus(self) -> None:
         if self.emulator is not None:
