@@ -36,8 +36,8 @@ def check_layout(path: str | Path, scenario) -> None:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from rtht.config import check_duration, load_scenario
+    from rtht.log.naming import new_log_path
     from rtht.log.reader import open_log
-    from rtht.logfiles import new_log_path
     from rtht.report import format_metrics, test_metrics
     from rtht.shipped import resolve_scenario
 

@@ -51,9 +51,9 @@ from rtht.daemon.journal import (
 from rtht.daemon.transport import Answer, LineServer, Reply, TransportError
 from rtht.errors import RthtError
 from rtht.excitation.models import EXCITATION_INPUTS, RecordedMotion, TimeHistory
+from rtht.log.naming import new_log_path
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
-from rtht.logfiles import new_log_path
 from rtht.rt.host import HostError, LoopHost, TestHandle
 from rtht.rt.mailbox import Command, Phase, Result, spell_rt
 from rtht.runner import config_metadata
