@@ -263,7 +263,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_client(args: argparse.Namespace) -> int:
-    """status | start | stop | abort | estop | reset | tare: one request to the daemon."""
+    """status | start | stop | abort | estop | reset | tare | pause | resume: one request to
+    the daemon."""
     import json
 
     from rtht.daemon.client import default_socket, request
@@ -293,11 +294,7 @@ def cmd_client(args: argparse.Namespace) -> int:
         problem = status_problem(reply)
         if problem:  # another daemon version, or not the daemon: one line, exit 2
             raise CliError(f"{path}: cannot show the daemon's status: {problem}")
-        print("\n".join(status_lines(reply)))
-        if isinstance(reply.get("unclean_end"), dict):  # until an operator runs rtht ack
-            from rtht.daemon.journal import describe
-
-            print(f"unclean  {describe(reply['unclean_end'])}; acknowledge it: rtht ack")
+        print("\n".join(status_lines(reply)))  # the unclean end too, until rtht ack
     else:
         extra = f", log {reply['log']}" if reply.get("log") else ""
         print(f"rtht {args.command}: {reply.get('message', 'ok')}{extra}")
@@ -340,6 +337,46 @@ def _ignored_rig_note(path: str, mine: dict, status: dict) -> str:
         was = f" (the file's {value(k, mine[k])})" if k in mine and mine[k] != v else ""
         parts.append(f"{k} {value(k, v)}{was}")
     return f"{head}; the daemon's rig '{rig.get('name')}' limits apply: " + ", ".join(parts)
+
+
+def cmd_jog(args: argparse.Namespace) -> int:
+    """``rtht jog``: one request, then (unless --no-wait) the daemon's status until the move
+    ends; Ctrl-C sends a stop, as letting go of a jog pendant does."""
+    import json
+    import time
+
+    from rtht.daemon.client import default_socket, request
+
+    path = args.socket or default_socket()
+    req = {"cmd": "jog", "to": args.to, "rate": args.rate, "actuator": args.actuator}
+    reply = request(path, req)
+    if args.json:
+        print(json.dumps(reply))
+    if not reply["ok"]:
+        if not args.json:
+            print(f"rtht jog: refused: {reply.get('error')}", file=sys.stderr)
+        return EXIT_FAULT
+    if not args.json:
+        print(f"rtht {reply.get('message', 'jog')}")
+    if args.no_wait:
+        return EXIT_OK
+    try:
+        while (st := request(path, {"cmd": "status"})).get("state") == "jog":
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        stop = request(path, {"cmd": "stop"})
+        print(f"rtht jog: interrupted: {stop.get('message') or stop.get('error')}",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_FAULT
+    jog = st.get("jog") if isinstance(st.get("jog"), dict) else {}
+    result, pos = jog.get("result"), jog.get("position")
+    if args.json:
+        print(json.dumps(st.get("jog")))
+    else:
+        where = f" at {pos:.6g} m" if isinstance(pos, float | int) else ""
+        fault = f": {st['fault']}" if result != "reached" and st.get("fault") else ""
+        print(f"rtht jog: {result}{where}{fault}")
+    return EXIT_OK if result == "reached" else EXIT_FAULT
 
 
 def cmd_history(args: argparse.Namespace) -> int:
@@ -476,11 +513,27 @@ def build_parser() -> argparse.ArgumentParser:
         ("reset", "clear a fault-stop or e-stop so the next test may start"),
         ("ack", "acknowledge the previous run's unclean end the daemon reports"),
         ("tare", "take the load cell's zero: the held force reading, the rig at rest"),
+        ("pause", "pause the running test: hold in place, the model frozen"),
+        ("resume", "resume a paused test where its model froze"),
+        ("jog", "between tests: move one actuator to a position at a rate"),
     ):
         cl = sub.add_parser(name, help=text)
         if name == "start":
             cl.add_argument("test", metavar="TEST.yaml", help="test or scenario file")
             cl.add_argument("--duration", type=float, help="override the test duration (s)")
+        if name == "jog":
+            cl.add_argument("--to", type=float, required=True, metavar="X",
+                            help="target position (m, rig coordinates)")
+            cl.add_argument("--rate", type=float, required=True, metavar="V",
+                            help="speed (m/s), at most the rig's daemon.jog_rate")
+            cl.add_argument("--actuator", choices=("interface", "excitation"),
+                            default="interface", help="which actuator (default interface)")
+            cl.add_argument("--no-wait", action="store_true",
+                            help="return once the move began (default: wait for its end)")
+            cl.set_defaults(func=cmd_jog)
+            cl.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
+            cl.add_argument("--json", action="store_true", help="print the replies as JSON")
+            continue
         cl.add_argument("--socket", help="daemon socket (default: $RTHT_SOCKET or /run/rtht)")
         cl.add_argument("--json", action="store_true", help="print the reply as JSON")
         cl.set_defaults(func=cmd_client)

@@ -283,6 +283,8 @@ class DaemonConfig(Model):
     # the loop refuses a START it has not begun this long after it was posted (its build)
     start_timeout: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
     at_rest: AtRestConfig = AtRestConfig()  # a START needs the rig at rest
+    # the fastest rtht jog (m/s); null: 1 % of limits.velocity (never above ramp_rate's)
+    jog_rate: PositiveFloat | None = None
 
 
 class Band(Model):

@@ -32,6 +32,8 @@ _STATE_STYLE = {
     "idle": "dim",
     "fault-stop": "bold red",
     "estop": "bold white on red",
+    "paused": "bold yellow",
+    "jog": "bold magenta",
 }
 _LEVEL_STYLE = {"warning": "yellow", "error": "red", "fatal": "bold red", "debug": "dim"}
 
@@ -56,6 +58,8 @@ _STATUS_FIELDS: dict[str, tuple[str, ...]] = {
     "rt": (_DICT, _NULL),
     "loop_pid": _NUM_OR_NULL,
     "heartbeat_age": _NUM_OR_NULL,
+    "unclean_end": (_DICT, _NULL),
+    "jog": (_DICT, _NULL),
 }
 _LIVE_FIELDS = {
     **dict.fromkeys(("cycles", "window", "t", "tracking_rms", "tracking_peak"), _NUM_OR_NULL),
@@ -208,6 +212,30 @@ def heartbeat_text(reply: dict[str, Any]) -> str:
     return f"heartbeat {age:.3f} s ago" if _kind(age) == _NUM else "not running"
 
 
+def unclean_text(reply: dict[str, Any]) -> str:
+    """The previous run's unclean end the daemon reports until ``rtht ack`` ('' if none)."""
+    u = reply.get("unclean_end")
+    if not isinstance(u, dict):
+        return ""
+    from rtht.daemon.journal import describe  # the standard library only
+
+    more = u.get("unacknowledged")
+    others = f" (and {more - 1} earlier)" if isinstance(more, int) and more > 1 else ""
+    return f"{describe(u)}{others}; acknowledge it: rtht ack"
+
+
+def jog_text(reply: dict[str, Any]) -> str:
+    """The jog under way or how the last one ended ('' without one)."""
+    jog = reply.get("jog")
+    if not isinstance(jog, dict):
+        return ""
+    head = f"{jog.get('actuator')} actuator to {_num(jog.get('to'), fmt='.6g', unit=' m')} at "
+    head += f"{_num(jog.get('rate'), fmt='.6g', unit=' m/s')}"
+    if jog.get("active"):
+        return f"{head}: moving"
+    return f"{head}: {jog.get('result')} at {_num(jog.get('position'), fmt='.6g', unit=' m')}"
+
+
 def status_lines(reply: dict[str, Any], events: int = 3) -> list[str]:
     """What ``rtht status`` prints (its first line is ``state    <state>``), for a reply
     :func:`status_problem` passed."""
@@ -227,8 +255,12 @@ def status_lines(reply: dict[str, Any], events: int = 3) -> list[str]:
         f"loop     pid {reply.get('loop_pid') or '-'}, {beat}",
         "counters " + ", ".join(f"{k} {v}" for k, v in c.items()),
     ]
+    if jog := jog_text(reply):
+        lines.insert(4, f"jog      {jog}")
     recent = (reply.get("events") or [])[-events:] if events else []
     lines += [f"event    {event_text(e)}" for e in recent]
+    if unclean := unclean_text(reply):  # until an operator runs rtht ack
+        lines.append(f"unclean  {unclean}")
     return lines
 
 
@@ -253,6 +285,9 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     parts: list[Any] = [head]
     if error:
         parts.append(Text(f"daemon not answering: {error}", style="bold red"))
+    unclean = unclean_text(reply)
+    if unclean:  # shown until an operator acknowledges it, as rtht status does
+        parts.append(Text(f"unclean end: {unclean}", style="bold yellow"))
     t, d = reply.get("test_time"), reply.get("duration")
     bar = Table.grid(padding=(0, 1))
     bar.add_column(width=9)
@@ -271,6 +306,8 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     grid.add_column()
     fault = reply.get("fault")
     grid.add_row("fault", Text(str(fault or "-"), style="bold red" if fault else ""))
+    if jog := jog_text(reply):
+        grid.add_row("jog", jog)
     grid.add_row("live", tracking_text(live))
     grid.add_row("lateness", lateness_text(live, reply))
     grid.add_row("control", controller_text(live))
@@ -296,7 +333,7 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     parts += [Text("recent events", style="dim"), events]
     title = f"rtht watch  {socket}"
     subtitle = "Ctrl-C exits (the test is not affected)"
-    style = "red" if state in _BAD_STATES or error else "blue"
+    style = "red" if state in _BAD_STATES or error else "yellow" if unclean else "blue"
     return Panel(Group(*parts), title=title, subtitle=subtitle, border_style=style)
 
 

@@ -55,7 +55,8 @@ from rtht.log.naming import new_log_path
 from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.rt.host import HostError, LoopHost, TestHandle
-from rtht.rt.mailbox import Command, Phase, Result, spell_rt
+from rtht.rt.loop import jog_rate
+from rtht.rt.mailbox import JOG_RESULTS, Command, Phase, Result, spell_rt
 from rtht.runner import config_metadata
 from rtht.safety import State
 
@@ -71,9 +72,12 @@ RESTART_S = 60.0  # the new loop process must hold (HAL configured) within this
 LOOP_START_S = 120.0  # at start-up: a loaded host may take long to spawn and configure it
 LOOP_LOST_WAIT_S = 10.0  # after the loop dies: status served while the logger ends the log
 COMMANDS = (
-    "status", "start", "stop", "abort", "estop", "reset", "ack", "history", "shutdown", "tare")
+    "status", "start", "stop", "abort", "estop", "reset", "ack", "history", "shutdown", "tare",
+    "pause", "resume", "jog")
 # the commands that act (journaled with the requester's uid); status and history only read
-JOURNALED = ("start", "stop", "abort", "estop", "reset", "ack", "shutdown", "tare")
+JOURNALED = ("start", "stop", "abort", "estop", "reset", "ack", "shutdown", "tare", "pause",
+             "resume", "jog")
+JOG_KEYS = ("to", "rate", "actuator")  # a jog's arguments, journaled with it
 HISTORY_MAX = 1000  # records one history reply may carry (about 300 kB)
 HISTORY_S = 5.0  # a history read not done by then (the journal's disk hung) is refused
 RECENT_EVENTS = 20  # the status reply's recent events (the loop's and the daemon's own)
@@ -91,11 +95,13 @@ def log(msg: str) -> None:
 
 @dataclass
 class LoopRequest:
-    """A STOP/ABORT/SHUTDOWN for the loop's mailbox, posted when the slot is free."""
+    """A command for the loop's mailbox (STOP, ABORT, SHUTDOWN, TARE, PAUSE, RESUME, JOG),
+    posted when the slot is free."""
 
     code: Command
     cause: str
     done: Callable[[Result | None, str], None]
+    arg: bytes | None = None  # what is posted (None: the cause, UTF-8)
     deadline: float = math.inf  # monotonic: past it, the requester is told it is unconfirmed
     answered: bool = False  # told already (unconfirmed): the loop's late answer is only logged
 
@@ -182,6 +188,8 @@ class Daemon:
         self._end_reason: str | None = None  # why the daemon is ending (shutdown, SIGTERM)
         self._ended_by: BaseException | None = None
         self._journal_started = False  # this run's daemon.start is recorded
+        self.jog: dict[str, Any] | None = None  # the jog under way, or how the last one ended
+        self._jogs_seen = 0  # the loop's jog_end word as last seen
 
     # --- start-up -----------------------------------------------------------------------
 
@@ -294,6 +302,7 @@ class Daemon:
         host.status_timeout = 0.005  # the daemon never waits on a loop stopped mid-write
         self.host, self._last_st = host, None
         self._event_cursor = 0  # a new shared block: its event ring starts at 0
+        self._jogs_seen = 0  # and its jog count
         return host
 
     def note(self, level: str, name: str, text: str) -> None:
@@ -364,7 +373,9 @@ class Daemon:
             test = spec.get("name", "inline test") if isinstance(spec, dict) else spec
             uid = answer.client.uid if answer.client is not None else None
             duration = req.get("duration")
-            self.journal.record("command", cmd=cmd, uid=uid, test=test, duration=duration)
+            more = {k: req.get(k) for k in JOG_KEYS} if cmd == "jog" else {}
+            self.journal.record("command", cmd=cmd, uid=uid, test=test, duration=duration,
+                                **more)  # fmt: skip
         try:
             return getattr(self, f"cmd_{cmd}")(req, answer)
         except (HostError, ConfigError) as exc:
@@ -599,14 +610,78 @@ class Daemon:
     def cmd_abort(self, req: dict, answer: Answer) -> Reply | None:
         return self._to_loop(Command.ABORT, "operator", answer)
 
-    def _to_loop(self, code: Command, cause: str, answer: Answer) -> Reply | None:
-        """Queue a STOP/ABORT for the mailbox; a START still on its way is withdrawn first, so
-        an operator's stop can never be overtaken by a test starting."""
+    def cmd_pause(self, req: dict, answer: Answer) -> Reply | None:
+        """``rtht pause``: ramp to hold in place, the model and the adaptation frozen
+        (RealtimeLoop._pause); the loop refuses it unless its test is running."""
+        return self._in_test(Command.PAUSE, answer)
+
+    def cmd_resume(self, req: dict, answer: Answer) -> Reply | None:
+        """``rtht resume``: ramp back to the frozen command, then the model goes on."""
+        return self._in_test(Command.RESUME, answer)
+
+    def _in_test(self, code: Command, answer: Answer) -> Reply | None:
+        what = code.name.lower()
+        if self.handle is None:
+            starting = " (one is being started)" if self.pending is not None else ""
+            return {"ok": False, "error": f"{what} refused: no test running{starting}"}
+        return self._to_loop(code, "operator", answer, withdraw=False)
+
+    def cmd_jog(self, req: dict, answer: Answer) -> Reply | None:
+        """``rtht jog``: move one actuator between tests (RealtimeLoop.jog judges the target
+        and rate against the stroke and daemon.jog_rate); never during a test."""
+        if self.handle is not None or self.pending is not None:
+            return {"ok": False, "error": "jog refused: a test is running"}
+        if self.restart is not None or self.host is None:
+            return {"ok": False, "error": "jog refused: the loop process is restarting (reset)"}
+        state = self.state()
+        if state != State.HOLD.label:
+            why = f": {self.fault}; reset first" if self.fault else ""
+            return {"ok": False, "error": f"jog refused: in state {state}{why}"}
+        args = {k: req.get(k) for k in JOG_KEYS}
+        args["actuator"] = args["actuator"] or "interface"
+        if not all(isinstance(args[k], int | float) and not isinstance(args[k], bool)
+                   for k in ("to", "rate")):  # fmt: skip
+            return {"ok": False, "error": "jog needs 'to' (m) and 'rate' (m/s): numbers"}
+        if args["actuator"] not in ("interface", "excitation"):
+            return {"ok": False, "error": "jog: 'actuator' is interface or excitation"}
+
+        def started() -> None:
+            self.jog = {**args, "active": True, "result": None, "position": None}
+
+        return self._to_loop(Command.JOG, "operator", answer, withdraw=False,
+                             arg=json.dumps(args).encode(), on_ok=started)  # fmt: skip
+
+    def _jog_ended(self, st) -> None:
+        """The loop published a jog's end: journal it, latch a trip as a fault."""
+        result = JOG_RESULTS[st.jog_result] if st.jog_result < len(JOG_RESULTS) else "?"
+        jog = self.jog or {}
+        pos = st.jog_pos if math.isfinite(st.jog_pos) else None
+        fault = st.fault if result in ("trip", "internal") else None
+        if fault:
+            self.fault, self.fault_state = fault, State.FAULT_STOP
+        elif result == "estop":
+            self.fault_state = State.ESTOP
+        self.jog = {**jog, "active": False, "result": result, "position": pos}
+        where = f" at {pos:.6g} m" if pos is not None else ""
+        text = f"jog ended: {result}{where}" + (f": {fault}" if fault else "")
+        log(text)
+        self.note("error" if fault else "info", "daemon.jog", text)
+        self.journal.record("jog.end", result=result, position=pos, fault=fault,
+                            **{k: jog.get(k) for k in JOG_KEYS})  # fmt: skip
+
+    def _to_loop(
+        self, code: Command, cause: str, answer: Answer, *, withdraw: bool = True,
+        arg: bytes | None = None, on_ok: Callable[[], None] | None = None,
+    ) -> Reply | None:  # fmt: skip
+        """Queue a command for the mailbox. For STOP/ABORT (``withdraw``) a START still on its
+        way is withdrawn first, so an operator's stop can never be overtaken by a test
+        starting; ``on_ok`` runs once the loop accepted it."""
         if self.host is None:
             return {"ok": False, "error": "no loop process (restarting)"}
-        self._cancel_unposted_start(f"{code.name.lower()} by {cause}")
+        if withdraw:
+            self._cancel_unposted_start(f"{code.name.lower()} by {cause}")
         self.note("info", f"daemon.{code.name.lower()}", f"{code.name.lower()} ({cause})")
-        if self.pending is not None and self.pending.seq is not None:
+        if withdraw and self.pending is not None and self.pending.seq is not None:
             self.host.mailbox.withdraw(self.pending.seq)
 
         def done(result: Result | None, text: str) -> None:
@@ -617,11 +692,13 @@ class Daemon:
             if result is None or result != Result.OK:
                 self.server.fill(answer, {"ok": False, "error": text or "refused"})
             else:
+                if on_ok is not None:
+                    on_ok()
                 state = self.state()
                 self.server.fill(answer, {"ok": True, "message": text or code.name.lower(),
                                     "state": state})  # fmt: skip
 
-        req = LoopRequest(code, cause, done, time.monotonic() + ESTOP_CONFIRM_S)
+        req = LoopRequest(code, cause, done, arg, time.monotonic() + ESTOP_CONFIRM_S)
         self.requests.append(req)
         self._pump()
         return None
@@ -678,7 +755,8 @@ class Daemon:
         if self.requests and not posted_start and not busy:  # else: next tick
             req = self.requests.popleft()
             try:
-                self.inflight = (host.post(req.code, req.cause.encode()), req)
+                arg = req.arg if req.arg is not None else req.cause.encode()
+                self.inflight = (host.post(req.code, arg), req)
             except TimeoutError:  # status unreadable this instant: it goes first next tick
                 self.requests.appendleft(req)
             except HostError as exc:
@@ -841,6 +919,9 @@ class Daemon:
             self._advance_start()
         st = self._st()
         self._read_loop_events()
+        if st.jog_end != self._jogs_seen:
+            self._jogs_seen = st.jog_end
+            self._jog_ended(st)
         if self.handle is not None:
             self.handle.poll()
             if st.phase != Phase.TESTING and st.test_id == self.handle.test_id:
@@ -976,14 +1057,15 @@ class Daemon:
         if self.fault_state is not None:
             return self.fault_state.label
         if st.phase == Phase.READY:
-            if st.state == State.ESTOP:
-                return State.ESTOP.label
+            if st.state in (State.ESTOP, State.JOG):
+                return State(st.state).label
             return State.HOLD.label  # HAL configured and inactive: holding (docs/daemon.md)
         return State.IDLE.label
 
     def state_text(self, st=None) -> str:
         state = self.state(st)
-        if state in (State.RAMP_IN.label, State.RUNNING.label, State.RAMP_OUT.label):
+        if state in (State.RAMP_IN.label, State.RUNNING.label, State.RAMP_OUT.label,
+                     State.PAUSED.label):  # fmt: skip
             return f"{state}: {self.test_name}"
         if self.fault and state in (State.FAULT_STOP.label, State.ESTOP.label):
             return f"{state}: {self.fault}"[:200]
@@ -1039,6 +1121,8 @@ class Daemon:
             "unclean_end": {**self.unclean[-1], "unacknowledged": len(self.unclean)}
             if self.unclean else None,
             "journal": str(self.journal.path),
+            # the jog under way or the last one's end (rtht jog), and its rate bound
+            "jog": {**self.jog, "max_rate": jog_rate(self.rig)} if self.jog else None,
         }
 
     def live(self, st) -> dict[str, Any] | None:

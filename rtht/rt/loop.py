@@ -869,6 +869,7 @@ class RealtimeLoop:
                                 self.status.acknowledge(last_seq, Result.REJECTED, why)
                             else:
                                 running = False
+                                self._publish(state=State.PAUSED)  # before the answer
                                 self.status.acknowledge(last_seq, Result.OK, (
                                     f"paused at t={k * cycle.dt:.3f} s (record {seq}): ramp "
                                     "to hold in place, the model and the adaptation frozen"))
