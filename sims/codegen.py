@@ -40,7 +40,7 @@ def check_constants(code, what: str, namespace: dict | None = None) -> None:
     """Refuse generated code into which a non-finite coefficient was folded (``repr(inf)`` is
     ``inf``: a NameError at the first call, in the hot loop): a ValueError now, at build
     time, for the caller to name the configuration field."""
-    stack, names = [code], set()
+    stack, names = [code], set[str]()
     while stack:
         c = stack.pop()
         names.update(c.co_names)
