@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -109,7 +109,8 @@ class Controller(ABC):
     - ``adaptive``: the fields that are parameters it adapts online; the interlocks check them
       finite and bound them by ``limits.gain_bound`` (MCS: K and K_r); none, no gain interlock;
     - ``needs_base``: whether its demand is the base motion r1 (a model without a base has
-      none).
+      none);
+    - ``example``: settings it is configured from by the contract test (its required fields).
 
     Everything is computed in ``reset`` (configure time, and again to start over); ``command``
     is the hot path: plain Python on floats, allocation-free."""
@@ -119,6 +120,9 @@ class Controller(ABC):
     field_docs: ClassVar[dict[str, str]] = {}
     adaptive: ClassVar[tuple[str, ...]] = ()
     needs_base: ClassVar[bool] = False
+    #: settings beyond ``kind`` it is configured from when nothing else says (the contract
+    #: test's: a value for each required field); every other field keeps its default
+    example: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, cfg: LawSettings, dt: float) -> None:
         self.cfg, self.dt = cfg, dt

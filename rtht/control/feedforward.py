@@ -44,6 +44,7 @@ class FeedforwardController(Controller):
 
     settings_model = FeedforwardControl
     cfg: FeedforwardControl
+    example = {"plant": {"num": [20.0], "den": [1.0, 20.0]}, "kp": 1.0, "ki": 5.0}
 
     def reset(self) -> None:
         cfg = self.cfg
