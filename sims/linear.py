@@ -7,9 +7,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-# Transitional, until rtht.control imports rtht.codegen: the generator moved to sims.codegen.
-from sims.codegen import affine_source, check_constants, define  # noqa: F401
-
 
 def zoh(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Return (Phi, Gamma) with x[k+1] = Phi x[k] + Gamma u[k] for inputs held over h.
