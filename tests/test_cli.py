@@ -347,7 +347,8 @@ def test_watch_imports_rich_but_nothing_heavy(tmp_path):
 
 
 def test_other_commands_still_import_what_they_need_and_report_bad_input(tmp_path):
-    """The lazy look-up of ConfigError and HalError still turns them into one line, exit 2."""
+    """A ConfigError raised where the handler imported the config is one line, exit 2 (the
+    CLI catches every RthtError in one place)."""
     bad = variant(tmp_path, "duration: 20.0", "duration: -20.0", name="bad")
     rc, modules, proc = probe(tmp_path, "check", str(bad))
     assert rc == 2 and "numpy" in modules and "rtht.config" in modules
