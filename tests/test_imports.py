@@ -116,3 +116,19 @@ def test_the_cli_prints_any_rtht_error_as_one_line(tmp_path, capsys):
     assert main(["status", "--socket", str(tmp_path / "none.sock")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rtht: error: no daemon at") and err.count("\n") == 1
+
+
+def test_hal_imports_nothing_of_rtht_but_the_error_root():
+    """hal is the backends' contract: it may derive HalError from rtht.errors (which imports
+    nothing), and import nothing else of rtht, so a backend never pulls in the controller."""
+    found = set()
+    for path in sorted(REPO.glob("hal/**/*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.add(node.module)
+            elif isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+    assert {m for m in found if m.split(".")[0] == "rtht"} == {"rtht.errors"}
+    tree = ast.parse((REPO / "rtht" / "errors.py").read_text())
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    assert [getattr(n, "module", None) for n in imports] == ["__future__"]
