@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from enum import IntEnum, IntFlag
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 from hal.base import Health
 from rtht.config import LimitsConfig
@@ -75,7 +75,7 @@ CAUSE_ORDER = (
 
 def _health_names(health: float) -> str:
     bits = int(health)
-    names = [h.name.lower() for h in Health if h and bits & h]
+    names = [(h.name or "").lower() for h in Health if h and bits & h]
     return ", ".join(names) if names else str(bits)
 
 
@@ -83,7 +83,7 @@ class Adaptive(Protocol):
     """What the interlocks watch of a law: the names of its adaptive parameters (its class's
     declaration, :class:`rtht.control.base.Controller`), each an attribute it updates."""
 
-    adaptive: tuple[str, ...]
+    adaptive: ClassVar[tuple[str, ...]]
 
 
 class Interlocks:

@@ -291,7 +291,8 @@ def test_it_runs_a_test_and_logs_what_it_declares(name, tmp_path):
 def test_the_toy_law_runs_in_rtht_sim_and_trips_on_its_declared_gain(toy_site, tmp_path):
     """The real console script, the law found through the entry point (PYTHONPATH: the site):
     a run logs its gain g; a tight gain bound trips fault.gain naming g; a bad setting is one
-    line naming it. Nothing in rtht names the law."""
+    line naming it; without the plug-in the log still replays. Nothing in rtht names the
+    law."""
     import yaml
 
     exe = Path(sys.executable).with_name("rtht")
@@ -321,3 +322,8 @@ def test_the_toy_law_runs_in_rtht_sim_and_trips_on_its_declared_gain(toy_site, t
     bad = rtht("check", scenario("bad.yaml", settings("toy", g0="high")))
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "test.controller.g0" in bad.stderr
+    # without the plug-in its log replays on the cycles alone, the test config said unused
+    env.pop("PYTHONPATH")
+    alone = rtht("replay", tmp_path / "toy.mcap")
+    assert alone.returncode == 0, alone.stderr
+    assert "metadata 'test' is not a valid TestConfig: not used" in alone.stdout + alone.stderr

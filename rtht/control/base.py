@@ -182,9 +182,9 @@ def stage_step(stage: Stage, dt: float) -> Callable[[float], float] | tuple[floa
         return stage.gain, stage.offset
     if isinstance(stage, ExtrapolationStage):
         return PolynomialExtrapolator(stage.order, stage.delay, dt).step
-    num, den = stage.num, stage.den
-    if stage.domain == "s":
-        num, den = (tustin if stage.method == "tustin" else zoh)(num, den, dt)
+    if stage.domain == "z":
+        return DiscreteTF(stage.num, stage.den).step
+    num, den = (tustin if stage.method == "tustin" else zoh)(stage.num, stage.den, dt)
     return DiscreteTF(num, den).step
 
 

@@ -14,7 +14,7 @@ interlocks bound them by ``limits.gain_bound``.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 from hal.settings import Finite, NonNegFloat, PositiveFloat
 from rtht.control.base import Controller, LawSettings, Stage
@@ -49,9 +49,9 @@ class MCSMDControl(MCSControl):
 class MCSController(Controller):
     """Substructuring MCS: the numerical model replaces the reference model, demand r1."""
 
-    settings_model = MCSControl
+    settings_model: ClassVar[type[LawSettings]] = MCSControl
     cfg: MCSControl
-    fields = ("k", "kr", "y_e")
+    fields: ClassVar[tuple[str, ...]] = ("k", "kr", "y_e")
     field_docs = {
         "k": "adaptive gain K (dimensionless)",
         "kr": "adaptive gain K_r (dimensionless)",
