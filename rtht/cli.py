@@ -229,7 +229,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     seconds = None if args.no_probe else args.probe_seconds
     if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= doctor.MAX_PROBE_S):
         raise CliError(f"--probe-seconds {seconds:g}: must be in (0, {doctor.MAX_PROBE_S:g}]")
-    spec = doctor.LoopSpec.of(loop)
+    spec = doctor.LoopSettings.of(loop)
     if not args.json:
         probe = f", a {seconds:g} s wake-up probe" if seconds is not None else ""
         print(f"rtht doctor: host readiness for a {spec.rate_hz:g} Hz loop at SCHED_FIFO "
@@ -349,21 +349,21 @@ def cmd_jog(args: argparse.Namespace) -> int:
 
     path = args.socket or default_socket()
     req = {"cmd": "jog", "to": args.to, "rate": args.rate, "actuator": args.actuator}
-    reply = request(path, req)
-    if args.json:
-        print(json.dumps(reply))
-    if not reply["ok"]:
-        if not args.json:
-            print(f"rtht jog: refused: {reply.get('error')}", file=sys.stderr)
-        return EXIT_FAULT
-    if not args.json:
-        print(f"rtht {reply.get('message', 'jog')}")
-    if args.no_wait:
-        return EXIT_OK
     try:
+        reply = request(path, req)
+        if args.json:
+            print(json.dumps(reply))
+        if not reply["ok"]:
+            if not args.json:
+                print(f"rtht jog: refused: {reply.get('error')}", file=sys.stderr)
+            return EXIT_FAULT
+        if not args.json:
+            print(f"rtht {reply.get('message', 'jog')}", flush=True)
+        if args.no_wait:
+            return EXIT_OK
         while (st := request(path, {"cmd": "status"})).get("state") == "jog":
             time.sleep(0.1)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # the jog may have begun meanwhile: stop it
         stop = request(path, {"cmd": "stop"})
         print(f"rtht jog: interrupted: {stop.get('message') or stop.get('error')}",
               file=sys.stderr)  # fmt: skip

@@ -651,6 +651,12 @@ class Daemon:
         return self._to_loop(Command.JOG, "operator", answer, withdraw=False,
                              arg=json.dumps(args).encode(), on_ok=started)  # fmt: skip
 
+    def _check_jog(self, st) -> None:
+        """A jog's end, seen at the tick or at a status request, whichever comes first."""
+        if st is not None and st.jog_end != self._jogs_seen:
+            self._jogs_seen = st.jog_end
+            self._jog_ended(st)
+
     def _jog_ended(self, st) -> None:
         """The loop published a jog's end: journal it, latch a trip as a fault."""
         result = JOG_RESULTS[st.jog_result] if st.jog_result < len(JOG_RESULTS) else "?"
@@ -919,9 +925,7 @@ class Daemon:
             self._advance_start()
         st = self._st()
         self._read_loop_events()
-        if st.jog_end != self._jogs_seen:
-            self._jogs_seen = st.jog_end
-            self._jog_ended(st)
+        self._check_jog(st)
         if self.handle is not None:
             self.handle.poll()
             if st.phase != Phase.TESTING and st.test_id == self.handle.test_id:
@@ -1074,6 +1078,7 @@ class Daemon:
     def status(self) -> dict[str, Any]:
         live = self.host is not None and self.restart is None
         st = self._st() if live else None
+        self._check_jog(st)  # a status never shows a jog ended but not yet judged
         counters: dict[str, Any] = {
             "tests": self.tests,
             "clients": len(self.server.clients),
