@@ -47,7 +47,7 @@ from rtht.log.schema import CDR_HEADER, CYCLE_CORE_FIELDS
 from rtht.log.writer import LogWriter
 from rtht.model import continuous_state_space, dof_names, mck_matrices
 from rtht.runner import run_fast
-from sims.linear import zoh
+from sims.linear import zoh_state_space
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "sims/scenarios"
 SCENARIO = SCENARIOS / "fig11-mcsmd-case1-zero-gains.yaml"
@@ -64,7 +64,7 @@ def baseline(scenario, out: Path, seconds: float) -> tuple[float, np.ndarray]:
     n = int(round(seconds / dt))
     rig = build_rig(rig_cfg.sim.model_dump(), dt)  # only for its continuous matrices
     a_rig, b_rig = rig._continuous()
-    phi_h, gam_h = zoh(a_rig, b_rig, dt / rig.substeps)
+    phi_h, gam_h = zoh_state_space(a_rig, b_rig, dt / rig.substeps)
     sp = rig.specimen
     a_m, b_mat, idx = continuous_state_space(test.substructure)
     ad, bd, *_ = cont2discrete((a_m, b_mat, np.eye(2), np.zeros((2, 4))), dt, method="zoh")
@@ -144,12 +144,12 @@ def csi_baseline(scenario: Scenario, out: Path) -> tuple[float, np.ndarray]:
     # the rig: u -> [x1, f], 5 states; the reference: [r1, r1', xg, xg's slope] and its ramp
     # state at the cycle's start (held) -> [emu_x1, emu_f, ...]
     rig = rig_system(actuator, specimen, dt)
-    phi_r, gam_r = zoh(rig.a, rig.b, dt)
+    phi_r, gam_r = zoh_state_space(rig.a, rig.b, dt)
     c_r, d_r = rig.c, rig.d
     m, c, k, kr, cr, iota, idx = mck_matrices(test.substructure)
     dofs = dof_names(test.substructure)
     ref = reference_system(specimen, m, c, k, kr, cr, idx, dofs)
-    phi_e, gam_e = zoh(ref.a, ref.b, dt)
+    phi_e, gam_e = zoh_state_space(ref.a, ref.b, dt)
     c_e, d_e = ref.c, ref.d
     assert rig.linear and ref.linear and not rig.held and ref.held == (("ref_ramp0", "ref_ramp"),)
     assert rig.outputs == ("x1", "f") and len(rig.states) == 5 and len(ref.states) == 7

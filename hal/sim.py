@@ -17,7 +17,7 @@ Each is scheduled at a cycle counted from :meth:`activate` (test time ``t`` -> c
 - ``stale_sensor``: the channel's reading at K is its last fresh one and repeats from then on;
   once it is older than ``limits.stale_cycles`` (from K + stale_cycles + 1) the health gets
   STALE, as the CAN backend reports an old frame;
-- ``stuck_actuator``: the interface rod freezes where it is (``SimulatedRig.stick_interface``).
+- ``stuck_actuator``: the interface rod freezes where it is (``TwoMassRig.stick_interface``).
 
 ``read`` costs one int compare while no fault is due or active; a cycle with a fault due or
 active takes the slow path.
@@ -46,9 +46,9 @@ from hal.base import (
 )
 from hal.settings import Finite, NonNegFloat, PositiveFloat, Settings
 from sims import ASSEMBLED, TWO_MASS, build_rig, rig_family
-from sims.actuators import ServoHydraulic
+from sims.actuators import FirstOrder, ServoHydraulic
 from sims.specimens import MRDamper
-from sims.two_mass import SUBSTEPS, Actuator, EmulatedPart, Noise, Specimen
+from sims.two_mass import SUBSTEPS, EmulatedPart, Noise, TwoMassSpecimen
 
 # --- settings: the rig file's ``sim`` section --------------------------------------------------
 # Physical defaults come from sims (the reference rig, the paper's actuators): one source.
@@ -59,8 +59,8 @@ class ActuatorConfig(Settings):
     ideal rod; an assembled rig's may saturate (``stroke`` end stops, ``velocity``)."""
 
     kind: Literal["first_order"] = "first_order"
-    bandwidth: PositiveFloat = Actuator.bandwidth
-    ideal: bool = Actuator.ideal
+    bandwidth: PositiveFloat = FirstOrder.bandwidth
+    ideal: bool = FirstOrder.ideal
     stroke: PositiveFloat | None = None  # m
     velocity: PositiveFloat | None = None  # m/s
 
@@ -124,7 +124,9 @@ def _physical(name: str, part: type, doc: str) -> type[Settings]:
     return create_model(name, __base__=Settings, __doc__=doc, __module__=__name__, **fields)
 
 
-_TwoMassFields = _physical("_TwoMassFields", Specimen, "The paper's specimen (c, mass A, a).")
+_TwoMassFields = _physical(
+    "_TwoMassFields", TwoMassSpecimen, "The paper's specimen (c, mass A, a)."
+)
 
 
 class SpecimenConfig(_TwoMassFields):
@@ -469,7 +471,7 @@ def truth_fields(
 
 
 def truth_getter(settings: dict[str, Any]) -> attrgetter:
-    """``getter(rig)`` -> the truth values: the SimulatedRig attributes of the truth fields'
+    """``getter(rig)`` -> the truth values: the TwoMassRig attributes of the truth fields'
     names, in one C call a cycle (an assembled rig keeps them in one list)."""
     if _assembled(settings):
         return attrgetter("truth_values")

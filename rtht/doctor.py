@@ -48,7 +48,7 @@ class Finding:
 
 
 @dataclass(frozen=True)
-class LoopSpec:
+class LoopSettings:
     """What the checks need of ``rig.loop`` (rtht.config.LoopConfig has these fields)."""
 
     rate_hz: float = 1000.0
@@ -58,7 +58,7 @@ class LoopSpec:
     lateness_bound: float = 0.005
 
     @classmethod
-    def of(cls, loop: Any) -> LoopSpec:
+    def of(cls, loop: Any) -> LoopSettings:
         if loop is None:
             return cls()
         return cls(
@@ -183,7 +183,7 @@ def allowed_cpus(root: Path) -> set[int] | None:
         return None
 
 
-def loop_cpu(root: Path, loop: LoopSpec) -> tuple[int | None, str]:
+def loop_cpu(root: Path, loop: LoopSettings) -> tuple[int | None, str]:
     """(the CPU the loop will run on, how it was chosen). ``rig.loop.cpu`` unset: the loop
     takes the last allowed CPU when there are two or more (rtht.rt.sched.choose_cpus)."""
     if loop.cpu is not None:
@@ -314,11 +314,11 @@ def _isolation_fix(n: int | str) -> str:
     )
 
 
-def check_isolation(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
+def check_isolation(root: Path = ROOT, loop: LoopSettings | None = None) -> Finding:
     """Isolated CPUs (isolcpus=, nohz_full=, rcu_nocbs=, cpuset partitions) and whether the
     loop's CPU is one of them and within this process's cpuset."""
     name = "isolation"
-    loop = loop or LoopSpec()
+    loop = loop or LoopSettings()
     cmd_text = read(root, "proc/cmdline")
     params = cmdline_params(cmd_text or "")
     isolated = cpulist_file(root, f"{CPU}/isolated")
@@ -396,10 +396,10 @@ def check_isolation(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
     )  # fmt: skip
 
 
-def check_governor(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
+def check_governor(root: Path = ROOT, loop: LoopSettings | None = None) -> Finding:
     """The cpufreq scaling governor of the loop's CPU (every CPU when it is not pinned)."""
     name = "governor"
-    loop = loop or LoopSpec()
+    loop = loop or LoopSettings()
     cpu, how = loop_cpu(root, loop)
     base = _path(root, CPU)
     found: dict[int, str | None] = {}
@@ -443,10 +443,10 @@ def check_governor(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
     )  # fmt: skip
 
 
-def check_smt(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
+def check_smt(root: Path = ROOT, loop: LoopSettings | None = None) -> Finding:
     """SMT siblings of the loop's CPU: a busy hyperthread slows the loop's core."""
     name = "smt"
-    loop = loop or LoopSpec()
+    loop = loop or LoopSettings()
     cpu, how = loop_cpu(root, loop)
     data: dict[str, Any] = {"loop_cpu": cpu, "smt_active": read(root, f"{CPU}/smt/active")}
     if cpu is None:
@@ -578,10 +578,10 @@ def check_memlock(root: Path = ROOT) -> Finding:
     )  # fmt: skip
 
 
-def check_capabilities(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
+def check_capabilities(root: Path = ROOT, loop: LoopSettings | None = None) -> Finding:
     """CAP_SYS_NICE (or RLIMIT_RTPRIO) for SCHED_FIFO and CAP_IPC_LOCK for mlockall."""
     name = "capabilities"
-    loop = loop or LoopSpec()
+    loop = loop or LoopSettings()
     eff = capabilities(root)
     nice, ipc = bool(eff >> CAP_SYS_NICE & 1), bool(eff >> CAP_IPC_LOCK & 1)
     rtprio = _limit(root, "Max realtime priority", resource.RLIMIT_RTPRIO)
@@ -624,7 +624,7 @@ def timer_slack_ns(root: Path = ROOT) -> int | None:
     return int(text) if text is not None and text.isdigit() else None
 
 
-def check_timer_slack(root: Path = ROOT, loop: LoopSpec | None = None) -> Finding:
+def check_timer_slack(root: Path = ROOT, loop: LoopSettings | None = None) -> Finding:
     """Timer slack (inherited by the loop process). The kernel ignores it for SCHED_FIFO
     tasks, so it matters only where SCHED_FIFO is refused."""
     name = "timer_slack"
@@ -650,7 +650,7 @@ def check_timer_slack(root: Path = ROOT, loop: LoopSpec | None = None) -> Findin
 
 def cheap_checks(loop: Any = None, root: Path = ROOT) -> list[Finding]:
     """Every check but the probe: a few files read, no waiting (``rtht serve`` runs these)."""
-    spec = loop if isinstance(loop, LoopSpec) else LoopSpec.of(loop)
+    spec = loop if isinstance(loop, LoopSettings) else LoopSettings.of(loop)
     root = Path(root)
     checks: list[tuple[str, Callable[[], Finding]]] = [
         ("preemption", lambda: check_preemption(root)),
@@ -705,7 +705,7 @@ def live_supervisors() -> list[int]:
     return sorted(pids)
 
 
-def probe_main(conn: Any, spec: LoopSpec, seconds: float) -> None:
+def probe_main(conn: Any, spec: LoopSettings, seconds: float) -> None:
     """The probe's process: the loop process's privileges (rtht.rt.sched.apply_rt), then
     absolute-deadline wake-ups at the rig's rate for ``seconds``; sends a dict of results."""
     try:
@@ -718,7 +718,7 @@ def probe_main(conn: Any, spec: LoopSpec, seconds: float) -> None:
         conn.close()
 
 
-def _spin_ns(spec: LoopSpec, rep: Any) -> int:
+def _spin_ns(spec: LoopSettings, rep: Any) -> int:
     """The loop's spin for this rig and these privileges (rtht.rt.sched.resolve_spin)."""
     try:
         from rtht.rt.sched import resolve_spin, rt_budget
@@ -727,7 +727,7 @@ def _spin_ns(spec: LoopSpec, rep: Any) -> int:
     return resolve_spin(spec.spin, spec.rate_hz, rep.cpu, rep.fifo, budget=rt_budget())[0]
 
 
-def _probe(spec: LoopSpec, seconds: float) -> dict[str, Any]:
+def _probe(spec: LoopSettings, seconds: float) -> dict[str, Any]:
     import gc
 
     import numpy as np
@@ -775,7 +775,7 @@ def check_probe(loop: Any = None, seconds: float = PROBE_S) -> Finding:
     spin wakes at absolute deadlines at the rig's rate; lateness p50/p99/p99.9/max and misses
     (a wake-up more than one period late, the loop's definition)."""
     name = "probe"
-    spec = loop if isinstance(loop, LoopSpec) else LoopSpec.of(loop)
+    spec = loop if isinstance(loop, LoopSettings) else LoopSettings.of(loop)
     if not (math.isfinite(seconds) and 0 < seconds <= MAX_PROBE_S):
         return Finding(
             name, "unknown", f"probe length {seconds!r} s is not in (0, {MAX_PROBE_S:g}]"

@@ -27,6 +27,16 @@ from sims.system import Builder, Lin, lin_add
 
 @dataclass(frozen=True)
 class FirstOrder:
+    """A servo-hydraulic actuator under its inner position loop, the paper's kind (also the
+    two-mass rig's, there without saturation).
+
+    ``bandwidth`` (rad/s) gives the first-order lag bandwidth/(s + bandwidth), the paper's
+    20/(s+20). ``ideal`` replaces the lag by a perfect transfer system: the rod moves at
+    constant speed from where it is to the command within one cycle, so it reaches each command
+    exactly at the next sample (a zero-order hold cannot be followed exactly by a rod of finite
+    speed, and a ramp keeps the specimen's dampers free of impulses).
+    """
+
     bandwidth: float = 20.0  # rad/s
     ideal: bool = False
     stroke: float | None = None  # m, end stops at ±stroke

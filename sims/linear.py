@@ -8,7 +8,7 @@ import numpy as np
 from scipy.linalg import expm
 
 
-def zoh(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+def zoh_state_space(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Return (Phi, Gamma) with x[k+1] = Phi x[k] + Gamma u[k] for inputs held over h.
 
     Uses the augmented matrix exponential, which is exact for a held input: integrating the

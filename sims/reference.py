@@ -4,7 +4,7 @@
 The paper publishes no values for its rig; the masses and springs give its second mode, and
 the damping is the value at which the paper's observations reproduce (docs/method.md, and
 ``bench/damping_sweep.py`` for the runs behind it). This is the one place the defaults live:
-:class:`sims.two_mass.Specimen`, :class:`sims.two_mass.EmulatedPart` and the rig config's
+:class:`sims.two_mass.TwoMassSpecimen`, :class:`sims.two_mass.EmulatedPart` and the rig config's
 ``SpecimenConfig``/``EmulatedConfig`` take theirs from here. No imports, so reading it is free.
 """
 

@@ -11,10 +11,11 @@ derivatives and outputs to a :class:`Builder` as affine combinations of named sy
   stage (a Bouc-Wen ż, a saturation), Python source with the constants folded in.
 
 A system with no term is linear and is integrated exactly: the zero-order-hold map of a whole
-cycle, computed once (:func:`sims.linear.zoh`). A nonlinear one is integrated by the classical
-fourth-order Runge-Kutta method at ``dt / substeps``, the inputs held over the cycle (global
-error O(h⁴) for smooth right-hand sides; first order across a saturation's switch). Either way
-the cycle is one generated straight-line function of floats: no list, array or dict per call.
+cycle, computed once (:func:`sims.linear.zoh_state_space`). A nonlinear one is integrated by the
+classical fourth-order Runge-Kutta method at ``dt / substeps``, the inputs held over the cycle
+(global error O(h⁴) for smooth right-hand sides; first order across a saturation's switch).
+Either way the cycle is one generated straight-line function of floats: no list, array or dict
+per call.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sims.codegen import affine_source, check_expression, define
-from sims.linear import zoh
+from sims.linear import zoh_state_space
 
 Lin = dict[str, float]  # an affine combination of symbols: {name: coefficient}
 
@@ -230,7 +231,7 @@ def compile_stepper(system: System, dt: float, substeps: int, y: list[float], of
     t_names = [t for t, _ in system.terms]
     check_finite(system)
     if system.linear:
-        phi, gamma = zoh(system.a, system.b, dt)
+        phi, gamma = zoh_state_space(system.a, system.b, dt)
         if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(gamma))):
             raise ValueError(
                 "the rig's discretized model is not finite at this loop rate (a stiffness, "

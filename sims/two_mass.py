@@ -7,7 +7,8 @@ specimen is spring/damper c, mass A and spring/damper a; actuator b (the interfa
 drives the free end of spring c, actuator a (the excitation actuator) drives r2. The emulated
 whole system adds mass B with spring/damper b and is driven by the same applied boundary
 motions: the demand r1 and the excitation actuator's actual position. It is the reference every
-test is judged against.
+test is judged against. Its actuators are :class:`sims.actuators.FirstOrder` without
+saturation, the first-order kind an assembled rig uses too.
 
 State s = [x_b, x_a, x2, v2, e1, ev1, e2, ev2]: the two actuator rods, mass A, and the emulated
 masses B and A. Inputs w = [w_b, w_a, r1, r1'], held over a cycle. The whole linear system is
@@ -26,12 +27,13 @@ from typing import Any
 import numpy as np
 
 from sims import reference as ref
+from sims.actuators import FirstOrder
 from sims.codegen import compile_update
-from sims.linear import compose_substeps, zoh
+from sims.linear import compose_substeps, zoh_state_space
 
 
 @dataclass(frozen=True)
-class Specimen:
+class TwoMassSpecimen:
     """Physical substructure: spring/damper c (to the interface), mass A, spring/damper a.
     The defaults are the reference rig's (:mod:`sims.reference`)."""
 
@@ -40,21 +42,6 @@ class Specimen:
     c_a: float = ref.C_A
     k_c: float = ref.K_C
     c_c: float = ref.C_C
-
-
-@dataclass(frozen=True)
-class Actuator:
-    """A servo-hydraulic actuator under its inner position loop.
-
-    ``bandwidth`` (rad/s) gives the first-order lag bandwidth/(s + bandwidth), the paper's
-    20/(s+20). ``ideal`` replaces the lag by a perfect transfer system: the rod moves at
-    constant speed from where it is to the command within one cycle, so it reaches each command
-    exactly at the next sample (a zero-order hold cannot be followed exactly by a rod of finite
-    speed, and a ramp keeps the specimen's dampers free of impulses).
-    """
-
-    bandwidth: float = 20.0
-    ideal: bool = False
 
 
 @dataclass(frozen=True)
@@ -80,7 +67,7 @@ _NAN = float("nan")
 SUBSTEPS = 10  # internal steps per cycle unless the rig says otherwise
 
 
-class SimulatedRig:
+class TwoMassRig:
     """Integrates the rig between cycles and samples its (noisy) sensors.
 
     Call :meth:`step` once per cycle with the commands held over that cycle; then read the
@@ -90,9 +77,9 @@ class SimulatedRig:
 
     def __init__(
         self,
-        specimen: Specimen,
-        interface: Actuator,
-        excitation: Actuator | None,
+        specimen: TwoMassSpecimen,
+        interface: FirstOrder,
+        excitation: FirstOrder | None,
         emulated: EmulatedPart | None,
         dt: float,
         substeps: int = SUBSTEPS,
@@ -100,14 +87,17 @@ class SimulatedRig:
     ) -> None:
         if dt <= 0.0 or substeps < 1:
             raise ValueError("dt must be positive and substeps at least 1")
+        for act in (interface, excitation):
+            if act is not None and (act.stroke is not None or act.velocity is not None):
+                raise ValueError("the two-mass rig's actuators have no saturation")
         self.specimen, self.emulated, self.noise = specimen, emulated, noise
         # No excitation actuator: spring/damper a is anchored to the floor. An ideal rod
         # commanded to 0 from rest at 0 is exactly that, so the matrices need no second form.
         self.has_excitation = excitation is not None
-        self.interface, self.excitation = interface, excitation or Actuator(ideal=True)
+        self.interface, self.excitation = interface, excitation or FirstOrder(ideal=True)
         self.dt, self.substeps = dt, substeps
         a, b = self._continuous()
-        self.phi_h, self.gamma_h = zoh(a, b, dt / substeps)
+        self.phi_h, self.gamma_h = zoh_state_space(a, b, dt / substeps)
         phi, gamma = compose_substeps(self.phi_h, self.gamma_h, substeps)
         self._update = compile_update(phi, gamma, "rig_update")
         self.phi, self.gamma = phi, gamma  # the per-cycle map, for bulk runs
@@ -272,23 +262,23 @@ class SimulatedRig:
         self.f_meas = self.f + uniform(-nz.force, nz.force) if nz.force > 0.0 else self.f
 
 
-def _first_order(settings: Mapping[str, Any]) -> Actuator:
+def _first_order(settings: Mapping[str, Any]) -> FirstOrder:
     """The paper rig's actuator from its settings (a first-order one, unsaturated: the
     config refuses anything else for this rig)."""
-    return Actuator(
-        bandwidth=settings.get("bandwidth", Actuator.bandwidth),
-        ideal=settings.get("ideal", Actuator.ideal),
+    return FirstOrder(
+        bandwidth=settings.get("bandwidth", FirstOrder.bandwidth),
+        ideal=settings.get("ideal", FirstOrder.ideal),
     )
 
 
-def build_two_mass(settings: Mapping[str, Any], dt: float) -> SimulatedRig:
+def build_two_mass(settings: Mapping[str, Any], dt: float) -> TwoMassRig:
     """The paper's two-mass rig from a ``sim`` settings mapping whose specimen is ``two_mass``
     (built through :func:`sims.build_rig`, which chooses the family)."""
     specimen = {k: v for k, v in settings.get("specimen", {}).items() if k != "kind"}
     em = settings.get("emulated")
     ex = settings.get("excitation_actuator", {})
-    return SimulatedRig(
-        specimen=Specimen(**specimen),
+    return TwoMassRig(
+        specimen=TwoMassSpecimen(**specimen),
         interface=_first_order(settings.get("interface_actuator", {})),
         excitation=None if ex is None else _first_order(ex),
         emulated=EmulatedPart(**em) if em is not None else None,

@@ -17,7 +17,7 @@ from sims.assembly import AssembledRig, reference_system, rig_system
 from sims.sensors import SensorSpec
 from sims.specimens import BoucWen, Linear, MRDamper
 from sims.system import compile_stepper
-from sims.two_mass import Actuator, EmulatedPart, SimulatedRig, Specimen
+from sims.two_mass import EmulatedPart, TwoMassRig, TwoMassSpecimen
 
 # The RTHS benchmark (../shared/benchmarks/rths-benchmark.md), case 1.
 K_FRAME = np.array(
@@ -167,8 +167,8 @@ def test_a_displacement_driven_actuator_refuses_a_mass_on_its_rod():
 def test_the_paper_specimen_is_one_linear_specimen():
     """Spring/damper c, mass A, spring/damper a to the floor, as M, C, K with a massless
     attachment: the same rod, force and emulated system as the paper rig's own code."""
-    sp, em, dt = Specimen(), EmulatedPart(), 1e-3
-    paper = SimulatedRig(sp, Actuator(bandwidth=20.0), None, em, dt)
+    sp, em, dt = TwoMassSpecimen(), EmulatedPart(), 1e-3
+    paper = TwoMassRig(sp, FirstOrder(bandwidth=20.0), None, em, dt)
     lin = Linear(
         m=[[0.0, 0.0], [0.0, sp.m_a]],
         c=[[sp.c_c, -sp.c_c], [-sp.c_c, sp.c_c + sp.c_a]],

@@ -235,9 +235,10 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
 
 
 def test_the_anchor_of_a_one_actuator_rig_never_moves_whatever_is_commanded():
-    from sims.two_mass import Actuator, SimulatedRig, Specimen
+    from sims.actuators import FirstOrder
+    from sims.two_mass import TwoMassRig, TwoMassSpecimen
 
-    rig = SimulatedRig(Specimen(), Actuator(), None, None, 1e-3)
+    rig = TwoMassRig(TwoMassSpecimen(), FirstOrder(), None, None, 1e-3)
     for _ in range(2000):
         rig.step(0.0, 0.02, 0.0, 0.0)  # a u_r2 no actuator plays (a CAN emulator's EX frame)
     assert rig.x_r2 == 0.0 and abs(rig.x2) < 1e-15

@@ -28,7 +28,7 @@ from rtht.config import (
 from rtht.excitation import ExcitationTable, read_time_history, sample
 from rtht.excitation.models import RampedSine, Sine, Sweep, TimeHistory
 from sims import reference as ref
-from sims.two_mass import EmulatedPart, Specimen
+from sims.two_mass import EmulatedPart, TwoMassSpecimen
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -208,7 +208,7 @@ def test_the_reference_rig_is_the_default_everywhere():
     assert ref.C_A == ref.C_B == ref.C_C == ref.DAMPING == 0.15
     paper = SpecimenConfig().model_dump(exclude={"kind"})
     assert (paper, EmulatedConfig().model_dump()) == REFERENCE_RIG
-    assert (asdict(Specimen()), asdict(EmulatedPart())) == REFERENCE_RIG
+    assert (asdict(TwoMassSpecimen()), asdict(EmulatedPart())) == REFERENCE_RIG
 
 
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("fig*.yaml")), ids=lambda p: p.stem[:5])

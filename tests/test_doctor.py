@@ -12,7 +12,7 @@ import pytest
 
 from rtht import doctor
 from rtht.cli import main
-from rtht.doctor import LoopSpec, cheap_checks, parse_cpulist
+from rtht.doctor import LoopSettings, cheap_checks, parse_cpulist
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "doctor"
 LAB, VM, BROKEN = FIXTURES / "labpc", FIXTURES / "vm", FIXTURES / "broken"
@@ -66,7 +66,7 @@ def test_cpu_lists_parse_the_kernel_format():
 
 
 def test_tuned_lab_pc_is_all_ok():
-    f = by_name(cheap_checks(LoopSpec(cpu=3), LAB))
+    f = by_name(cheap_checks(LoopSettings(cpu=3), LAB))
     assert list(f) == CHEAP
     assert {n: x.status for n, x in f.items()} == dict.fromkeys(CHEAP, "ok")
     assert "PREEMPT_RT kernel (6.1.0-18-rt-amd64)" in f["preemption"].finding
@@ -89,7 +89,7 @@ def test_tuned_lab_pc_is_all_ok():
 
 
 def test_vm_warns_with_the_fixes():
-    f = by_name(cheap_checks(LoopSpec(), VM))
+    f = by_name(cheap_checks(LoopSettings(), VM))
     status = {n: x.status for n, x in f.items()}
     assert status == {
         "preemption": "warn",
@@ -130,7 +130,7 @@ def test_vm_warns_with_the_fixes():
 
 
 def test_malformed_files_are_unknown_and_named():
-    f = by_name(cheap_checks(LoopSpec(cpu=1), BROKEN))
+    f = by_name(cheap_checks(LoopSettings(cpu=1), BROKEN))
     assert list(f) == CHEAP
     assert {n: x.status for n, x in f.items()} == dict.fromkeys(CHEAP, "unknown")
     assert "/proc/version" in f["preemption"].finding
@@ -143,7 +143,7 @@ def test_malformed_files_are_unknown_and_named():
 
 
 def test_an_empty_tree_is_all_unknown(tmp_path):
-    f = cheap_checks(LoopSpec(cpu=0), tmp_path)
+    f = cheap_checks(LoopSettings(cpu=0), tmp_path)
     assert [x.name for x in f] == CHEAP
     assert {x.status for x in f} == {"unknown"}, doctor.format_text(f)
 
@@ -153,7 +153,7 @@ def test_an_unexpected_error_is_a_finding_not_a_traceback(monkeypatch):
         raise RuntimeError("bad day")
 
     monkeypatch.setattr(doctor, "check_smt", boom)
-    f = by_name(cheap_checks(LoopSpec(cpu=3), LAB))
+    f = by_name(cheap_checks(LoopSettings(cpu=3), LAB))
     assert f["smt"].status == "unknown" and "RuntimeError: bad day" in f["smt"].finding
     assert f["preemption"].status == "ok"
 
@@ -163,32 +163,32 @@ def test_an_unexpected_error_is_a_finding_not_a_traceback(monkeypatch):
 
 def test_smt_sibling_warns_unless_isolated_too(lab):
     put(lab, f"{CPU}/cpu3/topology/thread_siblings_list", "1,3\n")
-    s = doctor.check_smt(lab, LoopSpec(cpu=3))
+    s = doctor.check_smt(lab, LoopSettings(cpu=3))
     assert s.status == "warn" and "shares its core with CPU 1" in s.finding
     assert "isolcpus=1,3" in s.fix and "cpu1/online" in s.fix and "nosmt" in s.fix
     assert s.data["siblings"] == [1]
     put(lab, f"{CPU}/cpu3/topology/thread_siblings_list", "2-3\n")
-    s = doctor.check_smt(lab, LoopSpec(cpu=3))
+    s = doctor.check_smt(lab, LoopSettings(cpu=3))
     assert s.status == "ok" and "CPU 2, which is isolated too" in s.finding
 
 
 def test_a_powersave_governor_warns(lab):
     put(lab, f"{CPU}/cpu3/cpufreq/scaling_governor", "powersave\n")
-    g = doctor.check_governor(lab, LoopSpec(cpu=3))
+    g = doctor.check_governor(lab, LoopSettings(cpu=3))
     assert g.status == "warn" and "governor powersave" in g.finding
     assert "cpupower frequency-set -g performance" in g.fix and "cpu3/cpufreq" in g.fix
-    assert doctor.check_governor(lab, LoopSpec(cpu=2)).status == "ok"  # only the loop's CPU
+    assert doctor.check_governor(lab, LoopSettings(cpu=2)).status == "ok"  # only the loop's CPU
 
 
 def test_loop_cpu_not_isolated_or_outside_the_cpuset(lab):
-    i = doctor.check_isolation(lab, LoopSpec(cpu=1))
+    i = doctor.check_isolation(lab, LoopSettings(cpu=1))
     assert i.status == "warn" and "is not isolated" in i.finding and "rig.loop.cpu: 3" in i.fix
     # unset: the loop takes the last allowed CPU (1: isolcpus keeps 2-3 out of the affinity)
-    i = doctor.check_isolation(lab, LoopSpec())
+    i = doctor.check_isolation(lab, LoopSettings())
     assert i.status == "warn" and "never lands on an isolated CPU" in i.fix
-    i = doctor.check_isolation(lab, LoopSpec(cpu=7))
+    i = doctor.check_isolation(lab, LoopSettings(cpu=7))
     assert i.status == "fail" and "outside this process's cpuset (0-3)" in i.finding
-    s = doctor.check_smt(lab, LoopSpec(cpu=7))
+    s = doctor.check_smt(lab, LoopSettings(cpu=7))
     assert s.status == "fail" and "does not exist" in s.finding and "0-3" in s.fix
 
 
@@ -196,15 +196,15 @@ def test_isolation_from_the_cmdline_flags_and_cpuset_partitions(lab):
     (lab / CPU / "isolated").unlink()
     put(lab, "proc/cmdline", "ro isolcpus=managed_irq,domain,2-3 nohz_full=3\n")
     put(lab, f"{CPU}/nohz_full", "(null)\n")
-    i = doctor.check_isolation(lab, LoopSpec(cpu=2))
+    i = doctor.check_isolation(lab, LoopSettings(cpu=2))
     assert i.status == "ok" and i.data["isolated"] == [2, 3] and i.data["nohz_full"] == []
     assert "no nohz_full on it" in i.finding
     (lab / CPU / "nohz_full").unlink()  # without the file, the command line says
     put(lab, "proc/cmdline", "ro nohz_full=3\n")
-    i = doctor.check_isolation(lab, LoopSpec(cpu=3))
+    i = doctor.check_isolation(lab, LoopSettings(cpu=3))
     assert i.status == "warn" and "nohz_full but not isolated" in i.finding
     put(lab, "sys/fs/cgroup/cpuset.cpus.isolated", "3\n")  # a cgroup v2 isolated partition
-    assert doctor.check_isolation(lab, LoopSpec(cpu=3)).status == "ok"
+    assert doctor.check_isolation(lab, LoopSettings(cpu=3)).status == "ok"
 
 
 def test_preempt_dynamic_mode_and_older_kernels(lab):
@@ -232,9 +232,9 @@ def test_rtprio_limit_instead_of_cap_sys_nice(tmp_path):
         limits.replace("Max realtime priority     0                    0",
                        "Max realtime priority     99                   99")
     )  # fmt: skip
-    c = doctor.check_capabilities(root, LoopSpec(priority=80))
+    c = doctor.check_capabilities(root, LoopSettings(priority=80))
     assert c.status == "ok" and "(RLIMIT_RTPRIO 99)" in c.finding
-    assert doctor.check_capabilities(root, LoopSpec(priority=99)).status == "ok"
+    assert doctor.check_capabilities(root, LoopSettings(priority=99)).status == "ok"
 
 
 def test_timer_slack_is_live_and_can_be_replaced(monkeypatch):

@@ -13,19 +13,20 @@ import math
 import numpy as np
 import pytest
 
+from sims.actuators import FirstOrder
 from sims.codegen import compile_update
-from sims.linear import compose_substeps, zoh
-from sims.two_mass import Actuator, EmulatedPart, Noise, SimulatedRig, Specimen
+from sims.linear import compose_substeps, zoh_state_space
+from sims.two_mass import EmulatedPart, Noise, TwoMassRig, TwoMassSpecimen
 
 DT = 1e-3
-SPEC = Specimen()  # the reference rig (sims.reference): m_A = 1, k_a = 100, k_c = 235
+SPEC = TwoMassSpecimen()  # the reference rig (sims.reference): m_A = 1, k_a = 100, k_c = 235
 EMU = EmulatedPart()  # m_B = 1, k_b = 100; every damper 0.15 N s/m
 # For the checks against a steady state (harmonic, static), whose transient must die out within
 # the run: the reference rig's light damping (0.15 N s/m) would need minutes of model time.
-DAMPED_SPEC = Specimen(c_a=1.0, c_c=1.0)
+DAMPED_SPEC = TwoMassSpecimen(c_a=1.0, c_c=1.0)
 DAMPED_EMU = EmulatedPart(c_b=1.0)
-IDEAL = Actuator(ideal=True)
-LAG = Actuator(bandwidth=20.0)
+IDEAL = FirstOrder(ideal=True)
+LAG = FirstOrder(bandwidth=20.0)
 
 
 # --- closed-form single-DOF responses: m x'' + c x' + k x = forcing (underdamped) ---------
@@ -68,7 +69,7 @@ def harmonic_gain(m, c, k, k_in, c_in, w) -> complex:
     return (k_in + 1j * w * c_in) / (k - m * w * w + 1j * w * c)
 
 
-def run(rig: SimulatedRig, n: int, u=0.0, u_r2=0.0, r1=0.0, r1_dot=0.0) -> dict[str, np.ndarray]:
+def run(rig: TwoMassRig, n: int, u=0.0, u_r2=0.0, r1=0.0, r1_dot=0.0) -> dict[str, np.ndarray]:
     """Step the rig n cycles with commands (constants or callables of the cycle index)."""
     names = ("x1", "x2", "f", "x_r2", "emu_x1", "emu_x2", "emu_f", "x1_meas", "x2_meas", "f_meas")
     out = {name: np.empty(n + 1) for name in names}
@@ -93,7 +94,7 @@ def test_zoh_matches_the_closed_form_sdof_transition():
     m, c, k, h = 2.0, 0.6, 50.0, 0.013
     a = np.array([[0.0, 1.0], [-k / m, -c / m]])
     b = np.array([[0.0], [1.0 / m]])
-    phi, gamma = zoh(a, b, h)
+    phi, gamma = zoh_state_space(a, b, h)
     x_a, v_a = free_response(m, c, k, 1.0, 0.0, h)
     x_b, v_b = free_response(m, c, k, 0.0, 1.0, h)
     np.testing.assert_allclose(phi, [[x_a, x_b], [v_a, v_b]], rtol=1e-12, atol=1e-14)
@@ -104,7 +105,8 @@ def test_zoh_matches_the_closed_form_sdof_transition():
 
 def test_compiled_update_free_response_stays_on_the_analytic_curve():
     m, c, k, h = 1.0, 0.8, 400.0, 1e-3
-    phi, gamma = zoh(np.array([[0.0, 1.0], [-k / m, -c / m]]), np.array([[0.0], [1.0 / m]]), h)
+    a, b = np.array([[0.0, 1.0], [-k / m, -c / m]]), np.array([[0.0], [1.0 / m]])
+    phi, gamma = zoh_state_space(a, b, h)
     update = compile_update(phi, gamma)
     s, w = [0.01, -0.3], [0.0]
     n = 10_000  # 10 s, about 32 periods: rounding must not accumulate into drift
@@ -129,7 +131,7 @@ def test_compiled_update_forced_response_amplitude_and_phase():
             [0.0, 0.0, -w, 0.0],
         ]
     )
-    phi, gamma = zoh(a, np.zeros((4, 0)), h)
+    phi, gamma = zoh_state_space(a, np.zeros((4, 0)), h)
     update = compile_update(phi, gamma)
     s = [0.0, 0.0, 0.0, 1.0]
     n = 12_000  # transient decays as exp(-t): e^-12 after 12 s
@@ -167,9 +169,9 @@ def test_composed_substeps_equal_one_exact_step_of_the_whole_cycle():
     a = rng.normal(size=(4, 4)) - 2.0 * np.eye(4)
     b = rng.normal(size=(4, 2))
     h, n = 2.5e-4, 7
-    phi_h, gamma_h = zoh(a, b, h)
+    phi_h, gamma_h = zoh_state_space(a, b, h)
     phi_n, gamma_n = compose_substeps(phi_h, gamma_h, n)
-    phi_t, gamma_t = zoh(a, b, n * h)
+    phi_t, gamma_t = zoh_state_space(a, b, n * h)
     np.testing.assert_allclose(phi_n, phi_t, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(gamma_n, gamma_t, rtol=1e-12, atol=1e-16)
     s, w = rng.normal(size=4), rng.normal(size=2)
@@ -192,7 +194,7 @@ def test_specimen_mass_free_and_step_response_with_rods_held():
     gives it.
     """
     d = 0.02
-    rig = SimulatedRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=4)
+    rig = TwoMassRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=4)
     rig.reset(x1=0.0, x_r2=d)
     m, c, k = SPEC.m_a, SPEC.c_a + SPEC.c_c, SPEC.k_a + SPEC.k_c
     x0 = SPEC.k_a * d / k
@@ -224,7 +226,7 @@ def test_specimen_mass_steady_state_harmonic_response():
     """r2 rod driven sinusoidally, interface rod held at 0: amplitude and phase vs H(iw)."""
     y, f_hz = 0.01, 2.0
     w = 2 * math.pi * f_hz
-    rig = SimulatedRig(DAMPED_SPEC, IDEAL, IDEAL, DAMPED_EMU, DT, substeps=4)
+    rig = TwoMassRig(DAMPED_SPEC, IDEAL, IDEAL, DAMPED_EMU, DT, substeps=4)
     n = 12_000
     out = run(rig, n, u_r2=lambda k: y * math.sin(w * (k + 1) * DT))
     t = out["t"]
@@ -239,7 +241,7 @@ def test_specimen_mass_steady_state_harmonic_response():
 
 def test_first_order_actuator_step_is_exactly_exponential():
     bw, d = 20.0, 0.03
-    rig = SimulatedRig(SPEC, Actuator(bandwidth=bw), Actuator(bandwidth=bw), EMU, DT, substeps=3)
+    rig = TwoMassRig(SPEC, FirstOrder(bandwidth=bw), FirstOrder(bandwidth=bw), EMU, DT, substeps=3)
     out = run(rig, 500, u=d, u_r2=-d)
     expected = d * (1.0 - np.exp(-bw * out["t"]))
     np.testing.assert_allclose(out["x1"], expected, atol=1e-14)
@@ -247,7 +249,7 @@ def test_first_order_actuator_step_is_exactly_exponential():
 
 
 def test_ideal_actuator_reaches_each_command_at_the_next_sample():
-    rig = SimulatedRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=5)
+    rig = TwoMassRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=5)
     cmds = np.random.default_rng(1).uniform(-0.05, 0.05, size=(50, 2))
     out = run(rig, 50, u=lambda k: cmds[k, 0], u_r2=lambda k: cmds[k, 1])
     np.testing.assert_allclose(out["x1"][1:], cmds[:, 0], atol=1e-15)
@@ -259,7 +261,7 @@ def test_ideal_actuator_reaches_each_command_at_the_next_sample():
 
 def _emulated_free_response(n: int) -> dict[str, np.ndarray]:
     """Emulated chain released from its static equilibrium with the r2 rod at 0.02 m."""
-    rig = SimulatedRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=4)
+    rig = TwoMassRig(SPEC, IDEAL, IDEAL, EMU, DT, substeps=4)
     rig.reset(x1=0.0, x_r2=0.02)
     return run(rig, n)
 
@@ -324,8 +326,8 @@ def test_emulated_system_follows_the_same_boundary_motion():
     """The emulated chain's r2 end is the excitation rod's actual position, not its command:
     with a lagging actuator the emulated masses see the lagged motion."""
     w = 2 * math.pi * 1.0
-    lag = SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=4)
-    ideal_r2 = SimulatedRig(SPEC, LAG, IDEAL, EMU, DT, substeps=4)
+    lag = TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=4)
+    ideal_r2 = TwoMassRig(SPEC, LAG, IDEAL, EMU, DT, substeps=4)
     cmd = lambda k: 0.01 * math.sin(w * (k + 1) * DT)  # noqa: E731
     a = run(lag, 3000, u_r2=cmd)
     b = run(ideal_r2, 3000, u_r2=cmd)
@@ -339,7 +341,7 @@ def test_emulated_system_follows_the_same_boundary_motion():
 def test_static_equilibrium_after_a_step():
     u, u_r2, r1 = 0.01, -0.02, 0.015
     SPEC, EMU = DAMPED_SPEC, DAMPED_EMU  # noqa: N806 - the module's names, damped
-    rig = SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=4)
+    rig = TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=4)
     out = run(rig, 40_000, u=u, u_r2=u_r2, r1=r1)
     x2 = (SPEC.k_c * u + SPEC.k_a * u_r2) / (SPEC.k_c + SPEC.k_a)
     kk = np.array([[EMU.k_b + SPEC.k_c, -SPEC.k_c], [-SPEC.k_c, SPEC.k_c + SPEC.k_a]])
@@ -359,7 +361,7 @@ def test_static_equilibrium_after_a_step():
 
 @pytest.mark.parametrize("actuator", [LAG, IDEAL], ids=["first-order", "ideal"])
 def test_reset_is_a_rest_state(actuator):
-    rig = SimulatedRig(SPEC, actuator, actuator, EMU, DT, substeps=4)
+    rig = TwoMassRig(SPEC, actuator, actuator, EMU, DT, substeps=4)
     rig.reset(x1=0.012, x_r2=-0.007)
     before = (rig.x1, rig.x2, rig.f, rig.x_r2, rig.emu_x1, rig.emu_x2, rig.emu_f)
     out = run(rig, 2000, u=0.012, u_r2=-0.007)
@@ -370,7 +372,7 @@ def test_reset_is_a_rest_state(actuator):
 
 
 def test_without_emulated_part_the_truth_is_nan():
-    rig = SimulatedRig(SPEC, LAG, LAG, None, DT)
+    rig = TwoMassRig(SPEC, LAG, LAG, None, DT)
     rig.step(0.01, 0.0, 0.0, 0.0)
     assert math.isnan(rig.emu_x1) and math.isnan(rig.emu_x2) and math.isnan(rig.emu_f)
     assert math.isfinite(rig.x2) and rig.x1 > 0.0
@@ -378,16 +380,16 @@ def test_without_emulated_part_the_truth_is_nan():
 
 def test_rig_rejects_a_bad_step():
     with pytest.raises(ValueError):
-        SimulatedRig(SPEC, LAG, LAG, EMU, 0.0)
+        TwoMassRig(SPEC, LAG, LAG, EMU, 0.0)
     with pytest.raises(ValueError):
-        SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=0)
+        TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=0)
 
 
 def test_finer_internal_step_does_not_change_the_sampled_physics():
     """Exact ZOH: the number of substeps changes nothing for a first-order actuator rig."""
     cmd = lambda k: 0.01 * math.sin(0.005 * k)  # noqa: E731
-    a = run(SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=1), 2000, u=cmd, u_r2=cmd, r1=cmd)
-    b = run(SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=16), 2000, u=cmd, u_r2=cmd, r1=cmd)
+    a = run(TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=1), 2000, u=cmd, u_r2=cmd, r1=cmd)
+    b = run(TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=16), 2000, u=cmd, u_r2=cmd, r1=cmd)
     for name in ("x1", "x2", "f", "emu_x1", "emu_f"):
         np.testing.assert_allclose(a[name], b[name], atol=1e-12)
 
@@ -396,7 +398,7 @@ def test_finer_internal_step_does_not_change_the_sampled_physics():
 
 
 def _noisy(seed: int, disp: float = 0.001, force: float = 0.05) -> dict[str, np.ndarray]:
-    rig = SimulatedRig(SPEC, LAG, LAG, EMU, DT, substeps=2, noise=Noise(disp, force, seed))
+    rig = TwoMassRig(SPEC, LAG, LAG, EMU, DT, substeps=2, noise=Noise(disp, force, seed))
     return run(rig, 20_000, u=lambda k: 0.01 * math.sin(0.003 * k))
 
 
@@ -429,10 +431,11 @@ def test_noise_is_uniform_within_its_amplitude(meas, true, amp):
 
 @pytest.mark.parametrize("ideal", [False, True], ids=["first-order", "ideal"])
 def test_bulk_run_of_the_emulated_system_equals_stepping(ideal):
-    from sims.two_mass import Actuator, EmulatedPart, SimulatedRig, Specimen
+    from sims.two_mass import EmulatedPart, TwoMassRig, TwoMassSpecimen
 
     def rig():
-        return SimulatedRig(Specimen(), Actuator(), Actuator(ideal=ideal), EmulatedPart(), 1e-3)
+        ideal_r2 = FirstOrder(ideal=ideal)
+        return TwoMassRig(TwoMassSpecimen(), FirstOrder(), ideal_r2, EmulatedPart(), 1e-3)
 
     n = 5000
     t = np.arange(n) * 1e-3

@@ -28,7 +28,7 @@ from rtht.sweep.rows import (
     redundant_inputs,
     write_parquet,
 )
-from rtht.sweep.spec import RunTask, Sweep, SweepError, load_sweep, plan
+from rtht.sweep.spec import RunTask, SweepError, SweepFile, load_sweep, plan
 from rtht.sweep.task import task_row
 
 # --- the whole sweep --------------------------------------------------------------------------
@@ -157,7 +157,7 @@ def check_space(need: Mapping[Path, list[tuple[str, int]]]) -> None:
 
 
 def run_sweep(
-    sweep: Sweep | str | Path,
+    sweep: SweepFile | str | Path,
     out: str | Path | None = None,
     *,
     workers: int | None = None,
@@ -170,7 +170,7 @@ def run_sweep(
     written at the end from the same rows. SIGINT or SIGTERM stops the sweep with the rows
     done written (``interrupted``); a row that cannot be written (a full disk) stops it with
     the rows before it safe in the CSV (``disk_error``)."""
-    if not isinstance(sweep, Sweep):
+    if not isinstance(sweep, SweepFile):
         sweep = load_sweep(sweep)
     paths = output_paths(out) if out is not None else None
     for p in paths or ():
@@ -244,7 +244,7 @@ def run_sweep(
     return result
 
 
-def _finish_outputs(sweep: Sweep, result: SweepResult, table: RowTable, parquet: Path) -> None:
+def _finish_outputs(sweep: SweepFile, result: SweepResult, table: RowTable, parquet: Path) -> None:
     """The CSV rewritten in run order, then the Parquet: either may fail on a full disk,
     and then the CSV still holds every row (in the order the runs finished)."""
     if [r["run"] for r in table.rows] != [r["run"] for r in result.rows] or (

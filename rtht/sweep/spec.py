@@ -295,7 +295,7 @@ class SweepConfig(Model):
 
 
 @dataclass(frozen=True)
-class Sweep:
+class SweepFile:
     """A validated sweep file and where it is (its scenario paths are relative to it)."""
 
     config: SweepConfig
@@ -311,15 +311,15 @@ class Sweep:
         return [(n, (base / p).resolve()) for n, p in self.config.case_paths]
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def load_sweep(path: str | Path) -> SweepFile:
     return sweep_from_dict(load_yaml(path), path)
 
 
-def sweep_from_dict(data: dict[str, Any], origin: str | Path) -> Sweep:
+def sweep_from_dict(data: dict[str, Any], origin: str | Path) -> SweepFile:
     """A sweep given as data (tests, benches); scenario paths are relative to ``origin``'s
     folder, as if the data were the file ``origin``."""
     try:
-        return Sweep(validate(SweepConfig, data, origin), Path(origin))
+        return SweepFile(validate(SweepConfig, data, origin), Path(origin))
     except ConfigError as exc:  # the file-wide checks name their own field
         text = str(exc).replace(": (top level): Value error, ", ": ", 1)
         raise SweepError(text.replace(": Value error, ", ": ", 1)) from None
@@ -351,7 +351,7 @@ def build_scenario(data: dict[str, Any], origin: Path) -> Scenario:
 
 
 def plan(
-    sweep: Sweep, keep_logs: str | Path | None = None, check: bool = False
+    sweep: SweepFile, keep_logs: str | Path | None = None, check: bool = False
 ) -> list[RunTask]:
     """Every run's inputs and scenario, in run order: case, then grid point, then draw. A
     file-level mistake (a bad scenario, an unknown path, a base that is not a number) raises
