@@ -8,6 +8,7 @@ import ast
 import math
 import operator
 from collections.abc import Callable, Iterable, Mapping
+from typing import cast
 
 from rtht.errors import RthtError
 
@@ -36,14 +37,17 @@ _ARITY = {
     "min": (2, 64),
     "max": (2, 64),
 }
-_BINARY = {
+_BINARY: dict[type[ast.operator], Callable[[float, float], float | complex]] = {
     ast.Add: operator.add,
     ast.Sub: operator.sub,
     ast.Mult: operator.mul,
     ast.Div: operator.truediv,
     ast.Pow: operator.pow,
 }
-_UNARY = {ast.USub: operator.neg, ast.UAdd: operator.pos}
+_UNARY: dict[type[ast.unaryop], Callable[[float], float]] = {
+    ast.USub: operator.neg,
+    ast.UAdd: operator.pos,
+}
 _SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 ALLOWED = "numbers, names, + - * / **, unary -, and sqrt exp log abs min max"
 
@@ -136,7 +140,9 @@ class Expr:
 
     def _eval(self, node: ast.AST, env: Mapping[str, float]) -> float:
         if isinstance(node, ast.Constant):
-            return float(node.value)  # floats only: 10 ** 10 ** 10 overflows, never hangs
+            # an int or float, as _check made sure (the type system cannot follow it there)
+            value = cast("int | float", node.value)
+            return float(value)  # floats only: 10 ** 10 ** 10 overflows, never hangs
         if isinstance(node, ast.Name):
             return float(env[node.id])
         if isinstance(node, ast.BinOp):

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rtht.config import (
     ConfigError,
@@ -30,6 +30,9 @@ from rtht.sweep.rows import (
 )
 from rtht.sweep.spec import RunTask, SweepError, SweepFile, load_sweep, plan
 from rtht.sweep.task import task_row
+
+if TYPE_CHECKING:  # rich is loaded only when the bar is on
+    from rich.progress import Progress
 
 # --- the whole sweep --------------------------------------------------------------------------
 
@@ -276,7 +279,7 @@ class _progress_bar:
 
     def __init__(self, on: bool, total: int, name: str) -> None:
         self._on, self._total, self._name = on, total, name
-        self._bar = None
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Callable[[dict[str, Any]], None]:
         if not self._on:
@@ -291,7 +294,7 @@ class _progress_bar:
             TimeRemainingColumn,
         )
 
-        self._bar = Progress(
+        self._bar = bar = Progress(
             TextColumn("{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
@@ -302,14 +305,14 @@ class _progress_bar:
             TextColumn("{task.fields[note]}"),
             console=Console(stderr=True),
         )
-        self._bar.start()
-        task = self._bar.add_task(self._name, total=self._total, note="")
+        bar.start()
+        task = bar.add_task(self._name, total=self._total, note="")
         bad = [0]
 
         def advance(row: dict[str, Any]) -> None:
             bad[0] += not row.get("stable")
             note = f"[red]{bad[0]} not stable" if bad[0] else ""
-            self._bar.update(task, advance=1, note=note)
+            bar.update(task, advance=1, note=note)
 
         return advance
 

@@ -141,7 +141,8 @@ class Parameter(Model):
             raise ValueError("min and max truncate a random variable; a grid or value has none")
         if self.min is not None and self.max is not None and not self.min < self.max:
             raise ValueError(f"min {self.min} must be below max {self.max}")
-        if kind == "uniform" and not self.uniform[0] < self.uniform[1]:
+        # kind names the one field given: the "is not None" below only tells the type checker
+        if kind == "uniform" and self.uniform is not None and not self.uniform[0] < self.uniform[1]:
             raise ValueError(f"uniform: [lo, hi] needs lo < hi, got {list(self.uniform)}")
         # Every draw and grid value a finite float: numpy's uniform raises OverflowError on an
         # infinite width (hi - lo of [-1e308, 1e308]), linspace gives nan, and normal and
@@ -150,9 +151,17 @@ class Parameter(Model):
             getattr(self, kind)[1] - getattr(self, kind)[0]
         ):
             raise ValueError(f"{kind}: the width of {list(getattr(self, kind)[:2])} overflows")
-        if kind == "normal" and not math.isfinite(abs(self.normal[0]) + SPAN * self.normal[1]):
+        if (
+            kind == "normal"
+            and self.normal is not None
+            and not math.isfinite(abs(self.normal[0]) + SPAN * self.normal[1])
+        ):
             raise ValueError(f"normal: {list(self.normal)}: mean ± {SPAN} sd overflows")
-        if kind == "lognormal" and not (self.lognormal[0] + SPAN * self.lognormal[1] < LOG_MAX):
+        if (
+            kind == "lognormal"
+            and self.lognormal is not None
+            and not (self.lognormal[0] + SPAN * self.lognormal[1] < LOG_MAX)
+        ):
             raise ValueError(f"lognormal: {list(self.lognormal)}: exp(mu + {SPAN} sigma) overflows")
         return self
 
