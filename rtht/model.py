@@ -57,6 +57,11 @@ class NumericalSubstructure(Protocol):
         """Every DOF's displacement at the current sample, by DOF name."""
         ...
 
+    @property
+    def state(self) -> list[float]:
+        """The full state [x, x'] at the current sample (a pause logs it)."""
+        ...
+
 
 def mck_matrices(
     sub: ChainSubstructure | MCKSubstructure,
