@@ -1,7 +1,8 @@
 """One validation path (issue 21): ``rtht check`` refuses what ``rtht sim`` and a daemon START
 refuse, with the same one line, because all three call rtht.config.check_run. Non-finite
 derived parameters are refused there (generated code never sees ``inf``), the loop rate has
-bounds, and numpy's RuntimeWarnings never precede the line. Run through the real CLI."""
+bounds, and numpy's RuntimeWarnings never precede the line. Run through the real CLI,
+in-process (``rtht_main``: what it prints and returns, warnings included, is the process's)."""
 
 from __future__ import annotations
 
@@ -140,48 +141,48 @@ NON_FINITE = [
     ("name", "data", "field", "cause"), NON_FINITE, ids=[c[0] for c in NON_FINITE]
 )
 def test_non_finite_derived_parameters_are_refused_by_check_and_sim_alike(
-    rtht_cli, tmp_path, name, data, field, cause
+    rtht_main, tmp_path, name, data, field, cause
 ):
     path = write(tmp_path, name, data)
-    check = one_line_error(rtht_cli("check", path), path, field)
+    check = one_line_error(rtht_main("check", path), path, field)
     assert cause in check
     out = tmp_path / "run.mcap"
-    sim = rtht_cli("sim", path, "--out", out, "--duration", "0.05")
+    sim = rtht_main("sim", path, "--out", out, "--duration", "0.05")
     assert one_line_error(sim, path, field) == check  # the one validation path
     assert not out.exists()  # refused before anything ran or was written
 
 
 @pytest.mark.parametrize("rate", [1e-300, 0.001, 0.05, 9.99, 20_001.0])
-def test_a_loop_rate_out_of_bounds_is_one_line(rtht_cli, tmp_path, rate):
+def test_a_loop_rate_out_of_bounds_is_one_line(rtht_main, tmp_path, rate):
     path = write(tmp_path, "rate", edited(boucwen(), "rig.loop", {"rate_hz": rate}))
-    line = one_line_error(rtht_cli("check", path), path, "rig.loop.rate_hz")
+    line = one_line_error(rtht_main("check", path), path, "rig.loop.rate_hz")
     assert str(rate) in line or f"{rate:g}" in line
 
 
 @pytest.mark.parametrize("rate", [10.0, 4096.0, 20_000.0])  # docs/user-guide.md
-def test_the_loop_rate_bounds_are_inclusive_and_take_the_benchmark(rtht_cli, tmp_path, rate):
+def test_the_loop_rate_bounds_are_inclusive_and_take_the_benchmark(rtht_main, tmp_path, rate):
     path = write(tmp_path, "rate", edited(boucwen(), "rig.loop", {"rate_hz": rate}))
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(f"{path}: ok (scenario)")
 
 
-def test_a_period_the_heartbeat_timeout_cannot_cover_is_refused(rtht_cli, tmp_path):
+def test_a_period_the_heartbeat_timeout_cannot_cover_is_refused(rtht_main, tmp_path):
     """The loop beats its heartbeat once a cycle: a period longer than half the daemon's
     heartbeat_timeout would make every late cycle look like a hung loop."""
     data = edited(boucwen(), "rig.loop", {"rate_hz": 100.0})
     path = write(tmp_path, "beat", edited(data, "rig.daemon", {"heartbeat_timeout": 0.01}))
-    line = one_line_error(rtht_cli("check", path), path, "rig.loop.rate_hz")
+    line = one_line_error(rtht_main("check", path), path, "rig.loop.rate_hz")
     assert "heartbeat_timeout" in line
 
 
-def test_check_of_a_rig_file_builds_its_backend_as_serve_would(rtht_cli, tmp_path):
+def test_check_of_a_rig_file_builds_its_backend_as_serve_would(rtht_main, tmp_path):
     """A rig file alone: its sim model is built at the loop rate (``rtht serve`` configures
     it at start and would refuse it), so check refuses it too."""
     rig = boucwen()["rig"]
     rig["sim"]["specimen"]["c"] = 1.0e308
     path = write(tmp_path, "rig", rig)
-    line = one_line_error(rtht_cli("check", path), path, "sim")
+    line = one_line_error(rtht_main("check", path), path, "sim")
     assert "output 'f'" in line
 
 
@@ -205,12 +206,14 @@ WARNED = [  # at af4ecec, `rtht sim` printed numpy RuntimeWarnings before its on
 
 
 @pytest.mark.parametrize(("name", "data", "field"), WARNED, ids=[c[0] for c in WARNED])
-def test_a_numpy_overflow_on_an_error_path_prints_no_warning(rtht_cli, tmp_path, name, data, field):
+def test_a_numpy_overflow_on_an_error_path_prints_no_warning(
+    rtht_main, tmp_path, name, data, field
+):
     """An overflow while the test is built: the one line, no RuntimeWarning before it."""
     path = write(tmp_path, name, data)
     out = tmp_path / "run.mcap"
-    one_line_error(rtht_cli("sim", path, "--out", out, "--duration", "0.05"), path, field)
-    one_line_error(rtht_cli("check", path), path, field)
+    one_line_error(rtht_main("sim", path, "--out", out, "--duration", "0.05"), path, field)
+    one_line_error(rtht_main("check", path), path, field)
 
 
 def test_start_refuses_what_check_refuses(tmp_path):
