@@ -127,6 +127,7 @@ def test_rtht_check_names_file_and_field(tmp_path, capsys, name):
     assert_one_line_error(err, path, needle)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SUBPROCESS)
 def test_rtht_check_process_refuses_a_bad_file(tmp_path, rtht_cli, name):
     text, needle = BAD_FILES[name]
@@ -148,6 +149,7 @@ def test_rtht_sim_refuses_a_bad_file_and_runs_nothing(tmp_path, capsys, name):
     assert not out.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SUBPROCESS)
 def test_rtht_sim_process_refuses_a_bad_file(tmp_path, rtht_cli, name):
     text, needle = BAD_FILES[name]
@@ -159,26 +161,26 @@ def test_rtht_sim_process_refuses_a_bad_file(tmp_path, rtht_cli, name):
     assert not out.exists()
 
 
-def test_a_mistyped_section_name_is_named(tmp_path, rtht_cli):
+def test_a_mistyped_section_name_is_named(tmp_path, rtht_main):
     path = write(tmp_path, "typo", edited("  controller:", "  contoller:"))
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, path, "test.contoller")
 
 
 @pytest.mark.parametrize("kind", ["missing", "directory", "not-utf8"])
-def test_unreadable_file_is_one_line(tmp_path, rtht_cli, capsys, kind):
+def test_unreadable_file_is_one_line(tmp_path, rtht_main, capsys, kind):
     path = tmp_path / "scenario.yaml"
     if kind == "directory":
         path.mkdir()
     elif kind == "not-utf8":
         path.write_bytes(b"\xff\xfe\x00test: 1\n")
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, path, "cannot read")
     out = tmp_path / "x.mcap"
     if kind == "missing":
-        proc = rtht_cli("sim", path, "--out", out)  # sim also takes a shipped scenario's name
+        proc = rtht_main("sim", path, "--out", out)  # sim also takes a shipped scenario's name
         assert proc.returncode == 2
         assert_one_line_error(proc.stderr, path, "no such file, nor a shipped scenario")
     else:
@@ -187,10 +189,10 @@ def test_unreadable_file_is_one_line(tmp_path, rtht_cli, capsys, kind):
     assert not out.exists()
 
 
-def test_every_shipped_scenario_passes_check(rtht_cli):
+def test_every_shipped_scenario_passes_check(rtht_main):
     files = sorted(SCENARIOS.glob("*.yaml"))
     assert len(files) == 14  # the paper's seven, the physical side's three, the benchmark's four
-    proc = rtht_cli("check", *files)
+    proc = rtht_main("check", *files)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
     verdicts = [line for line in proc.stdout.splitlines() if not line.startswith(" ")]
@@ -277,6 +279,7 @@ def test_bad_csv_time_history_stops_sim_with_one_line(tmp_path, capsys, name):
     assert not out.exists()  # nothing ran, so no log
 
 
+@pytest.mark.slow
 def test_bad_csv_time_history_through_the_process(tmp_path, rtht_cli):
     path = csv_scenario(tmp_path, BAD_CSV["non-numeric"])
     out = tmp_path / "run.mcap"
@@ -288,18 +291,18 @@ def test_bad_csv_time_history_through_the_process(tmp_path, rtht_cli):
 
 
 @pytest.mark.parametrize("csv_text", [BAD_CSV["non-numeric"], None], ids=["bad-row", "missing"])
-def test_rtht_check_rejects_a_bad_csv_time_history(tmp_path, rtht_cli, csv_text):
+def test_rtht_check_rejects_a_bad_csv_time_history(tmp_path, rtht_main, csv_text):
     path = csv_scenario(tmp_path, csv_text or "0,0\n1,0\n")
     if csv_text is None:
         (tmp_path / "motion.csv").unlink()
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert_one_line_error(proc.stderr, path, "motion.csv")
     assert_names_the_csv(proc.stderr.strip(), path, tmp_path / "motion.csv")
 
 
-def test_csv_scenario_runs_with_a_path_relative_to_the_scenario(tmp_path, rtht_cli):
+def test_csv_scenario_runs_with_a_path_relative_to_the_scenario(tmp_path, rtht_main):
     from rtht.log.reader import open_log
 
     t = np.linspace(0.0, 2.0, 9)
@@ -309,7 +312,7 @@ def test_csv_scenario_runs_with_a_path_relative_to_the_scenario(tmp_path, rtht_c
         tmp_path, "# recorded motion\ntime,disp\n" + rows + "\n", value_column="disp", scale=2.0
     )
     out = tmp_path / "run.mcap"
-    proc = rtht_cli("sim", path, "--out", out, "--duration", "1.5", cwd=tmp_path.parent)
+    proc = rtht_main("sim", path, "--out", out, "--duration", "1.5", cwd=tmp_path.parent)
     assert proc.returncode == 0, proc.stderr
     c = open_log(out).cycles
     np.testing.assert_allclose(c["r2"], 2.0 * np.interp(c["t"], t, x), atol=1e-15)
