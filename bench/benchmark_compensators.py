@@ -3,7 +3,7 @@
 For each case (``sims/scenarios/rths-benchmark-caseN.yaml``) the compensators are configured
 by the rules of :mod:`rtht.control.blocks.design` from that case's own plant and frame (never
 by hand per case), written as scenario files to ``sims/scenarios/benchmark/`` (the shipped
-settings), run on the nominal plant and scored by J1-J9 (``rtht.metrics.benchmark_criteria``,
+settings), run on the nominal plant and scored by J1-J9 (``rtht.replay.metrics.benchmark_criteria``,
 as ``rtht replay`` computes them). ``--perturbed N`` also runs each file on N perturbed plants
 (the notes' four parameters, ``sims/sweeps/rths-benchmark-perturbed.yaml``'s distributions)
 through ``rtht sweep``'s machinery and prints the mean, std and max of each J.
@@ -23,7 +23,7 @@ import yaml
 from rtht.config import load_scenario
 from rtht.control.blocks.design import HEADER, case_settings
 from rtht.log.reader import open_log
-from rtht.metrics import benchmark_criteria
+from rtht.replay.metrics import benchmark_criteria
 from rtht.runner import run_fast
 
 REPO = Path(__file__).resolve().parents[1]

@@ -20,7 +20,8 @@ import numpy as np
 from rtht.cli import with_rig
 from rtht.config import load_scenario
 from rtht.log.reader import open_log
-from rtht.report import test_metrics
+from rtht.replay.loader import load
+from rtht.replay.report import run_metrics
 from rtht.runner import run_fast
 
 REPO = Path(__file__).resolve().parents[1]
@@ -51,8 +52,8 @@ def compare(path: Path, duration: float | None, tmp: Path) -> dict:
         scale = float(np.max(np.abs(a))) or 1.0
         diff[f] = (float(np.max(np.abs(a - b))), float(np.max(np.abs(a - b))) / scale)
     return {
-        "sim": test_metrics(ls),
-        "can": test_metrics(lc),
+        "sim": run_metrics(load(tmp / f"{path.stem}-sim.mcap")),
+        "can": run_metrics(load(tmp / f"{path.stem}-can.mcap")),
         "diff": diff,
         "faults": (rs.fault, rc.fault),
         "cycles": (rs.cycles, rc.cycles),

@@ -44,7 +44,7 @@ from rtht.control.blocks.design import X_PAPER
 from rtht.control.blocks.design import compensators as csi_compensators
 from rtht.control.blocks.design import design as csi_design
 from rtht.log.reader import open_log
-from rtht.metrics import delay_xcorr, nrms_pct
+from rtht.replay.metrics import delay_xcorr, nrms_pct
 from rtht.runner import run_fast
 
 REPO = Path(__file__).resolve().parents[1]

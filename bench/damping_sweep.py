@@ -14,10 +14,11 @@ system's c_b and the numerical substructure's damper b) set to each value of ``-
 The stroke and command-velocity limits are raised to ``--stroke`` (default 1 m) and
 ``--velocity`` (default 50 m/s) so that an adaptation burst runs to the end instead of tripping
 the rig's interlocks: what is compared is the dynamics, not the interlocks.
-Amplitudes are :func:`rtht.metrics.tone_amplitude` (a Hann-weighted least-squares sine fit over
-each window, the 0.5 Hz drive fitted beside it); "3.8 Hz" is the emulated system's second natural
-frequency from the config. At c >= 0.3 the strongest line is at 2.50 Hz, five times the drive's
-frequency (the adaptive gains make the loop slightly nonlinear), and it decays.
+Amplitudes are :func:`rtht.replay.metrics.tone_amplitude` (a Hann-weighted least-squares sine
+fit over each window, the 0.5 Hz drive fitted beside it); "3.8 Hz" is the emulated system's
+second natural frequency from the config. At c >= 0.3 the strongest line is at 2.50 Hz, five
+times the drive's frequency (the adaptive gains make the loop slightly nonlinear), and it
+decays.
 
     .venv/bin/python bench/damping_sweep.py [--damping 1.0 0.5 0.3 0.2 0.15 0.1]
         [--stroke 1.0] [--velocity 50.0]
@@ -33,7 +34,7 @@ import numpy as np
 
 from rtht.config import Scenario, load_scenario
 from rtht.log.reader import open_log
-from rtht.metrics import nrms_pct, tone_amplitude
+from rtht.replay.metrics import nrms_pct, tone_amplitude
 from rtht.runner import run_fast
 
 REPO = Path(__file__).resolve().parents[1]

@@ -37,8 +37,9 @@ def check_layout(path: str | Path, scenario) -> None:
 def cmd_sim(args: argparse.Namespace) -> int:
     from rtht.config import check_duration, load_scenario
     from rtht.log.naming import new_log_path
-    from rtht.log.reader import open_log
-    from rtht.report import format_metrics, test_metrics
+    from rtht.replay.analysis import analyse
+    from rtht.replay.loader import load
+    from rtht.replay.report import format_metrics, format_timing, run_metrics
     from rtht.shipped import resolve_scenario
 
     args.scenario = resolve_scenario(args.scenario)  # a path, or a shipped scenario's name
@@ -56,12 +57,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     print(f"rtht sim{mode}: {scenario.test.name} on rig '{rig.name}' ({rig.backend}), log {out}")
     run = _sim_realtime if args.realtime else _sim_fast
     fault, overflows = run(scenario, out, args.duration)
-    log = open_log(out)
-    print(format_metrics(test_metrics(log)))
+    rp = load(out)
+    summary = analyse(rp)  # the one summary of a log, as rtht replay has it
+    print(format_metrics(run_metrics(rp, summary)))
     if args.realtime:
-        from rtht.report import format_timing, timing_metrics
-
-        print(format_timing(timing_metrics(log), log_overflows=overflows))
+        print(format_timing(summary, log_overflows=overflows))
     if fault:
         print(f"STOPPED: {fault}", file=sys.stderr)
         return EXIT_FAULT

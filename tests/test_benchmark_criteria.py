@@ -17,7 +17,7 @@ import pytest
 
 from rtht import replay as rp
 from rtht.log.reader import open_log
-from rtht.metrics import BENCHMARK_MAX_LAG, benchmark_criteria, lag_pearson, std_pct
+from rtht.replay.metrics import BENCHMARK_MAX_LAG, benchmark_criteria, lag_pearson, std_pct
 
 REPO = Path(__file__).resolve().parents[1]
 CSI_DIRECT = REPO / "sims" / "scenarios" / "frame3-linear-csi-direct-elcentro.yaml"

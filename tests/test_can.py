@@ -38,7 +38,8 @@ from rtht.config import (
     validate,
 )
 from rtht.log.reader import open_log
-from rtht.report import test_metrics as metrics_of
+from rtht.replay.loader import load
+from rtht.replay.report import run_metrics
 from rtht.runner import run_fast
 from sims.can_emulator import CanRigEmulator
 
@@ -537,7 +538,7 @@ def test_can_run_matches_the_sim_backend(tmp_path, scenario) -> None:
         assert np.max(np.abs(ls.cycles[field] - lc.cycles[field])) < tol, field
     # The summary metrics agree within quantization: the two runs' RMS errors (NRMS times the
     # reference's RMS) differ by less than 1 um, ten steps of the 0.1 um position grid.
-    ms, mc = metrics_of(ls), metrics_of(lc)
+    ms, mc = run_metrics(load(tmp_path / "sim.mcap")), run_metrics(load(tmp_path / "can.mcap"))
     refs = {"fidelity": ls.sim["emu_x1"], "tracking": ls.cycles["x_num"]}
     for key, ref in refs.items():
         rms_ref = float(np.sqrt(np.mean(ref**2)))

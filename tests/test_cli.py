@@ -199,7 +199,7 @@ def test_check_says_ok_per_file_and_stops_at_the_first_bad_one(tmp_path, rtht_cl
 
 # What an e-stop must not wait for: the first name of a module, or a whole module's name.
 HEAVY = ("numpy", "scipy", "pydantic", "hal", "sims", "yaml", "mcap", "rich.console")
-HEAVY_RTHT = ("rtht.config", "rtht.yamlsafe", "rtht.log", "rtht.rt", "rtht.cycle", "rtht.report")
+HEAVY_RTHT = ("rtht.config", "rtht.yamlsafe", "rtht.log", "rtht.rt", "rtht.cycle", "rtht.replay")
 # Runs ``rtht ARGS...`` in a fresh interpreter and writes its exit code and sys.modules to OUT.
 PROBE = """
 import json, sys

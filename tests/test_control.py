@@ -16,7 +16,7 @@ import pytest
 from rtht.control import make_controller
 from rtht.control.direct import DirectControl, DirectController
 from rtht.control.mcs import MCSControl, MCSController, MCSMDControl, MCSMDController
-from rtht.metrics import nrms_pct
+from rtht.replay.metrics import nrms_pct
 
 DT = 1e-3
 A_P = 20.0  # plant 20/(s+20)

@@ -20,9 +20,9 @@ from rtht import config
 from rtht.cli import main
 from rtht.daemon.journal import JOURNAL_NAME
 from rtht.log.reader import open_log
-from rtht.metrics import nrms_pct, peak_abs
 from rtht.model import NumericalModel
 from rtht.replay import analyse, format_summary, load
+from rtht.replay.metrics import nrms_pct, peak_abs
 from rtht.safety import State
 from rtht.watch import render, status_lines, watch
 

@@ -42,13 +42,13 @@ def test_the_pins_cover_every_scenario():
 @pytest.mark.parametrize("stem", sorted(PINNED))
 def test_every_scenario_gives_its_pinned_metrics(tmp_path, stem):
     from rtht.config import load_scenario
-    from rtht.log.reader import open_log
-    from rtht.report import test_metrics
+    from rtht.replay.loader import load
+    from rtht.replay.report import run_metrics
     from rtht.runner import run_fast
 
     out = tmp_path / f"{stem}.mcap"
     run_fast(load_scenario(SCENARIOS / f"{stem}.yaml"), out)
-    got = json.loads(json.dumps(test_metrics(open_log(out))))
+    got = json.loads(json.dumps(run_metrics(load(out))))
     assert_same(got, PINNED[stem], stem)
 
 

@@ -29,7 +29,7 @@ from rtht.log.schema import (
     sim_layout,
 )
 from rtht.log.writer import LogWriter
-from rtht.metrics import (
+from rtht.replay.metrics import (
     delay_xcorr,
     frequency_evaluation_index,
     longest_run,
@@ -374,9 +374,9 @@ def test_json_keys_and_plausible_values(runs: dict[str, Path]) -> None:
     assert g["k_start"] == 0.0 and g["kr_start"] == 0.0 and g["kr_final"] != 0.0
     assert 0.0 <= g["k_settling_s"] <= 8.0
     # The same numbers as rtht sim's own metrics (one implementation).
-    from rtht.report import test_metrics
+    from rtht.replay.report import run_metrics
 
-    base = test_metrics(open_log(runs["fig11"]))
+    base = run_metrics(rp.load(runs["fig11"]))
     assert tr["nrms_pct"] == pytest.approx(base["tracking"]["nrms_pct"])
     assert fi["nrms_pct"] == pytest.approx(base["fidelity"]["nrms_pct"])
 

@@ -16,7 +16,7 @@ import pytest
 
 from rtht.config import load_scenario
 from rtht.log.reader import LogData, open_log
-from rtht.metrics import nrms_pct, settling_time, tone_amplitude
+from rtht.replay.metrics import nrms_pct, settling_time, tone_amplitude
 from rtht.runner import RunResult, run_fast
 from rtht.safety import Flag, State
 
@@ -26,6 +26,7 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 @dataclass
 class Ran:
     log: LogData
+    path: Path | None = None
     result: RunResult | None = None
     returncode: int | None = None
     stdout: str = ""
@@ -60,7 +61,7 @@ def ran(tmp_path_factory):
         if stem not in cache:
             out = out_dir / f"{stem}.mcap"
             result = run_fast(load_scenario(scenario_path(stem)), out)
-            cache[stem] = Ran(open_log(out), result=result)
+            cache[stem] = Ran(open_log(out), out, result=result)
         return cache[stem]
 
     return get
@@ -242,8 +243,8 @@ def test_fig13_mcs_case2_second_mode_grows_gradually(ran):
     in opposite directions) grows gradually, most visibly on mass A (in rtht mass B, the
     numerical model, carries it as much; the interface itself moves little).
 
-    Amplitudes are :func:`rtht.metrics.tone_amplitude` (a Hann-weighted least-squares sine fit,
-    the 0.5 Hz drive fitted beside it) of mass A's true displacement (/rtht/sim x2) over
+    Amplitudes are :func:`rtht.replay.metrics.tone_amplitude` (a Hann-weighted least-squares
+    sine fit, the 0.5 Hz drive fitted beside it) of mass A's true displacement (/rtht/sim x2) over
     20-30 s and over the last 10 s. In rtht the growing oscillation is at 2.9 Hz, the frequency
     of each mass against an interface that stands still (sqrt((k_a + k_c)/m_A)), not at the
     emulated system's 3.80 Hz; the 3.8 Hz content grows with it, as a small by-product
@@ -320,10 +321,11 @@ def test_noisy_scenario_is_reproducible_by_seed(tmp_path):
 
 
 def test_the_metrics_table_judges_an_adaptive_test_after_it_adapts(ran):
-    from rtht.report import format_metrics, test_metrics
+    from rtht.replay.loader import load
+    from rtht.replay.report import format_metrics, run_metrics
 
     r = ran("fig11")
-    m = test_metrics(r.log)
+    m = run_metrics(load(r.path))
     assert m["tail_s"] == pytest.approx(30.0)
     assert m["fidelity"]["tail_nrms_pct"] == pytest.approx(r.last(30.0), rel=1e-3)
     assert m["fidelity"]["tail_nrms_pct"] < 3.0 < m["fidelity"]["nrms_pct"]

@@ -4,8 +4,10 @@ Everything is computed from the log alone (its metadata record holds the resolve
 log from last year replays the same way. See docs/replay.md for the JSON keys and formulas.
 
 By concern: :mod:`.loader` reads a log into a :class:`Replay`, :mod:`.analysis` computes the
-metrics, :mod:`.text` formats them (summary, comparison, JSON), :mod:`.exports` writes CSV/NPZ
-and :mod:`.plots` draws the figure (the only module that imports matplotlib, when it draws).
+summary (``analyse``: the one function that summarizes a log) with the formulas of
+:mod:`.metrics`, :mod:`.text` formats it (summary, comparison, JSON), :mod:`.report` shows a
+view of it after ``rtht sim``, :mod:`.exports` writes CSV/NPZ and :mod:`.plots` draws the
+figure (the only module that imports matplotlib, when it draws).
 """
 
 from rtht.replay.analysis import (

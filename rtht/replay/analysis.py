@@ -10,7 +10,8 @@ import numpy as np
 
 from rtht.log.reader import LogData
 from rtht.log.schema import TOPIC_MODEL, dof_field
-from rtht.metrics import (
+from rtht.replay.loader import MODEL_PREFIX, Replay
+from rtht.replay.metrics import (
     benchmark_criteria,
     delay_xcorr,
     frequency_evaluation_index,
@@ -21,7 +22,6 @@ from rtht.metrics import (
     settling_time,
     tracking_indicator,
 )
-from rtht.replay.loader import MODEL_PREFIX, Replay
 from rtht.safety import Flag, State
 
 FORMAT = "rtht-replay-1"
