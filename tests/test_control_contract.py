@@ -288,6 +288,7 @@ def test_it_runs_a_test_and_logs_what_it_declares(name, tmp_path):
     assert float(abs(cycles["u"]).max()) > 0.0
 
 
+@pytest.mark.slow
 def test_the_toy_law_runs_in_rtht_sim_and_trips_on_its_declared_gain(toy_site, tmp_path):
     """The real console script, the law found through the entry point (PYTHONPATH: the site):
     a run logs its gain g; a tight gain bound trips fault.gain naming g; a bad setting is one
