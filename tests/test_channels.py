@@ -136,7 +136,7 @@ def _frame3(**test_changes) -> object:
     ],
 )
 def test_a_test_its_rig_or_model_cannot_run_is_one_clear_error_and_no_log(
-    tmp_path, rtht_cli, changes, message
+    tmp_path, rtht_main, changes, message
 ):
     sc = _frame3(**changes)
     with pytest.raises(ConfigError, match=message):
@@ -148,7 +148,7 @@ def test_a_test_its_rig_or_model_cannot_run_is_one_clear_error_and_no_log(
     path = tmp_path / "bad.yaml"
     path.write_text(json.dumps({"test": sc.test.model_dump(), "rig": sc.rig.model_dump()}))
     for cmd in (("check", path), ("sim", path, "--out", out)):
-        proc = rtht_cli(*cmd)
+        proc = rtht_main(*cmd)
         assert proc.returncode == 2, proc.stdout
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and str(path) in lines[0] and message in lines[0], proc.stderr
@@ -197,14 +197,17 @@ def _independent_floors(test: config.TestConfig, xg: np.ndarray, force: np.ndarr
 
 
 @pytest.mark.parametrize("mode", ["sim", "realtime"])
-def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cli, mode):
+def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(
+    tmp_path, rtht_cli, rtht_main, mode
+):
     """The done-criterion of the seams issue: the test runs in both modes, its log holds
     /rtht/model with three named floors that an independent integration of the model under
     the logged ground acceleration and force reproduces, and rtht replay reads it."""
     out = tmp_path / f"frame3-{mode}.mcap"
     path = wide_deadlines(FRAME3, tmp_path) if mode == "realtime" else FRAME3
     args = ["sim", path, "--out", out, "--duration", "3"]
-    proc = rtht_cli(*args, *(["--realtime"] if mode == "realtime" else []))
+    # the real-time loop is a process of the CLI's: that mode runs the console script
+    proc = rtht_cli(*args, "--realtime") if mode == "realtime" else rtht_main(*args)
     assert proc.returncode == 0, proc.stderr
     assert out.exists()
     assert topics_of(out) == {"/rtht/cycle", "/rtht/model", "/rtht/sim", "/rtht/events"}
@@ -225,7 +228,7 @@ def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(tmp_path, rtht_cl
     assert np.abs(floors - expect).max() <= 1e-9 * scale
     assert np.array_equal(cyc["x_num"][:n], model["floor1"][:n])  # the interface is floor1
     assert np.abs(cyc["xg_ddot"][:n]).max() > 0.1  # the ramped sine is on
-    proc = rtht_cli("replay", out, "--json")
+    proc = rtht_main("replay", out, "--json")
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert report["cycles"] == len(cyc)
@@ -244,19 +247,19 @@ def test_the_anchor_of_a_one_actuator_rig_never_moves_whatever_is_commanded():
     assert rig.x_r2 == 0.0 and abs(rig.x2) < 1e-15
 
 
-def test_a_can_map_that_disagrees_with_the_emulated_rig_is_refused(tmp_path, rtht_cli):
+def test_a_can_map_that_disagrees_with_the_emulated_rig_is_refused(tmp_path, rtht_main):
     """The emulated rig has one actuator: a map with the excitation actuator would command
     its anchor (the CAN emulator plays EX_Command)."""
     data = virtual_can_rig({"excitation_actuator": None, "emulated": None})
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps(data))
-    proc = rtht_cli("sim", FRAME3, "--rig", path, "--out", tmp_path / "x.mcap")
+    proc = rtht_main("sim", FRAME3, "--rig", path, "--out", tmp_path / "x.mcap")
     assert proc.returncode == 2, proc.stdout
     assert "the CAN map must not name u_r2 or x_r2" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
 
 
-def test_a_one_actuator_can_map_needs_sync(tmp_path, rtht_cli):
+def test_a_one_actuator_can_map_needs_sync(tmp_path, rtht_main):
     """Without SYNC the devices sample on EX_Command, which a one-actuator rig never sends."""
     from rtht.config import RigConfig, validate
 
@@ -271,7 +274,7 @@ def test_a_one_actuator_can_map_needs_sync(tmp_path, rtht_cli):
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps(data))
     out = tmp_path / "frame3-can.mcap"
-    proc = rtht_cli("sim", FRAME3, "--rig", path, "--out", out, "--duration", "2")
+    proc = rtht_main("sim", FRAME3, "--rig", path, "--out", out, "--duration", "2")
     assert proc.returncode == 0, proc.stderr
     topics = read_topics(out)
     cyc = topics["/rtht/cycle"][1]

@@ -177,19 +177,19 @@ def test_the_benchmarks_pi_is_unstable_at_rest_on_the_mr_damper(tmp_path):
     assert float(np.std(_at_rest(tmp_path, "fine", substeps=16))) == pytest.approx(rms, rel=0.2)
 
 
-def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_cli):
+def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_main):
     res, _, _ = ran(MR_DAMPER)
-    proc = rtht_cli("replay", res.log, "--json")
+    proc = rtht_main("replay", res.log, "--json")
     assert proc.returncode == 0, proc.stderr
     fid = json.loads(proc.stdout)["fidelity"]
     assert fid["source"] == "log"
     for dof in ("floor2", "floor3"):
         assert math.isfinite(fid["dofs"][dof]["nrms_pct"]) and fid["dofs"][dof]["nrms_pct"] > 0
-    text = rtht_cli("replay", res.log).stdout
+    text = rtht_main("replay", res.log).stdout
     assert "fidelity floor3 NRMS/peak" in text
 
 
-def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
+def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_main):
     """The Bouc-Wen rig over CAN (one actuator: a sync map), the reference beside it in the
     emulator; the run follows the sim backend's to within the DBC's resolution."""
     sc = load_scenario(BOUC_WEN)
@@ -202,9 +202,9 @@ def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps(data))
     out, ref = tmp_path / "can.mcap", tmp_path / "sim.mcap"
-    proc = rtht_cli("sim", BOUC_WEN, "--rig", path, "--out", out, "--duration", "12")
+    proc = rtht_main("sim", BOUC_WEN, "--rig", path, "--out", out, "--duration", "12")
     assert proc.returncode == 0, proc.stderr
-    assert rtht_cli("sim", BOUC_WEN, "--out", ref, "--duration", "12").returncode == 0
+    assert rtht_main("sim", BOUC_WEN, "--out", ref, "--duration", "12").returncode == 0
     can, sim = open_log(out), open_log(ref)
     assert can.sim.dtype.names == sim.sim.dtype.names
     assert "emu_x1" in can.sim.dtype.names
@@ -234,16 +234,16 @@ def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_cli):
         ({"specimen": {"kind": "viscoplastic"}}, "sim.specimen"),
     ],
 )  # fmt: skip
-def test_a_rig_that_cannot_be_built_is_one_line_from_rtht_check(tmp_path, rtht_cli, sim, message):
+def test_a_rig_that_cannot_be_built_is_one_line_from_rtht_check(tmp_path, rtht_main, sim, message):
     path = tmp_path / "rig.yaml"
     path.write_text(json.dumps({"backend": "sim", "sim": sim}))
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 2, proc.stdout
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert "Traceback" not in proc.stderr
 
 
-def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp_path, rtht_cli):
+def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp_path, rtht_main):
     """The parts are checked together when the file is read, as one line, no log left."""
     sc = json.loads(json.dumps(__import__("yaml").safe_load(BOUC_WEN.read_text())))
     sc["rig"]["sim"]["specimen"]["m"] = 1.0
@@ -252,7 +252,7 @@ def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp
     )
     path = tmp_path / "bad.yaml"
     path.write_text(json.dumps(sc))
-    proc = rtht_cli("sim", path, "--out", tmp_path / "x.mcap")
+    proc = rtht_main("sim", path, "--out", tmp_path / "x.mcap")
     assert proc.returncode == 2, proc.stdout
     assert "mass there must be 0" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
