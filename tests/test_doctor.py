@@ -282,8 +282,8 @@ def test_serve_logs_the_cheap_checks_at_start(tmp_path):
 # --- the command line on this host -------------------------------------------------------------
 
 
-def test_cli_json_on_this_host_has_every_item(rtht_cli):
-    proc = rtht_cli("doctor", "--no-probe", "--json")
+def test_cli_json_on_this_host_has_every_item(rtht_main):
+    proc = rtht_main("doctor", "--no-probe", "--json")
     assert proc.returncode == 0, proc.stderr
     items = json.loads(proc.stdout)
     assert [x["name"] for x in items] == CHEAP
@@ -295,8 +295,8 @@ def test_cli_json_on_this_host_has_every_item(rtht_cli):
             assert x["fix"], x
 
 
-def test_cli_text_one_line_per_item_fix_below(rtht_cli):
-    proc = rtht_cli("doctor", "--no-probe")
+def test_cli_text_one_line_per_item_fix_below(rtht_main):
+    proc = rtht_main("doctor", "--no-probe")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0].startswith("rtht doctor: host readiness for a 1000 Hz loop")
@@ -326,17 +326,17 @@ def test_cli_takes_the_rig_loop_from_the_config(tmp_path, capsys):
         (["--probe-seconds", "nan"], "--probe-seconds nan"),
     ],
 )
-def test_cli_bad_input_is_one_line_exit_2(rtht_cli, args, message):
-    proc = rtht_cli("doctor", *args)
+def test_cli_bad_input_is_one_line_exit_2(rtht_main, args, message):
+    proc = rtht_main("doctor", *args)
     assert proc.returncode == 2
     assert proc.stderr.startswith("rtht: error: ") and message in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) == 1
 
 
-def test_cli_refuses_a_test_file_as_config(tmp_path, rtht_cli):
+def test_cli_refuses_a_test_file_as_config(tmp_path, rtht_main):
     test = tmp_path / "t.yaml"
     test.write_text("name: t\nduration: 1\nsubstructure: {kind: chain}\n")
-    proc = rtht_cli("doctor", "--config", test, "--no-probe")
+    proc = rtht_main("doctor", "--config", test, "--no-probe")
     assert proc.returncode == 2 and "a test file has no rig" in proc.stderr
 
 
