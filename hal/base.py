@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import re
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any, ClassVar, final
@@ -278,7 +279,9 @@ class HardwareInterface(ABC):
         simulated rig assembles its emulated reference from it; :meth:`truth` then gives
         ``truth_fields(settings, part)``)."""
 
-    def _move(self, allowed: tuple[Lifecycle, ...], target: Lifecycle, hook) -> None:
+    def _move(
+        self, allowed: tuple[Lifecycle, ...], target: Lifecycle, hook: Callable[[], None]
+    ) -> None:
         if self.state not in allowed:
             raise HalError(f"cannot go from {self.state.name} to {target.name}")
         if target == Lifecycle.ACTIVE and self.estopped:

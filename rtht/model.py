@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -179,7 +179,9 @@ def discrete_map(a: np.ndarray, b: np.ndarray, idx: int, dt: float) -> np.ndarra
     return g
 
 
-def unrolled_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, list[float]]:
+def unrolled_kernel(
+    g: np.ndarray, ix: int, iv: int, model: NumericalModel
+) -> tuple[Callable, list[float]]:
     """``advance`` as straight-line float code with G's coefficients folded in, and the state
     list z it updates in place; it sets ``model.x``, ``model.v``, ``model.a``. No loop, no
     allocation. The inputs come first in each sum (the summation order of the paper scenarios'
@@ -198,7 +200,9 @@ def unrolled_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, l
     return define("advance", lines, "rtht.model", {"z": z, "model": model}), z
 
 
-def numpy_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, np.ndarray]:
+def numpy_kernel(
+    g: np.ndarray, ix: int, iv: int, model: NumericalModel
+) -> tuple[Callable, np.ndarray]:
     """``advance`` as one matrix-vector product into preallocated buffers, and the state view
     z it updates: ``w`` holds [z, u], G @ w goes to ``out`` and z is copied back."""
     n2 = g.shape[0] - 1
@@ -218,7 +222,9 @@ def numpy_kernel(g: np.ndarray, ix: int, iv: int, model) -> tuple[Callable, np.n
 
 
 # A kernel: ``advance`` and the state it updates in place (a list of floats or an array).
-Kernel = Callable[[np.ndarray, int, int, Any], tuple[Callable, list[float] | np.ndarray]]
+Kernel = Callable[
+    [np.ndarray, int, int, "NumericalModel"], tuple[Callable, list[float] | np.ndarray]
+]
 KERNELS: dict[str, Kernel] = {"unrolled": unrolled_kernel, "numpy": numpy_kernel}
 
 

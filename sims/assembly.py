@@ -25,7 +25,7 @@ at ``dt / substeps`` when a specimen or a saturation is nonlinear.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -275,19 +275,21 @@ def _same(x: float) -> float:
     return x
 
 
-ACTUATORS = {
+_Part = TypeVar("_Part")  # a specimen or an actuator, by kind
+
+ACTUATORS: dict[str, type[Actuator]] = {
     "first_order": actuators.FirstOrder,
     "transfer_function": actuators.TransferFunction,
     "servo_hydraulic": actuators.ServoHydraulic,
 }
-SPECIMENS = {
+SPECIMENS: dict[str, type[Specimen]] = {
     "linear": specimens.Linear,
     "bouc_wen": specimens.BoucWen,
     "mr_damper": specimens.MRDamper,
 }
 
 
-def _part(kinds: Mapping[str, type], settings: Mapping[str, Any], default: str):
+def _part(kinds: Mapping[str, type[_Part]], settings: Mapping[str, Any], default: str) -> _Part:
     values = {k: tuple(map(tuple, v)) if isinstance(v, list) and v and isinstance(v[0], list)
               else tuple(v) if isinstance(v, list) else v
               for k, v in settings.items() if k != "kind"}  # fmt: skip

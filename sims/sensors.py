@@ -147,7 +147,9 @@ class SensorSpec:
         return not self.noisy and self.range is None and self.q is None and self.delay == 0
 
 
-def _measure_source(gaussian: bool, uniform: bool, saturate: bool, quantize: bool, delay: bool):
+def _measure_source(
+    gaussian: bool, uniform: bool, saturate: bool, quantize: bool, delay: bool
+) -> str:
     """Source of a factory ``make(...) -> (measure, restart)`` with only the stages asked for.
 
     Generated rather than branched at run time: a skipped stage then costs nothing per call

@@ -75,7 +75,9 @@ def _abs_pow(z: str, p: float) -> str:
     return f"abs({z}) ** {p!r}"
 
 
-def _hysteretic(b: Builder, z: str, rel: str, a: float, beta: float, gamma: float, n: float):
+def _hysteretic(
+    b: Builder, z: str, rel: str, a: float, beta: float, gamma: float, n: float
+) -> None:
     """The Bouc-Wen evolution ż = A r - β |r| |z|^(n-1) z - γ r |z|^n, r the rate driving z
     (ẋ for Bouc-Wen, ẋ - ẏ inside the MR damper model)."""
     src = (

@@ -88,7 +88,7 @@ class EmulatedCanBackend(CanBackend):
         if self.emulator is not None:
             prepare_reference(self.emulator.rig, self.settings["sim"], part)
 
-    def truth(self):
+    def truth(self) -> tuple[float, ...] | None:
         if self.emulator is None or self._truth is None:  # the devices off
             return None
         return self._truth(self.emulator.rig)

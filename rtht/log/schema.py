@@ -161,7 +161,8 @@ class MessageLayout:
         lines += [f"{f'{t} {n}':<{width}}  # {c}" if c else f"{t} {n}" for n, t, c in self.spec]
         self.text = "\n".join(lines) + "\n"
 
-    def __reduce__(self):  # to the logger process: rebuilt from the spec
+    def __reduce__(self) -> tuple[type[MessageLayout], tuple[str, str, tuple[FieldSpec, ...]]]:
+        # to the logger process: rebuilt from the spec
         return MessageLayout, (self.schema_name, self.title, self.spec)
 
     def __eq__(self, other: object) -> bool:
@@ -260,7 +261,9 @@ class LogLayout:
         self.sim_offset = cycle.size + model.size
         self.size = self.sim_offset + (sim.size if sim is not None else 0)
 
-    def __reduce__(self):
+    def __reduce__(
+        self,
+    ) -> tuple[type[LogLayout], tuple[MessageLayout, MessageLayout, MessageLayout | None]]:
         return LogLayout, (self.cycle, self.model, self.sim)
 
     def __eq__(self, other: object) -> bool:

@@ -4,6 +4,7 @@ so that reading and analysing a log never pays for it."""
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -23,7 +24,7 @@ def _plot_state(log: LogData) -> str:
     return "" if log.complete else ", DAMAGED" if log.damaged else ", TRUNCATED"
 
 
-def _pyplot():
+def _pyplot() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -35,6 +35,7 @@ import signal
 import struct
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -167,7 +168,9 @@ def _no_report(*msg: object) -> None:
 
 
 class Drain:
-    def __init__(self, spec: LoggerSpec, block: SharedBlock, report=_no_report) -> None:
+    def __init__(
+        self, spec: LoggerSpec, block: SharedBlock, report: Callable[..., None] = _no_report
+    ) -> None:
         self.spec = spec
         self.report = report
         self.cycles, self.events = cycle_ring(block), event_ring(block)

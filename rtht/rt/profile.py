@@ -17,19 +17,25 @@ bench sets it through LoopHost's ``env``), and writes the arrays there when the 
 from __future__ import annotations
 
 from array import array
+from collections.abc import Callable
 from pathlib import Path
 from time import perf_counter_ns
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rtht.cycle import Cycle
 
 ENV = "RTHT_LOOP_PROFILE"
 #: Phases inside Cycle.step, in the order they run, and the callable each one times.
 STEP_PHASES = ("read", "sample", "model", "controller", "interlocks", "write", "record", "commit")
 PHASES = ("wake", *STEP_PHASES, "step", "between")
+_Step = Callable[[int, float, int], int]  # Cycle.step(k, lateness, t_wake_ns) -> trip flags
 
 
 class PhaseProfiler:
-    def __init__(self, cycle, n: int) -> None:
+    def __init__(self, cycle: Cycle, n: int) -> None:
         self.n = n
         self.k = -1  # the cycle being timed (set by the step wrapper)
         self.t_end = 0
@@ -47,12 +53,13 @@ class PhaseProfiler:
         }
         for phase, (obj, name) in targets.items():
             setattr(obj, name, self._timed(getattr(obj, name), self.arrays[phase]))
-        cycle.step = self._timed_step(cycle.step)
+        # this run's cycle times its own step: an instance attribute over the method
+        cycle.step = self._timed_step(cycle.step)  # type: ignore[method-assign, assignment]
 
-    def _timed(self, f, slots: array):
+    def _timed(self, f: Callable[..., Any], slots: array) -> Callable[..., Any]:
         clock, me, n = perf_counter_ns, self, self.n
 
-        def timed(*args, **kwargs):
+        def timed(*args: Any, **kwargs: Any) -> Any:
             t0 = clock()
             r = f(*args, **kwargs)
             k = me.k
@@ -62,7 +69,7 @@ class PhaseProfiler:
 
         return timed
 
-    def _timed_step(self, step):
+    def _timed_step(self, step: _Step) -> _Step:
         clock, me, n = perf_counter_ns, self, self.n
         a_step, a_wake = self.arrays["step"], self.arrays["wake"]
 
@@ -79,7 +86,7 @@ class PhaseProfiler:
 
         return timed_step
 
-    def timed_sleep(self, sleep_until):
+    def timed_sleep(self, sleep_until: Callable[[int], None]) -> Callable[[int], None]:
         """The sleeper's ``sleep_until`` stamping the loop's work since the last step."""
         clock, me, n = perf_counter_ns, self, self.n
         a_between = self.arrays["between"]

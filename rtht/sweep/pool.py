@@ -13,13 +13,16 @@ import tempfile
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rtht.sweep.spec import RunTask, SweepError
 from rtht.sweep.task import failed_row, remove_run_tmp, run_task
+
+if TYPE_CHECKING:
+    from multiprocessing.context import SpawnContext
 
 # --- executing --------------------------------------------------------------------------------
 
@@ -82,7 +85,7 @@ class StopSignals:
         self._old.clear()
 
 
-def _pool_context():
+def _pool_context() -> SpawnContext:
     import multiprocessing as mp
 
     # Not fork: the parent has threads (the progress bar's), and a forked lock may be held.
@@ -130,7 +133,7 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 
 
 @contextlib.contextmanager
-def _starting_workers():
+def _starting_workers() -> Iterator[None]:
     """The conditions a worker process is started in, for the block: the
     :data:`WORKER_ENV` threads, and SIGINT ignored. A process started meanwhile inherits SIG_IGN
     and keeps it from its first instruction (Python installs its own handler only over SIG_DFL),
