@@ -8,12 +8,12 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from cli_util import run_main
 
 from rtht import replay as rp
 from rtht.log.reader import open_log
@@ -27,9 +27,8 @@ J1_J5 = ALL_J[:5]
 
 
 def rtht(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run(
-        [sys.executable, "-m", "rtht.cli", *args], capture_output=True, text=True, cwd=REPO
-    )
+    """``rtht ARGS`` from the repository, in-process (replay's parsing and output)."""
+    proc = run_main(*args, cwd=REPO)
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc

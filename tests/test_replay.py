@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_util import run_main
 from test_log import CYCLE as PAPER_CYCLE
 from test_log import SIM as PAPER_SIM
 
@@ -46,9 +47,8 @@ T = np.arange(0.0, 20.0, DT)
 
 
 def rtht(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run(
-        [sys.executable, "-m", "rtht.cli", *args], capture_output=True, text=True, cwd=REPO
-    )
+    """``rtht ARGS`` from the repository, in-process (replay's parsing and output)."""
+    proc = run_main(*args, cwd=REPO)
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
