@@ -409,10 +409,10 @@ def test_the_shipped_virtual_rig_trips_a_stuck_load_cell(tmp_path, scenario) -> 
     ],
     ids=["on-a-rod", "alone"],
 )
-def test_frozen_motion_gates_what_the_rods_drive_only(rtht_cli, tmp_path, sensors, cause):
+def test_frozen_motion_gates_what_the_rods_drive_only(rtht_main, tmp_path, sensors, cause):
     path = tmp_path / "rig.yaml"
     path.write_text(yaml.safe_dump(rig_data(sensors=sensors)))
-    proc = rtht_cli("check", path)
+    proc = rtht_main("check", path)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert proc.stderr.startswith(f"rtht: error: {path}: can") and "sensors" in proc.stderr
     assert cause in proc.stderr

@@ -178,16 +178,16 @@ def test_exit_2_for_a_backend_that_cannot_be_imported(tmp_path, capsys, monkeypa
 
 
 @pytest.mark.parametrize("argv", [[], ["launch"], ["check"], ["sim"]], ids=str)
-def test_exit_2_for_usage_errors(rtht_cli, argv):
-    proc = rtht_cli(*argv)
+def test_exit_2_for_usage_errors(rtht_main, argv):
+    proc = rtht_main(*argv)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "usage: rtht" in proc.stderr
 
 
-def test_check_says_ok_per_file_and_stops_at_the_first_bad_one(tmp_path, rtht_cli):
+def test_check_says_ok_per_file_and_stops_at_the_first_bad_one(tmp_path, rtht_main):
     bad = variant(tmp_path, "duration: 20.0", "duration: -20.0", name="bad")
-    proc = rtht_cli("check", FIG03, bad)
+    proc = rtht_main("check", FIG03, bad)
     assert proc.returncode == 2
     verdicts = [line for line in proc.stdout.splitlines() if not line.startswith(" ")]
     assert verdicts == [f"{FIG03}: ok (scenario)"]

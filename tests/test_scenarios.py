@@ -1,9 +1,10 @@
 """Each paper scenario (sims/scenarios/*.yaml) shows the paper's qualitative result.
 
 Every scenario runs once per session on the simulated rig (rtht.runner.run_fast, and the
-uncompensated case through the real ``rtht sim`` CLI), and every judgement is made from the
-MCAP log read back with rtht.log.reader.open_log: x_num is the substructured test's interface
-displacement, /rtht/sim emu_x1 the emulated (whole) system's, the reference they are judged by.
+uncompensated case through the real ``rtht sim`` CLI, in-process), and every judgement is made
+from the MCAP log read back with rtht.log.reader.open_log: x_num is the substructured test's
+interface displacement, /rtht/sim emu_x1 the emulated (whole) system's, the reference they are
+judged by.
 """
 
 from __future__ import annotations
@@ -68,9 +69,9 @@ def ran(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def fig06_cli(tmp_path_factory, rtht_cli) -> Ran:
+def fig06_cli(tmp_path_factory, rtht_main) -> Ran:
     out = tmp_path_factory.mktemp("fig06") / "fig06.mcap"
-    proc = rtht_cli("sim", scenario_path("fig06"), "--out", out)
+    proc = rtht_main("sim", scenario_path("fig06"), "--out", out)
     return Ran(open_log(out), returncode=proc.returncode, stdout=proc.stdout, stderr=proc.stderr)
 
 
