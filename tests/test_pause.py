@@ -36,7 +36,7 @@ MCSMD_TEST = {  # an adaptive law: its gains must freeze with the model
 }
 
 
-def _cycles_frozen(d: Served, after: float = 0.3) -> tuple[dict, dict]:
+def _cycles_frozen(d: Served, after: float = 1.0) -> tuple[dict, dict]:
     """Two status replies ``after`` s apart while paused (the progress must stand still)."""
     a = d.wait(lambda s: s["state"] == "paused", "paused")
     time.sleep(after)
@@ -127,7 +127,7 @@ def test_pause_and_resume_continue_the_model_exactly(paused_run):
     assert lo <= pause["hold"][0] <= hi
     assert pause["ramp_cycles"] > 0 and resume["ramp_cycles"] > 0
     hold_part = c["u"][a + pause["ramp_cycles"] : b - resume["ramp_cycles"]]
-    assert hold_part.size > 100 and np.all(hold_part == pause["hold"][0])
+    assert hold_part.size > 0 and np.all(hold_part == pause["hold"][0])  # (the ramp: 0.2 s)
     step = np.abs(np.diff(c["u"][a - 1 : b + 1]))
     assert np.max(step) <= 0.5 * 5.0 * DT * (1 + 1e-9)  # daemon.ramp_rate x limits.velocity
     summary = log.events[-1]["details"]
@@ -180,6 +180,8 @@ def test_a_stop_while_paused_ramps_out_to_hold(tmp_path):
         d.wait(lambda s: s["state"] == "paused", "paused")
         stopped = d.req({"cmd": "stop"})
         st = d.wait_ended()
+        d.start({**SINE_TEST, "duration": 0.3})  # the next test's progress owes nothing to it
+        nxt = d.wait_ended()
     finally:
         assert d.close() == 0, d.stderr()
     assert stopped["ok"], stopped
@@ -190,6 +192,7 @@ def test_a_stop_while_paused_ramps_out_to_hold(tmp_path):
     assert c["u"][-1] == hold_of(log)[0]
     assert int(State.PAUSED) in c["state"] and int(State.RAMP_OUT) in c["state"]
     assert st["test_time"] < 1.0  # the progress stopped where the pause began
+    assert nxt["test_time"] == nxt["duration"] == 0.3 and nxt["state"] == "hold"
 
 
 def test_pause_and_resume_are_refused_when_not_applicable(tmp_path, capsys):

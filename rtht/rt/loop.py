@@ -465,6 +465,7 @@ class RealtimeLoop:
         """Publish the jog's end for the supervisor: why, where its command ended, what
         tripped it."""
         self.state = state
+        self.hold.clear()  # the next START judges the rig as it holds after the move
         self._publish(
             state=state, jog_end=self.status.words[JOG_END] + 1,
             jog_result=JOG_RESULTS.index(result), jog_pos=float_bits(u), jog_flags=flags,
@@ -726,6 +727,8 @@ class RealtimeLoop:
             t0_ns=epoch,
             ramp_in=plan.n_in,
             run_end=0,
+            pause_from=0,
+            paused=0,
         )
         self.status.set_end("", "")
         ack(seq, Result.OK, f"test {test_id} started")
