@@ -86,6 +86,7 @@ def criteria(path: Path, dt: float) -> list[float]:
     ]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_case_1_reproduces_table_3(tmp_path):
     """Nominal plant, sample controller, El Centro x 0.4: every J within 1 point of Table 3,
     J1 within 0.3 ms (measured 2026-12-18: 4.6, 10.4, 11.4, 36.0, 18.5, 32.2, 32.3, 15.0,
@@ -101,6 +102,7 @@ def test_case_1_reproduces_table_3(tmp_path):
     assert np.abs(f).max() < 8900.0
 
 
+@pytest.mark.slow
 def test_without_the_benchmarks_timing_the_fidelity_criteria_come_out_low(tmp_path):
     """The cause of the miss, kept as a check: rtht's own timing (the model's next sample as
     the target, the force at once) gives the test one sample less delay than the benchmark's
@@ -137,6 +139,7 @@ def test_the_shipped_compensator_settings_are_the_documented_procedures(case):
         load_scenario(path)  # and it loads (the record's path resolves from there)
 
 
+@pytest.mark.slow
 def test_case_1_runs_at_4096_hz_in_the_real_time_loop(tmp_path, rtht_cli):
     """``rtht sim rths-benchmark-case1.yaml --realtime``: the loop process at 4096 Hz, the
     reference logged beside it (the deadline rules widened: a shared VM's stall tripped them

@@ -128,6 +128,7 @@ def daemon_of_group_daemon(tmp_path):
         shutil.rmtree(sock_dir, ignore_errors=True)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root to act as another user")
 def test_a_user_outside_the_socket_group_is_told_which_group_to_join(daemon_of_group_daemon):
     """Issue 22: "no daemon at /run/rtht/rtht.sock: Permission denied" while the daemon ran."""
@@ -143,6 +144,7 @@ def test_a_user_outside_the_socket_group_is_told_which_group_to_join(daemon_of_g
     assert d.status()["state"] == "hold"  # it was running all along
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root to act as another user")
 def test_a_group_member_kept_out_by_the_socket_mode_is_told_so(daemon_of_group_daemon):
     d = daemon_of_group_daemon
@@ -180,6 +182,7 @@ def scenario_file(tmp_path: Path, stroke: float) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_start_of_a_scenario_names_the_ignored_rig_and_the_limits_that_apply(tmp_path, capsys):
     """Issue 22: fig11's 0.3 m stroke became the daemon rig's 0.1 m with no word said."""
     d = Served(tmp_path)

@@ -174,6 +174,7 @@ def test_ats_identifies_the_paper_actuator_in_a_whole_test(tmp_path):
     assert np.all(c["a2"] == 0.0)
 
 
+@pytest.mark.slow
 def test_ats_on_noisy_measurements_needs_its_filter(tmp_path):
     """Case 1 with 5 % sensor noise: differenced noise drags ATS's a1 toward zero (errors in
     variables) until the test is the unstable direct one; the same low-pass on both sides of

@@ -24,6 +24,10 @@ from hypothesis import strategies as st
 
 from rtht.log.reader import open_log
 
+# Every test here drives a real daemon (rtht serve, its loop and logger): the slow tier
+# (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):

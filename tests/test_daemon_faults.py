@@ -10,11 +10,15 @@ import signal
 import time
 
 import numpy as np
+import pytest
 from daemon_util import LIMIT_S, REPO, Served, assert_safe, log_of
 
 from rtht.config import load_yaml
 from rtht.log.reader import open_log
 from rtht.safety import State
+
+# Every test here drives a real daemon through a fault: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
 
 
 def run_fault(tmp_path, fault, cause, **rig):

@@ -31,6 +31,9 @@ from disk_util import fill, small_disk
 from rtht.daemon.client import ClientError, request
 from rtht.safety import State
 
+# Every test here drives a real daemon: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 
 def _proc_kib(pid: int, key: str) -> int:
     with open(f"/proc/{pid}/status") as f:

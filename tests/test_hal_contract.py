@@ -160,6 +160,7 @@ def test_every_built_in_backend_is_under_contract():
     assert sorted(hal.BACKENDS) == sorted(BUILT_IN)
 
 
+@pytest.mark.slow
 def test_the_out_of_tree_backend_is_registered(toy_site):
     assert "toy" in hal.names()
     assert hal.backend_class("toy").__module__ == "rtht_toy_rig"
@@ -320,6 +321,7 @@ def test_a_built_in_name_cannot_be_taken_by_an_entry_point(monkeypatch):
 # --- out of tree ----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_scenario_runs_on_an_out_of_tree_backend(toy_site, tmp_path, rtht_cli_env):
     """``rtht check`` and ``rtht sim`` on backend ``toy``, found by its entry point alone."""
     scenario = yaml.safe_load(

@@ -19,6 +19,7 @@ from rtht.runner import LogRecorder
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name",
     [

@@ -58,6 +58,7 @@ def _same_records(a, b) -> None:
                 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [False, True], ids=["noise-off", "noise-on"])
 def test_a_test_run_after_another_equals_the_same_test_run_alone(tmp_path, noise):
     """fig12's test (MCSMD, adaptive) for 3 s, started while the specimen still rings from a
@@ -91,6 +92,7 @@ def test_a_test_run_after_another_equals_the_same_test_run_alone(tmp_path, noise
         assert after.cycles["f_meas"][0] == 0.0  # from rest: no force at t = 0
 
 
+@pytest.mark.slow
 def test_start_on_a_ringing_rig_is_refused_with_the_values(tmp_path):
     """Stopped mid-swing, the specimen rings: START at once is refused in one line naming the
     interface velocity and the force variation, each against its threshold; no log is
@@ -120,6 +122,7 @@ def test_start_on_a_ringing_rig_is_refused_with_the_values(tmp_path):
         d.close()
 
 
+@pytest.mark.slow
 def test_a_start_with_wait_starts_once_the_rig_has_settled(tmp_path):
     """``at_rest.wait``: the START waits for the ringing to die down below the threshold, then
     runs; its first event holds the values it was judged on, and it starts from rest."""
@@ -145,6 +148,7 @@ def test_a_start_with_wait_starts_once_the_rig_has_settled(tmp_path):
         d.close()
 
 
+@pytest.mark.slow
 def test_a_stop_while_the_start_waits_withdraws_it(tmp_path):
     """A START waiting for rest is an operator's to cancel: stop withdraws it, it never runs."""
     d = Served(tmp_path, daemon={"at_rest": {"force_range": 0.01, "wait": 60.0}})

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from daemon_util import LIMIT_S, REPO, SINE_TEST, Served
 from disk_util import fill, small_disk
 from procs import wait_gone
@@ -19,6 +20,10 @@ from test_loop_defence import failing_site, serve_unconfigurable  # noqa: F401 -
 from rtht.daemon.journal import JOURNAL_NAME, Journal, read_tail, unacknowledged
 from rtht.log.reader import open_log
 from rtht.log.schema import LEVEL_WARNING
+
+# Every test here drives a real daemon or its journal across restarts: the slow tier
+# (docs/testing.md)
+pytestmark = pytest.mark.slow
 
 SHORT = {**SINE_TEST, "duration": 0.3}
 LONG = {**SINE_TEST, "duration": 30.0}  # stopped or killed long before its end

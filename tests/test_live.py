@@ -43,6 +43,9 @@ from rtht.rt.host import LoopHost
 from rtht.runner import config_metadata
 from rtht.safety import Flag, State
 
+# Every test here streams from a real daemon: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]

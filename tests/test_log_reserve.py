@@ -70,6 +70,7 @@ def test_no_room_for_the_reserve_is_no_log(disk: Path) -> None:
     assert not (disk / "t.mcap").exists()
 
 
+@pytest.mark.slow
 def test_a_disk_that_fills_mid_test_keeps_the_fault_ramp_in_the_log(tmp_path, disk) -> None:
     """The issue: free space was checked at start but not reserved, so the ramp to hold
     after a full disk was not in the log (it ended at the last flush before the disk

@@ -47,6 +47,9 @@ from rtht.rt.mailbox import Phase
 from rtht.runner import config_metadata
 from rtht.safety import State
 
+# Every test here drives a real daemon or loop process: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "failing_backend" / "rtht_failing_rig.py"
 FAIL_AT = 300  # cycles: well inside the test, after it has moved
 

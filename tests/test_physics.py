@@ -402,6 +402,7 @@ def _noisy(seed: int, disp: float = 0.001, force: float = 0.05) -> dict[str, np.
     return run(rig, 20_000, u=lambda k: 0.01 * math.sin(0.003 * k))
 
 
+@pytest.mark.slow
 def test_noise_is_reproducible_by_seed_and_sensor_only():
     a, b, c = _noisy(7), _noisy(7), _noisy(8)
     clean = _noisy(7, 0.0, 0.0)

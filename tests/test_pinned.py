@@ -39,6 +39,7 @@ def test_the_pins_cover_every_scenario():
     assert sorted(PINNED) == sorted(p.stem for p in SCENARIOS.glob("fig*.yaml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stem", sorted(PINNED))
 def test_every_scenario_gives_its_pinned_metrics(tmp_path, stem):
     from rtht.config import load_scenario

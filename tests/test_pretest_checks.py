@@ -28,6 +28,7 @@ def _tare(d: Served) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_each_failed_check_refuses_the_start_with_its_value_and_bound(tmp_path) -> None:
     checks = {
         "bands": {"x1": {"min": 0.001, "max": 0.002}, "x2": {"min": -0.01, "max": 0.01}},
@@ -52,6 +53,7 @@ def test_each_failed_check_refuses_the_start_with_its_value_and_bound(tmp_path) 
         d.close()
 
 
+@pytest.mark.slow
 def test_tare_then_start_passes_and_logs_every_check_across_a_restart(tmp_path) -> None:
     rig = {
         "checks": {"bands": {"x2": {"min": -0.01, "max": 0.01}}, "tare": 0.5,
@@ -90,6 +92,7 @@ def test_tare_then_start_passes_and_logs_every_check_across_a_restart(tmp_path) 
         d.close()
 
 
+@pytest.mark.slow
 def test_a_check_on_an_undeclared_channel_stops_the_daemon_in_one_line(tmp_path) -> None:
     with pytest.raises(AssertionError, match="checks.bands: no sensor channel 'pressure'"):
         Served(tmp_path, checks={"bands": {"pressure": {"min": 1.0, "max": 2.0}}})

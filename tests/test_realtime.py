@@ -29,6 +29,9 @@ from rtht.rt.sched import REFUSE_ENV
 from rtht.runner import config_metadata
 from rtht.safety import Flag, State
 
+# Every test here runs the real-time loop process: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"
 

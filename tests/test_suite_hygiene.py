@@ -13,6 +13,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import pytest
 from daemon_util import LIMIT_S
 from procs import alive
 
@@ -33,6 +34,7 @@ def test_serves_until_killed(tmp_path):
 '''
 
 
+@pytest.mark.slow
 def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
     """SIGKILL to pytest mid-test (no fixture teardown runs): the daemon it started, with its
     running test's loop and logger, is gone soon after (the parent-death signal)."""

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from daemon_util import LIMIT_S, REPO, SINE_TEST, SPAWNED, Served, assert_safe, hold_of
 from procs import DIE_WITH_PARENT, alive, wait_gone
 
@@ -25,6 +26,9 @@ from rtht.log.reader import open_log
 from rtht.rt.host import LOG_LOCK, RIG_LOCK
 from rtht.rt.loop import RigBusy, hold_rig
 from rtht.safety import State
+
+# Every test here kills a real daemon and watches its loop: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
 
 DT = 1e-3
 FAULT_RAMP = 0.5  # s: long enough that the ramp is many cycles, whatever the command was

@@ -263,6 +263,7 @@ def test_a_grid_times_draws_shares_the_draws_across_grid_points():
     assert tasks[0].inputs["k"] != tasks[1].inputs["k"]
 
 
+@pytest.mark.slow
 def test_the_shipped_perturbed_sweep_keeps_every_cases_reference():
     """80 runs, four cases; each run's plant is the notes' draw and the numerical part is
     re-partitioned so that numerical + physical is the case file's own frame."""
@@ -321,6 +322,7 @@ def local(tmp_path_factory):
     return run_sweep(sweep_from_dict(TINY, ORIGIN), out, workers=2)
 
 
+@pytest.mark.slow
 def test_a_tiny_sweep_on_the_local_pool_writes_csv_and_parquet(local):
     assert len(local.rows) == 6 and [r["run"] for r in local.rows] == list(range(6))
     by_force = {f: [r for r in local.rows if r["force"] == f] for f in (8900.0, 300.0, -1.0)}
@@ -361,11 +363,13 @@ def test_a_tiny_sweep_on_the_local_pool_writes_csv_and_parquet(local):
         assert got["stable"] == str(want_row["stable"])
 
 
+@pytest.mark.slow
 def test_the_same_sweep_in_this_process_gives_the_same_rows(local):
     serial = run_sweep(sweep_from_dict(TINY, ORIGIN), workers=1)
     assert comparable(serial.rows) == comparable(local.rows)
 
 
+@pytest.mark.slow
 def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_rows(local):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
@@ -375,6 +379,7 @@ def test_the_same_sweep_on_a_dask_local_cluster_gives_the_same_rows(local):
     assert comparable(res.rows) == comparable(local.rows)
 
 
+@pytest.mark.slow
 def test_the_command_line_writes_the_table_prints_the_summary_and_exits_1_on_a_trip(
     tmp_path, capsys
 ):
@@ -515,6 +520,7 @@ def csv_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     return header, [dict(zip(header, r, strict=True)) for r in rows]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "workers"), [
     ("SIGINT", "2"), ("SIGINT", "1"), ("SIGTERM", "2"), ("SIGTERM", "1")])  # fmt: skip
 def test_a_signal_stops_the_sweep_its_workers_and_temp_logs_and_writes_the_rows_done(
@@ -558,6 +564,7 @@ def test_a_signal_stops_the_sweep_its_workers_and_temp_logs_and_writes_the_rows_
     assert sw.temp_logs() == [] and not list(sw.tmp.glob("rtht-sweep-*"))
 
 
+@pytest.mark.slow
 def test_a_sigkilled_sweep_leaves_no_worker_and_no_temporary_log(tmp_path, sweeper):
     """SIGKILL to the parent: nothing can run in it, so the workers go by themselves (the
     parent's death sends each worker the SIGTERM of PR_SET_PDEATHSIG; a worker removes its
@@ -576,6 +583,7 @@ def test_a_sigkilled_sweep_leaves_no_worker_and_no_temporary_log(tmp_path, sweep
     assert sem_entries() - sems == set()
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_is_that_runs_error_row_and_its_log_is_removed(tmp_path, sweeper):
     """A worker SIGKILLed (as by the OOM killer) during a run: that run is an error row naming
     the signal, its temporary log is removed at once, a new worker takes the rest and every
@@ -613,6 +621,7 @@ def test_a_worker_killed_mid_run_is_that_runs_error_row_and_its_log_is_removed(t
     assert sem_entries() - sems == set()
 
 
+@pytest.mark.slow
 def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
     """The rows are in the CSV as the runs finish: a disk that fills under the sweep stops it
     with one line saying how many rows are safe, and the CSV holds exactly those, whole. On
@@ -650,6 +659,7 @@ def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
     assert sem_entries() - sems == set()
 
 
+@pytest.mark.slow
 def test_the_free_space_check_counts_what_the_sweep_will_write(tmp_path, sweeper, capsys):
     """Before any run: the free bytes (statvfs) against the rows and the logs the sweep will
     write. On af4ecec the check only created a file, which a full tmpfs still allows; the

@@ -321,6 +321,7 @@ def read_pty(fd: int, until, limit: float = LIMIT_S) -> str:
     return ANSI.sub("", buf.decode("utf-8", "replace"))
 
 
+@pytest.mark.slow
 def test_rtht_watch_in_a_pty_shows_state_and_progress_and_leaves_the_test_alone(tmp_path):
     import fcntl
     import termios

@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-pytestmark = pytest.mark.timeout(600)
+# Every test here builds a wheel and installs it in a fresh venv: the slow tier (docs/testing.md)
+pytestmark = [pytest.mark.timeout(600), pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 SIMS = ROOT / "sims"

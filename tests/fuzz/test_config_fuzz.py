@@ -25,6 +25,7 @@ def test_shipped_files_load(path):
     assert check(path)["valid"] >= 1
 
 
+@pytest.mark.slow
 @FUZZ
 @given(text=yaml_text)
 def test_random_yaml_text(tmp_path, text):
@@ -33,6 +34,7 @@ def test_random_yaml_text(tmp_path, text):
     check(path)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=mutated_docs())
 def test_mutated_shipped_files(tmp_path, doc):
@@ -66,6 +68,7 @@ def test_billion_laughs_is_refused_at_parse(tmp_path):
         load_any(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", ["a: " + "[" * 100_000, "a:\n" + "  - " * 20_000 + "1"])
 def test_very_deep_nesting_is_one_line(tmp_path, text):
     path = tmp_path / "deep.yaml"
