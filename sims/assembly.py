@@ -24,7 +24,7 @@ at ``dt / substeps`` when a specimen or a saturation is nonlinear.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 import numpy as np
@@ -210,7 +210,7 @@ class AssembledRig:
 
     def _build(self) -> None:
         self._step = compile_stepper(self.system, self.dt, self.substeps, self.truth_values, 0)
-        self._ref_step = None
+        self._ref_step: Callable[..., None] | None = None  # the reference's, once set
         self.reset()
 
     def set_reference(self, system: System | None) -> None:

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import keyword
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sims.codegen import affine_source, check_expression, define
 from sims.linear import zoh_state_space
@@ -65,7 +67,7 @@ class System:
     def linear(self) -> bool:
         return not self.terms and not self.clamps
 
-    def frequency_response(self, output: str, input: str, freq_hz) -> np.ndarray:
+    def frequency_response(self, output: str, input: str, freq_hz: ArrayLike) -> np.ndarray:
         """Continuous-time response of ``output`` to ``input`` at these frequencies (a linear
         system without held symbols: for tests against transfer functions)."""
         if not self.linear or self.held:
@@ -214,7 +216,9 @@ def check_rk4_step(a: np.ndarray, h: float, substeps: int) -> None:
         )
 
 
-def compile_stepper(system: System, dt: float, substeps: int, y: list[float], offset: int = 0):
+def compile_stepper(
+    system: System, dt: float, substeps: int, y: list[float], offset: int = 0
+) -> Callable[..., None]:
     """``step(s, *inputs)``: advance the state list ``s`` one cycle of ``dt`` with the inputs
     held, then write the outputs at the cycle's end to ``y[offset:]`` (the held symbols and
     inputs still at the cycle's values, as a sensor samples them). Exact for a linear system,

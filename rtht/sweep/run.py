@@ -237,14 +237,6 @@ def run_sweep(
                 _finish_outputs(sweep, result, table, paths[1])
             result.safe = len(table.rows)
     return result
-    try:
-        result.csv = paths[0]
-        if result.disk_error is None:
-            _finish_outputs(sweep, result, table, paths[1])
-        result.safe = len(table.rows)
-    finally:
-        table.close()
-    return result
 
 
 def _finish_outputs(sweep: SweepFile, result: SweepResult, table: RowTable, parquet: Path) -> None:
