@@ -211,6 +211,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"12s": pi_lead_run(d / "pi12.mcap", 12.0), "6s": pi_lead_run(d / "pi6.mcap", 6.0)}
 
 
+@pytest.mark.slow
 def test_replay_gives_the_criteria_of_a_straightforward_implementation(logs) -> None:
     m = rp.analyse(rp.load(logs["12s"]))
     got, want = m["benchmark"], straightforward_js(logs["12s"])
@@ -230,6 +231,7 @@ def test_replay_gives_the_criteria_of_a_straightforward_implementation(logs) -> 
     assert got["J6"] == pytest.approx(fid["floor2"]["nrms_pct"], rel=0.02)
 
 
+@pytest.mark.slow
 def test_json_text_and_window(logs) -> None:
     m = json.loads(rtht("replay", str(logs["12s"]), "--json").stdout)
     assert list(m["benchmark"]) == ALL_J
@@ -241,6 +243,7 @@ def test_json_text_and_window(logs) -> None:
     assert w["benchmark"]["J2"] != m["benchmark"]["J2"]  # the window's, not the record's
 
 
+@pytest.mark.slow
 def test_logs_without_the_floors_reference_have_no_benchmark_key(tmp_path: Path) -> None:
     """A version-1 log (no /rtht/model), and a version-2 log of the paper's rig (a one-DOF
     model): the JSON keeps its shape, no row in the text, the six-panel figure."""
@@ -255,6 +258,7 @@ def test_logs_without_the_floors_reference_have_no_benchmark_key(tmp_path: Path)
     assert len(rp.plot(rp.load(paper), tmp_path / "fig13.png")) == 6
 
 
+@pytest.mark.slow
 def test_compare_shows_both_and_the_difference(logs) -> None:
     a, b = logs["6s"], logs["12s"]
     text = rtht("replay", "--compare", str(a), str(b)).stdout
@@ -276,6 +280,7 @@ def test_compare_shows_both_and_the_difference(logs) -> None:
     assert row.split()[2] == "n/a" and row.rstrip().endswith("%")
 
 
+@pytest.mark.slow
 def test_the_benchmark_figure(logs, tmp_path: Path) -> None:
     """Floors 1-3 (numerical against the reference), the tracking error and the
     synchronization subspace: five panels, in a valid PNG; the CLI draws the same."""

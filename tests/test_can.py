@@ -381,6 +381,7 @@ def test_the_shipped_virtual_rig_trips_a_stuck_interface_sensor(tmp_path) -> Non
 FIG11 = SCEN / "fig11-mcsmd-case1-zero-gains.yaml"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "scenario", [FIG12, FIG16, FIG11], ids=["noisy", "noise-free-rest", "driven-from-r2"]
 )
@@ -418,6 +419,7 @@ def test_frozen_motion_gates_what_the_rods_drive_only(rtht_main, tmp_path, senso
     assert cause in proc.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", [FIG16, SCEN / "fig13-mcs-case2.yaml"], ids=["fig16", "fig13"])
 def test_a_noise_free_load_cell_at_rest_does_not_trip(tmp_path, scenario) -> None:
     """The emulated cell is noise-free: at rest (the zero-gain lead-ins, seconds long) its
@@ -515,6 +517,7 @@ def test_deactivate_disables_the_actuators() -> None:
 # --- the paper's cases over CAN -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", [FIG12, FIG16], ids=["fig12", "fig16"])
 def test_can_run_matches_the_sim_backend(tmp_path, scenario) -> None:
     sim_sc = load_scenario(scenario)
@@ -599,6 +602,7 @@ def test_emulate_rig_cli_runs_and_stops(tmp_path, capsys) -> None:
 # --- the log does not depend on the mode --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_an_emulated_can_run_logs_the_truth_in_real_time_as_in_rtht_sim(tmp_path) -> None:
     """/rtht/sim is written because the backend declares truth (can-emulated does), not because
     it is called "sim": the real-time path (loop, logger, daemon's disk bound) logs it too."""

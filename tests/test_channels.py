@@ -196,6 +196,7 @@ def _independent_floors(test: config.TestConfig, xg: np.ndarray, force: np.ndarr
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["sim", "realtime"])
 def test_a_3dof_frame_under_ground_motion_runs_on_one_actuator(
     tmp_path, rtht_cli, rtht_main, mode

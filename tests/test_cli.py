@@ -40,6 +40,7 @@ def variant(tmp_path: Path, old: str, new: str, name: str = "variant") -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_exit_0_when_the_test_runs_to_the_end(tmp_path, rtht_cli):
     out = tmp_path / "run.mcap"
     proc = rtht_cli("sim", FIG03, "--out", out, "--duration", "0.5")
@@ -65,6 +66,7 @@ def test_default_log_path_is_under_the_rig_log_dir(tmp_path, monkeypatch):
     assert open_log(log).cycles.size == 100
 
 
+@pytest.mark.slow
 def test_exit_1_on_a_trip_with_one_clear_line(tmp_path, rtht_cli):
     path = variant(tmp_path, LIMITS, LIMITS.replace("stroke: 0.1", "stroke: 0.005"))
     out = tmp_path / "run.mcap"
@@ -122,6 +124,7 @@ def interrupted(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
     return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr), out
 
 
+@pytest.mark.slow
 def test_exit_1_when_interrupted(interrupted):
     proc, out = interrupted
     assert proc.returncode == 1
@@ -322,6 +325,7 @@ def test_the_client_path_imports_nothing_heavy(tmp_path, argv):
         assert proc.stdout.startswith("state    running\n")
 
 
+@pytest.mark.slow
 def test_start_of_a_scenario_on_a_daemon_that_reports_no_rig_names_its_rig_file(tmp_path):
     """An older daemon's status has no ``rig``: the note still says the scenario's rig section
     is ignored, and that the daemon's rig file's limits apply (no numbers to guess)."""
@@ -346,6 +350,7 @@ def test_watch_imports_rich_but_nothing_heavy(tmp_path):
     assert heavy_modules([m for m in modules if m != "rich.console"]) == []
 
 
+@pytest.mark.slow
 def test_other_commands_still_import_what_they_need_and_report_bad_input(tmp_path):
     """A ConfigError raised where the handler imported the config is one line, exit 2 (the
     CLI catches every RthtError in one place)."""
@@ -358,6 +363,7 @@ def test_other_commands_still_import_what_they_need_and_report_bad_input(tmp_pat
     assert rc == 2 and "test.duration" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_rtht_estop_against_a_real_daemon_stops_the_test_importing_nothing_heavy(tmp_path):
     from daemon_util import SINE_TEST, Served
 
@@ -414,6 +420,7 @@ BAD_STATUS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["status", "watch"])
 @pytest.mark.parametrize("case", list(BAD_STATUS), ids=str)
 def test_a_status_reply_of_the_wrong_shape_is_one_line_and_exit_2(tmp_path, command, case):

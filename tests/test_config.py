@@ -189,6 +189,7 @@ def test_unreadable_file_is_one_line(tmp_path, rtht_main, capsys, kind):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_every_shipped_scenario_passes_check(rtht_main):
     files = sorted(SCENARIOS.glob("*.yaml"))
     assert len(files) == 14  # the paper's seven, the physical side's three, the benchmark's four

@@ -266,6 +266,7 @@ def test_log_checks_emits_one_event_per_item(monkeypatch):
     assert lines == ["doctor: checks failed: RuntimeError: no /proc"]
 
 
+@pytest.mark.slow
 def test_serve_logs_the_cheap_checks_at_start(tmp_path):
     from daemon_util import Served
 
@@ -343,6 +344,7 @@ def test_cli_refuses_a_test_file_as_config(tmp_path, rtht_main):
 # --- the probe ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_short_probe_has_its_structure(monkeypatch, capsys):
     """Structure only: this VM stalls, so no timing threshold is asserted."""
     monkeypatch.setattr(doctor, "live_supervisors", lambda: [])

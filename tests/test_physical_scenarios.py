@@ -60,6 +60,7 @@ def test_the_csi_rig_under_the_direct_command_shows_its_delay_and_goes_unstable(
     assert t_trip == pytest.approx(9.73, abs=0.1)
 
 
+@pytest.mark.slow
 def test_the_same_rig_with_the_benchmarks_sample_controller_is_stable(ran, tmp_path):
     """The benchmark's phase lead + PI compensates the same plant: the test runs to the end,
     near the paper's Table 3 case 1 (J2 = 10.4 %, J3 = 11.5 %; the benchmark's criteria and
@@ -77,6 +78,7 @@ def test_the_same_rig_with_the_benchmarks_sample_controller_is_stable(ran, tmp_p
     assert m["fidelity"]["peak_pct"] < 25.0
 
 
+@pytest.mark.slow
 def test_the_bouc_wen_specimen_yields_and_mcsmd_runs_the_record(ran):
     res, log, m = ran(BOUC_WEN)
     assert res.completed
@@ -95,6 +97,7 @@ def test_the_bouc_wen_specimen_yields_and_mcsmd_runs_the_record(ran):
     assert m["fidelity"]["peak_pct"] == pytest.approx(23.36, abs=1.0)
 
 
+@pytest.mark.slow
 def test_an_ideal_transfer_system_reproduces_the_assembled_reference(tmp_path):
     """The reference's consistency: with an ideal actuator and the direct command, the hybrid
     test is the whole structure, but for the one-sample force delay of any hybrid test."""
@@ -109,6 +112,7 @@ def test_an_ideal_transfer_system_reproduces_the_assembled_reference(tmp_path):
     assert m["fidelity"]["peak_pct"] < 1.0
 
 
+@pytest.mark.slow
 def test_the_mr_damper_frame_runs_on_the_csi_actuator(ran):
     res, log, m = ran(MR_DAMPER)
     assert res.completed
@@ -139,6 +143,7 @@ def _at_rest(tmp_path: Path, name: str, duration: float = 1.0, **sim) -> np.ndar
     return x[x.size // 2 :]
 
 
+@pytest.mark.slow
 def test_the_benchmarks_pi_is_unstable_at_rest_on_the_mr_damper(tmp_path):
     """Why the MR damper frame left the sample controller (docs/physical.md): about rest the
     damper has not yielded and is a 28.6 kN s/m dashpot, whose force drives the frame's second
@@ -177,6 +182,7 @@ def test_the_benchmarks_pi_is_unstable_at_rest_on_the_mr_damper(tmp_path):
     assert float(np.std(_at_rest(tmp_path, "fine", substeps=16))) == pytest.approx(rms, rel=0.2)
 
 
+@pytest.mark.slow
 def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_main):
     res, _, _ = ran(MR_DAMPER)
     proc = rtht_main("replay", res.log, "--json")
@@ -189,6 +195,7 @@ def test_rtht_replay_reports_the_fidelity_of_every_floor(ran, rtht_main):
     assert "fidelity floor3 NRMS/peak" in text
 
 
+@pytest.mark.slow
 def test_the_can_rig_emulator_plays_an_assembled_rig(tmp_path, rtht_main):
     """The Bouc-Wen rig over CAN (one actuator: a sync map), the reference beside it in the
     emulator; the run follows the sim backend's to within the DBC's resolution."""
@@ -258,6 +265,7 @@ def test_a_mass_on_a_displacement_driven_rod_is_refused_before_anything_runs(tmp
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.mcap").exists()
 
 
+@pytest.mark.slow
 def test_an_assembled_rig_runs_in_the_real_time_loop(tmp_path, rtht_cli):
     """--realtime: the loop process builds the cycle, hands the backend the test's numerical
     part and logs the reference as rtht sim does."""

@@ -330,6 +330,7 @@ def test_every_channel_is_exported_by_default(building: Path, tmp_path: Path) ->
     assert bad.returncode == 2 and "['k']" in bad.stderr and "model.floor1" in bad.stderr
 
 
+@pytest.mark.slow
 def test_plot_without_gains_draws_the_model(building: Path, tmp_path: Path) -> None:
     import matplotlib.image as mpimg
 
@@ -357,6 +358,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.slow
 def test_json_keys_and_plausible_values(runs: dict[str, Path]) -> None:
     m = json.loads(rtht("replay", str(runs["fig11"]), "--json").stdout)
     assert m["format"] == "rtht-replay-1" and m["complete"] and m["truncation"] is None
@@ -409,6 +411,7 @@ def test_fidelity_recomputed_without_sim_topic(runs: dict[str, Path], tmp_path: 
     assert b["fidelity"]["nrms_pct"] == pytest.approx(a["fidelity"]["nrms_pct"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_importing_replay_does_not_import_matplotlib() -> None:
     """matplotlib is the plot's alone: reading, analysing and exporting a log never load it
     (a fresh interpreter, since this one may have drawn a plot already)."""
@@ -425,6 +428,7 @@ def test_importing_replay_does_not_import_matplotlib() -> None:
     assert proc.stdout.strip() == "[]", proc.stdout
 
 
+@pytest.mark.slow
 def test_plot_is_drawn(runs: dict[str, Path], tmp_path: Path) -> None:
     import matplotlib.image as mpimg
 
@@ -506,6 +510,7 @@ def test_reader_chosen_fields_equal_full_read(runs: dict[str, Path]) -> None:
         open_log(runs["fig11"], cycle_fields=["nope"])
 
 
+@pytest.mark.slow
 def test_reader_pattern_breaks_are_walked(tmp_path: Path) -> None:
     """Events at irregular places inside runs of cycles: every message still comes out."""
     path = tmp_path / "irregular.mcap"

@@ -21,6 +21,10 @@ from rtht.replay.metrics import nrms_pct, settling_time, tone_amplitude
 from rtht.runner import RunResult, run_fast
 from rtht.safety import Flag, State
 
+# Every test here judges a whole paper scenario run (20-60 s simulated): the slow tier
+# (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 SCENARIOS = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 
 

@@ -229,6 +229,7 @@ def test_start_refuses_what_check_refuses(tmp_path):
         check_run(load_test(test_path), rig, test_path)
 
 
+@pytest.mark.slow
 def test_every_shipped_scenario_passes_the_one_path():
     """No shipped scenario is refused by the stricter path."""
     from rtht.config import check_run
@@ -238,6 +239,7 @@ def test_every_shipped_scenario_passes_the_one_path():
         check_run(sc.test, sc.rig, path)
 
 
+@pytest.mark.slow
 def test_a_daemon_start_refuses_a_non_finite_law_and_runs_nothing(tmp_path):
     """A real daemon (rtht serve, its loop and logger, a real socket): START of a test whose
     law's derived parameter overflows (1 / b_m) is refused with the one line, and nothing is
