@@ -3,17 +3,39 @@ process (``rtht_main``), with the same result for both."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from cli_util import run_main
-from procs import DIE_WITH_PARENT
+from procs import DIE_WITH_PARENT, die_with_parent
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "sims" / "scenarios"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """An xdist worker dies with the pytest that started it (SIGTERM at its death, as every
+    daemon a test starts dies with its test's thread): a killed run leaves no worker, so no
+    daemon, loop or logger either. execnet alone leaves the worker running its test."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        die_with_parent()
+        if os.getppid() == 1:  # the controller died before the line above
+            os._exit(1)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under xdist the files with the most slow tests go first (each file is one unit of
+    ``--dist loadfile``): the longest units start first, so none starts last and keeps one
+    worker busy while the others idle. Within a file the order is kept."""
+    if not getattr(config.option, "numprocesses", None):
+        return
+    weight = Counter(item.path for item in items if item.get_closest_marker("slow"))
+    items.sort(key=lambda item: -weight[item.path])
 
 
 @pytest.fixture(scope="session")

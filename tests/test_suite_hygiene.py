@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -28,36 +27,43 @@ def test_serves_until_killed(tmp_path):
     d.start({**SINE_TEST, "duration": 600.0})
     d.wait_cycles(50)
     st = d.status()
-    pids = [d.proc.pid, st["loop_pid"]] + [p for p in [st.get("logger_pid")] if p]
-    os.write(int(os.environ["PIDS_FD"]), (json.dumps(pids) + "\\n").encode())
+    pids = [os.getpid(), d.proc.pid, st["loop_pid"]] + [p for p in [st.get("logger_pid")] if p]
+    out = os.environ["PIDS_FILE"]  # a file, not a pipe: an xdist worker inherits no fds
+    with open(out + ".part", "w") as f:
+        f.write(json.dumps(pids))
+    os.replace(out + ".part", out)
     time.sleep(600)
 '''
 
 
 @pytest.mark.slow
-def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path):
+@pytest.mark.parametrize(
+    "runner", [(), ("-p", "conftest", "-n", "1")], ids=["in-process", "xdist-worker"]
+)
+def test_a_killed_suite_leaves_no_daemon_loop_or_logger(tmp_path, runner):
     """SIGKILL to pytest mid-test (no fixture teardown runs): the daemon it started, with its
-    running test's loop and logger, is gone soon after (the parent-death signal)."""
+    running test's loop and logger, is gone soon after (the parent-death signal); under xdist
+    the worker that ran the test too (tests/conftest.py, loaded here as a plugin)."""
     import json
 
     (tmp_path / "test_inner.py").write_text(textwrap.dedent(INNER))
-    r, w = os.pipe()
-    env = {**os.environ, "PIDS_FD": str(w), "PYTHONPATH": str(TESTS)}
+    said = tmp_path / "pids.json"
+    env = {**os.environ, "PIDS_FILE": str(said), "PYTHONPATH": str(TESTS)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "120",
-         "--rootdir", str(tmp_path), "-c", os.devnull, str(tmp_path / "test_inner.py")],
-        env=env, pass_fds=(w,), cwd=tmp_path,
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *runner,
+         "--timeout", "120", "--rootdir", str(tmp_path), "-c", os.devnull,
+         str(tmp_path / "test_inner.py")],
+        env=env, cwd=tmp_path,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
-    os.close(w)
     pids: list[int] = []
     try:
-        with os.fdopen(r) as pipe:
-            ready, _, _ = select.select([pipe], [], [], LIMIT_S)
-            line = pipe.readline() if ready else ""  # the inner test runs its daemon's test
-        assert line, "the inner test never started its daemon"
-        pids = json.loads(line)
-        assert len(pids) >= 2 and all(map(alive, pids))
+        end = time.monotonic() + LIMIT_S
+        while not said.exists() and proc.poll() is None and time.monotonic() < end:
+            time.sleep(0.1)  # until the inner test runs its daemon's test
+        assert said.exists(), "the inner test never started its daemon"
+        pids = json.loads(said.read_text())
+        assert len(pids) >= 3 and all(map(alive, pids))
         proc.kill()  # pytest dies at once: no teardown, no reaper
         proc.wait(LIMIT_S)
         end = time.monotonic() + LIMIT_S
