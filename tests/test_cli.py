@@ -134,6 +134,7 @@ def test_exit_1_when_interrupted(interrupted):
     assert out.exists()
 
 
+@pytest.mark.slow
 def test_interrupted_log_is_complete_and_consistent(interrupted):
     _, out = interrupted
     log = open_log(out)

@@ -25,6 +25,9 @@ import zstandard
 from rtht.log.reader import ReadLimits, open_log
 from rtht.log.schema import TOPIC_CYCLE
 
+# Every test here replays a log in a memory-capped rtht process: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "sims" / "scenarios" / "fig11-mcsmd-case1-zero-gains.yaml"
 AS_LIMIT = 1 << 30  # the replay's whole address space, imports included
@@ -165,7 +168,6 @@ def zstd_of(record: bytes, total: int, *, content_size: bool = True) -> bytes:
     return b"".join(parts)
 
 
-@pytest.mark.slow
 def test_a_changed_config_byte_is_damage_and_the_config_is_not_used(real, tmp_path) -> None:
     """The issue's probe: rate 1000 -> 1080 in the metadata read as complete, dt 0.000926 s.
     Now the record fails its own CRC: replay says so and takes dt from the cycles."""
@@ -183,7 +185,6 @@ def test_a_changed_config_byte_is_damage_and_the_config_is_not_used(real, tmp_pa
     assert "metadata rtht.config fails its CRC" in line
 
 
-@pytest.mark.slow
 def test_a_config_edit_with_every_crc_recomputed_but_its_own_is_still_caught(real, tmp_path):
     i = real.find(b'"rate_hz":1000.0')
     edited = real[:i] + b'"rate_hz":1080.0' + real[i + 16 :]
@@ -193,7 +194,6 @@ def test_a_config_edit_with_every_crc_recomputed_but_its_own_is_still_caught(rea
     assert report["dt_s"] == pytest.approx(0.001, rel=1e-9)
 
 
-@pytest.mark.slow
 def test_a_chunk_without_a_crc_is_reported_unchecked(real, tmp_path) -> None:
     p, _ = first(real, OP_CHUNK)
     d = bytearray(real)
@@ -205,7 +205,6 @@ def test_a_chunk_without_a_crc_is_reported_unchecked(real, tmp_path) -> None:
     assert "read unchecked" in line and report["test"]["name"]  # the config itself holds
 
 
-@pytest.mark.slow
 def test_damage_outside_the_chunks_fails_the_data_section_crc(real, tmp_path) -> None:
     """A flipped byte in a message index (which replay never reads) is still seen."""
     p, ln = first(real, OP_MESSAGE_INDEX)
@@ -217,7 +216,6 @@ def test_damage_outside_the_chunks_fails_the_data_section_crc(real, tmp_path) ->
     assert "DataEnd CRC" in line and report["cycles"] == CYCLES
 
 
-@pytest.mark.slow
 def test_a_summary_without_a_crc_is_not_used(real, tmp_path) -> None:
     d = bytearray(real)
     struct.pack_into("<I", d, len(d) - 8 - 4, 0)
@@ -226,7 +224,6 @@ def test_a_summary_without_a_crc_is_not_used(real, tmp_path) -> None:
     assert report["checks"]["unchecked"] == ["summary (CRC 0, not used)"]
 
 
-@pytest.mark.slow
 def test_statistics_claiming_a_trillion_messages_allocate_nothing(real, tmp_path) -> None:
     """The issue's probe (a traceback): counts and chunk sizes forged, the summary CRC
     recomputed so the summary is taken as verified. The counts are advisory: nothing is
@@ -253,7 +250,6 @@ def bomb(real) -> bytes:
     return zstd_of(cycle_record(real), 1_500_000_000)
 
 
-@pytest.mark.slow
 def test_a_zstd_bomb_declaring_its_size_is_not_decompressed(real, bomb, tmp_path) -> None:
     """The issue's 101 kB bomb grew replay to 1.84 GB and read as complete."""
     size = zstandard.frame_content_size(bomb)
@@ -284,7 +280,6 @@ def test_a_zstd_frame_without_its_size_stops_at_the_declared_size(real, tmp_path
     assert "does not decompress" in bad["reason"] and report["cycles"] == CYCLES
 
 
-@pytest.mark.slow
 def test_an_lz4_bomb_stops_at_the_declared_size(real, tmp_path) -> None:
     rec = cycle_record(real)
     reps = 1_200_000_000 // len(rec)
@@ -298,7 +293,6 @@ def test_an_lz4_bomb_stops_at_the_declared_size(real, tmp_path) -> None:
     assert report["cycles"] == CYCLES
 
 
-@pytest.mark.slow
 def test_chunks_each_under_the_cap_stop_at_the_memory_cap(real, tmp_path) -> None:
     """Eight valid 128 MiB chunks of cycle records (1 GiB of them, 8 kB compressed each),
     each within the chunk cap and with its CRC: the file is small, so its memory cap is the
@@ -322,7 +316,6 @@ def test_chunks_each_under_the_cap_stop_at_the_memory_cap(real, tmp_path) -> Non
     assert log.cycles.size == CYCLES + 8 * reps and not log.damaged
 
 
-@pytest.mark.slow
 def test_chunks_that_fail_their_crc_are_not_decompressed_past_twice_the_cap(real, tmp_path):
     """Twenty 128 MiB chunks with a wrong CRC: each failed only after a full decompress and
     was charged nothing, so any number of them cost the CPU (the review's 537 kB file took
@@ -358,7 +351,6 @@ def test_deeply_nested_json_in_the_metadata_is_one_line(real, tmp_path) -> None:
     assert report["checks"]["metadata"] == "ok"  # the record is whole: its content is not
 
 
-@pytest.mark.slow
 def test_deeply_nested_event_details_keep_their_text(real, tmp_path) -> None:
     """An event's details line nested 100 000 deep: the event is read with its whole text
     (no details), not a RecursionError."""

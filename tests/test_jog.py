@@ -10,11 +10,15 @@ import signal
 import subprocess
 import sys
 
+import pytest
 from daemon_util import LIMIT_S, LIMITS, REPO, SINE_TEST, Served, hold_of, log_of
 from procs import DIE_WITH_PARENT
 
 from rtht.cli import main
 from rtht.daemon.journal import JOURNAL_NAME
+
+# Every test here jogs a real daemon's rig: the slow tier (docs/testing.md)
+pytestmark = pytest.mark.slow
 
 RATE = 0.05  # the default jog_rate on these rigs: 1 % of limits.velocity (5 m/s)
 

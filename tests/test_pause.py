@@ -76,6 +76,7 @@ def _spans(state: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(e[::2].tolist(), e[1::2].tolist(), strict=True))
 
 
+@pytest.mark.slow
 def test_pause_and_resume_continue_the_model_exactly(paused_run):
     r = paused_run
     assert r["paused"]["ok"] and r["paused"]["state"] == "paused", r["paused"]
@@ -134,6 +135,7 @@ def test_pause_and_resume_continue_the_model_exactly(paused_run):
     assert summary["reason"] == "complete" and summary["running_cycles"] == run.size
 
 
+@pytest.mark.slow
 def test_the_status_and_the_journal_show_the_pause(paused_run):
     a, b = paused_run["while"]
     assert a["state"] == b["state"] == "paused"
@@ -147,6 +149,7 @@ def test_the_status_and_the_journal_show_the_pause(paused_run):
     assert all(uid is not None for _, uid in cmds)
 
 
+@pytest.mark.slow
 def test_replay_leaves_the_paused_span_out_of_the_metrics(paused_run):
     rp = load(paused_run["path"])
     m = analyse(rp)
@@ -171,6 +174,7 @@ def test_replay_leaves_the_paused_span_out_of_the_metrics(paused_run):
     assert f"({b - a} records) excluded" in line and "1 span(s)" in line
 
 
+@pytest.mark.slow
 def test_a_stop_while_paused_ramps_out_to_hold(tmp_path):
     d = Served(tmp_path, ideal=False)
     try:
@@ -195,6 +199,7 @@ def test_a_stop_while_paused_ramps_out_to_hold(tmp_path):
     assert nxt["test_time"] == nxt["duration"] == 0.3 and nxt["state"] == "hold"
 
 
+@pytest.mark.slow
 def test_pause_and_resume_are_refused_when_not_applicable(tmp_path, capsys):
     d = Served(tmp_path)
     try:
@@ -219,6 +224,7 @@ def test_pause_and_resume_are_refused_when_not_applicable(tmp_path, capsys):
     assert State(int(c["state"][-1])) == State.FAULT_STOP  # an abort while paused fault-ramps
 
 
+@pytest.mark.slow
 def test_watch_shows_the_previous_runs_unclean_end_until_ack(tmp_path):
     """A journal whose last daemon start has no end (the daemon was killed): the next
     daemon reports it; ``rtht watch`` draws it, as ``rtht status`` prints it, until ack."""
