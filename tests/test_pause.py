@@ -164,8 +164,12 @@ def test_replay_leaves_the_paused_span_out_of_the_metrics(paused_run):
     x_num, x_meas = c["x_num"][keep], c["x_meas"][keep]
     assert m["tracking"]["nrms_pct"] == pytest.approx(nrms_pct(x_meas, x_num), rel=1e-12)
     assert m["tracking"]["peak_m"] == pytest.approx(peak_abs(x_meas, x_num), rel=1e-12)
-    emu = rp.channels["emu_x1"][keep]
-    assert m["fidelity"]["nrms_pct"] == pytest.approx(nrms_pct(x_num, emu), rel=1e-12)
+    # fidelity only before the pause: the simulated reference ran on through it
+    emu, before = rp.channels["emu_x1"], c["x_num"][:a]
+    assert m["fidelity"]["nrms_pct"] == pytest.approx(nrms_pct(before, emu[:a]), rel=1e-12)
+    assert m["fidelity"]["nrms_pct"] != pytest.approx(
+        nrms_pct(x_num, emu[keep]), rel=1e-6
+    )  # the records after the resume would count the pause
     with_pause = nrms_pct(c["x_meas"], c["x_num"])
     assert m["tracking"]["nrms_pct"] != pytest.approx(with_pause, rel=1e-6)  # it matters
     assert m["gains"]["k_final"] == c["k"][-1]

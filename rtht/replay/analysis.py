@@ -220,8 +220,14 @@ def analyse(rp: Replay) -> dict[str, Any]:
     }
     # the metrics of the test's response leave paused spans out (docs/replay.md, "Pauses")
     keep, paused = paused_spans(rp)
+    ref = rp  # the records the emulated reference is compared on
     if paused is not None:
+        # The simulated reference is not paused: it runs on through a pause (r1 held, no
+        # ground motion) while the model stands still, so after the first pause it no longer
+        # answers the model. Fidelity and the J's end where the first pause begins.
+        before = np.arange(keep.size) < int(np.argmin(keep))
         out["paused"] = paused
+        ref = without(rp, before)
         rp = without(rp, keep)
         w = rp.window
         t = w("t")
@@ -244,20 +250,21 @@ def analyse(rp: Replay) -> dict[str, Any]:
         "fei_delay_s": _num(fei["delay_s"]),
     }
     fid: dict[str, Any] = {"source": rp.emulated_source, "note": rp.emulated_note}
+    wr = ref.window
     if rp.emulated_source is not None:
-        emu = w("emu_x1")
+        emu, x_ref = wr("emu_x1"), wr("x_num")
         fid.update(
-            nrms_pct=_num(nrms_pct(x_num, emu)),
-            peak_pct=_num(peak_pct(x_num, emu)),
-            peak_m=_num(peak_abs(x_num, emu)),
+            nrms_pct=_num(nrms_pct(x_ref, emu)),
+            peak_pct=_num(peak_pct(x_ref, emu)),
+            peak_m=_num(peak_abs(x_ref, emu)),
         )
     else:
         fid.update(nrms_pct=None, peak_pct=None, peak_m=None)
     # the other DOFs against an assembled reference's emu_<dof> (the benchmark's J6-J9)
     dofs = {
         dof: {
-            "nrms_pct": _num(nrms_pct(w(f"model.{dof}"), w(f"emu_{dof}"))),
-            "peak_pct": _num(peak_pct(w(f"model.{dof}"), w(f"emu_{dof}"))),
+            "nrms_pct": _num(nrms_pct(wr(f"model.{dof}"), wr(f"emu_{dof}"))),
+            "peak_pct": _num(peak_pct(wr(f"model.{dof}"), wr(f"emu_{dof}"))),
         }
         for dof in rp.dofs
         if f"emu_{dof}" in rp.channels
@@ -276,7 +283,7 @@ def analyse(rp: Replay) -> dict[str, Any]:
     }
     if TOPIC_MODEL in rp.log.layouts:  # a version-1 log has none: its JSON keeps its keys
         out["model"] = model_report(rp)
-    bench = benchmark_report(rp)
+    bench = benchmark_report(ref)
     if bench is not None:  # only a log with the floors and their reference has the key
         out["benchmark"] = bench
     return out

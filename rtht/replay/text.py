@@ -111,7 +111,8 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         rows.insert(
             [r[0] for r in rows].index("states") + 1,
             ("paused", f"{len(p['spans'])} span(s) at t {at}: {_f(p['excluded_s'], ' s')} "
-             f"({p['records']} records) excluded from the metrics below"),
+             f"({p['records']} records) excluded from the metrics below; fidelity and the "
+             "J's end at the first pause (the simulated reference runs on through it)"),
         )  # fmt: skip
     return rows
 
