@@ -29,13 +29,35 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under xdist the files with the most slow tests go first (each file is one unit of
-    ``--dist loadfile``): the longest units start first, so none starts last and keeps one
-    worker busy while the others idle. Within a file the order is kept."""
+    """Under xdist the files with the most slow tests go first, a file all slow (a daemon
+    file) before any other (each file is one unit of ``--dist loadfile``): the long units
+    start first, so none starts last and keeps one worker busy while the others idle. Within
+    a file the order is kept."""
     if not getattr(config.option, "numprocesses", None):
         return
-    weight = Counter(item.path for item in items if item.get_closest_marker("slow"))
-    items.sort(key=lambda item: -weight[item.path])
+    slow = Counter(item.path for item in items if item.get_closest_marker("slow"))
+    tests = Counter(item.path for item in items)
+    items.sort(key=lambda item: (slow[item.path] < tests[item.path], -slow[item.path]))
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log):
+    """``--dist loadfile`` in the order above, and a worker is sent its next file only once
+    it waits for it (one test left, which a worker holds until more comes): never while a
+    test runs, whose tracemalloc checks would count the message the worker's I/O thread
+    receives (xdist's own scheduler sends at two tests left)."""
+    if config.option.dist != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class WhenIdle(LoadFileScheduling):
+        def _reschedule(self, node) -> None:
+            if self.workqueue and self._pending_of(self.assigned_work[node]) > 1:
+                return
+            super()._reschedule(node)
+
+    config.option.loadscopereorder = False
+    return WhenIdle(config, log)
 
 
 @pytest.fixture(scope="session")
