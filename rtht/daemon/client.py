@@ -66,7 +66,7 @@ def request(path: str, req: dict[str, Any], timeout: float = 30.0) -> dict[str, 
             sock.connect(path)
         except OSError as exc:
             if exc.errno == errno.EACCES:
-                raise ClientError(permission_hint(path, exc.strerror)) from None
+                raise ClientError(permission_hint(path, exc.strerror or str(exc))) from None
             raise ClientError(f"no daemon at {path}: {exc.strerror or exc}") from None
         buf = bytearray()
         try:

@@ -23,9 +23,9 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rtht.config import (
     ConfigError,
@@ -56,9 +56,12 @@ from rtht.log.schema import LogLayout
 from rtht.log.writer import log_bytes_bound
 from rtht.rt.host import HostError, LoopHost, TestHandle
 from rtht.rt.loop import jog_rate
-from rtht.rt.mailbox import JOG_RESULTS, Command, Phase, Result, spell_rt
+from rtht.rt.mailbox import JOG_RESULTS, Command, Phase, Result, Status, spell_rt
 from rtht.runner import config_metadata
 from rtht.safety import State
+
+if TYPE_CHECKING:  # systemd's notify socket, loaded by the daemon itself
+    from rtht.daemon.notify import Notifier
 
 TICK_S = 0.02
 ESTOP_CONFIRM_S = 1.0  # the loop acts on an e-stop within a cycle; past this, say it did not
@@ -114,7 +117,7 @@ class Pending:
     answer: Answer
     duration: float | None
     deadline: float  # monotonic: the test file must be read by then
-    loader: threading.Thread | None = None
+    loader: threading.Thread = field(init=False)  # the test file's reader (set by cmd_start)
     loaded: TestConfig | str | None = None  # the test, or why it cannot be loaded
     out: Path | None = None  # its log's path, named beside the others (a stat: in the thread)
     test: TestConfig | None = None
@@ -136,7 +139,9 @@ class EstopWait:
 
 
 class Daemon:
-    def __init__(self, rig: RigConfig, socket_path: str | None = None, notifier=None) -> None:
+    def __init__(
+        self, rig: RigConfig, socket_path: str | None = None, notifier: Notifier | None = None
+    ) -> None:
         from rtht.daemon.notify import Notifier
 
         self.rig = rig
@@ -169,7 +174,7 @@ class Daemon:
         self._last_status = ""
         self._next_ping = 0.0
         self._end_wait: float | None = None
-        self._last_st = None
+        self._last_st: Status | None = None
         self.current_test: TestConfig | None = None
         self.recovery_log: str | None = None
         self.logger_lost = False  # the running test's logger has died (handled once)
@@ -305,6 +310,12 @@ class Daemon:
         self._jogs_seen = 0  # and its jog count
         return host
 
+    def _loop(self) -> LoopHost:
+        """The loop process's host, there from _start_loop on (a reset replaces it)."""
+        if self.host is None:
+            raise HostError("no loop process")
+        return self.host
+
     def note(self, level: str, name: str, text: str) -> None:
         """One of the daemon's own events for the status reply's ``events`` (bounded)."""
         self.recent.append(
@@ -347,8 +358,8 @@ class Daemon:
         if self.loop_lost_at is not None:  # serve status while the logger ends the log
             logger_busy = self.handle is not None and self.handle.logger.is_alive()
             return not logger_busy or time.monotonic() > self.loop_lost_at + LOOP_LOST_WAIT_S
-        busy = self.handle or self.pending or self.inflight or self.requests or self.estops
-        busy = busy or self.cancelled
+        busy = bool(self.handle or self.pending or self.inflight or self.requests or self.estops)
+        busy = busy or bool(self.cancelled)
         return self.stopping and not busy and self.restart is None
 
     # --- requests -----------------------------------------------------------------------
@@ -435,8 +446,10 @@ class Daemon:
         p.started = time.monotonic()
         p.loader = threading.Thread(target=self._load, args=(p, spec, self.rig), daemon=True)
         p.loader.start()
+        ident = p.loader.ident  # set by start()
         with contextlib.suppress(OSError, AttributeError, ValueError):
-            p.cpu_clock = time.pthread_getcpuclockid(p.loader.ident)
+            if ident is not None:
+                p.cpu_clock = time.pthread_getcpuclockid(ident)
         self.pending = p
         return None
 
@@ -490,6 +503,8 @@ class Daemon:
     def _advance_start(self) -> None:
         """Move the pending START one step on; every failure is a refusal with its cause."""
         p = self.pending
+        if p is None:  # called with a START on its way
+            return
         try:
             if p.test is None:
                 if p.loader.is_alive():
@@ -502,36 +517,37 @@ class Daemon:
                     raise HostError(str(p.loaded))
                 p.test = p.loaded
                 self._launch_logger(p)
+            host, handle, test = self._loop(), p.handle, p.test
+            if handle is None:  # launched with the test, just above or on an earlier tick
+                raise HostError("the test's logger was never launched")
             if p.seq is None:
-                if not self.host.logger_ready(p.handle):
+                if not host.logger_ready(handle):
                     if time.monotonic() > p.deadline + LOGGER_START_S:
-                        p.handle.logger.kill()
+                        handle.logger.kill()
                         raise HostError("logger process did not open the log in time")
                     return
-                if self.inflight is not None or self.host.busy():
+                if self.inflight is not None or host.busy():
                     return  # the mailbox slot is taken: next tick
                 # the loop reads its records again to build the test: it may take as long
-                timeout = self.cfg.start_timeout + (2.0 * p.load_s if _reads_files(p.test) else 0)
-                p.seq = self.host.post_start(
-                    p.handle, p.test, p.duration, self._sequence(), timeout=timeout
-                )
+                timeout = self.cfg.start_timeout + (2.0 * p.load_s if _reads_files(test) else 0)
+                p.seq = host.post_start(handle, test, p.duration, self._sequence(), timeout=timeout)
                 return
-            if not self.host.start_answered(p.handle, p.seq):
+            if not host.start_answered(handle, p.seq):
                 return
         except HostError as exc:
             self.pending = None
             self._refuse_start(p, str(exc))
             return
         self.pending = None
-        self.handle = p.handle
+        self.handle = handle
         self.tests += 1
-        self.current_test, self.recovery_log = p.test, None
-        self.test_name, self.log_path = p.test.name, str(p.handle.out)
-        log(f"test {p.test.name} started, log {p.handle.out}")
+        self.current_test, self.recovery_log = test, None
+        self.test_name, self.log_path = test.name, str(handle.out)
+        log(f"test {test.name} started, log {handle.out}")
         self._live, self._live_at = None, -math.inf
-        self.note("info", "daemon.start", f"test {p.test.name} started, log {p.handle.out}")
-        self.journal.record("test.start", test=p.test.name, log=self.log_path, duration=p.duration)
-        self.server.fill(p.answer, {"ok": True, "test": p.test.name, "log": self.log_path})
+        self.note("info", "daemon.start", f"test {test.name} started, log {handle.out}")
+        self.journal.record("test.start", test=test.name, log=self.log_path, duration=p.duration)
+        self.server.fill(p.answer, {"ok": True, "test": test.name, "log": self.log_path})
         if self.stopping:  # SIGTERM arrived while the test was being started
             self._stop_test("shutting down")
 
@@ -546,7 +562,10 @@ class Daemon:
         }
 
     def _launch_logger(self, p: Pending) -> None:
-        meta = config_metadata(p.test, self.rig, "daemon")
+        test, layout, out = p.test, p.layout, p.out
+        if test is None or layout is None or out is None:  # _load sets all three
+            raise HostError("the test's log was not laid out")
+        meta = config_metadata(test, self.rig, "daemon")
         if self.unclean:  # written into the log as its first event (rtht.rt.logger)
             u = self.unclean[-1]
             text = (f"the daemon's previous run did not end cleanly: {describe(u)}; "
@@ -556,14 +575,14 @@ class Daemon:
                   {"unclean_end": u, "unacknowledged": len(self.unclean)}]],
                 default=str,
             )  # fmt: skip
-        need = log_bytes_bound(self._expected_cycles(p), p.layout)
-        p.handle = self.host.launch_logger(p.out, meta, p.layout, need_bytes=need)
+        need = log_bytes_bound(self._expected_cycles(p, test), layout)
+        p.handle = self._loop().launch_logger(out, meta, layout, need_bytes=need)
 
-    def _expected_cycles(self, p: Pending) -> int:
+    def _expected_cycles(self, p: Pending, test: TestConfig) -> int:
         """Cycles the test's log may hold: its running cycles, its ramps at the longest a
         ramp across the whole stroke can take, and the holds after them."""
         dt = 1.0 / self.rig.loop.rate_hz
-        duration = p.duration if p.duration is not None else p.test.duration
+        duration = p.duration if p.duration is not None else test.duration
         lim, c = self.rig.limits, self.cfg
         longest_ramp = 2.0 * lim.stroke / (c.ramp_rate * lim.velocity)
         extra = max(c.ramp_in, longest_ramp) + max(c.ramp_out, c.fault_ramp, longest_ramp)
@@ -586,7 +605,7 @@ class Daemon:
         if p.handle is None:
             self.server.fill(p.answer, {"ok": False, "error": error})
             return
-        self.host.cancel(p.handle)
+        self._loop().cancel(p.handle)
         self.cancelled.append((p.handle, p.answer, error, time.monotonic() + LOGGER_START_S))
 
     def _check_cancelled(self) -> None:
@@ -651,13 +670,13 @@ class Daemon:
         return self._to_loop(Command.JOG, "operator", answer, withdraw=False,
                              arg=json.dumps(args).encode(), on_ok=started)  # fmt: skip
 
-    def _check_jog(self, st) -> None:
+    def _check_jog(self, st: Status | None) -> None:
         """A jog's end, seen at the tick or at a status request, whichever comes first."""
         if st is not None and st.jog_end != self._jogs_seen:
             self._jogs_seen = st.jog_end
             self._jog_ended(st)
 
-    def _jog_ended(self, st) -> None:
+    def _jog_ended(self, st: Status) -> None:
         """The loop published a jog's end: journal it, latch a trip as a fault."""
         result = JOG_RESULTS[st.jog_result] if st.jog_result < len(JOG_RESULTS) else "?"
         jog = self.jog or {}
@@ -820,9 +839,9 @@ class Daemon:
             self.journal.record("loop.restart", why="reset after e-stop")
             self.requests.clear()
             self.inflight = None
-            self.old_host = self.host
+            self.old_host = old = self._loop()
             with contextlib.suppress(HostError, TimeoutError):
-                self.old_host.post(Command.SHUTDOWN)
+                old.post(Command.SHUTDOWN)
             self.restart = answer
             self.restart_deadline = time.monotonic() + SHUTDOWN_WAIT_S
             self.fault, self.fault_state = None, None
@@ -835,6 +854,9 @@ class Daemon:
         """A reset after e-stop, one step a tick: the old loop exits (killed past
         SHUTDOWN_WAIT_S: it is e-stopped and idle), a new one starts and configures its HAL
         (bounded by RESTART_S)."""
+        restart = self.restart
+        if restart is None:  # _watch calls this only while a reset restarts the loop
+            return
         old = self.old_host
         if old is not None:
             proc = old.process
@@ -850,14 +872,16 @@ class Daemon:
             self.restart_deadline = time.monotonic() + RESTART_S
             return
         try:
-            st = self.host.ready()
+            host = self._loop()
+            st = host.ready()
             if st is None and time.monotonic() > self.restart_deadline:
-                self.host.process.kill()
+                if host.process is not None:
+                    host.process.kill()
                 raise HostError(f"no HAL holding within {RESTART_S:g} s")
         except (HostError, TimeoutError) as exc:
             log(f"loop process failed to restart: {exc}")
             self.journal.record("loop.restart_failed", error=str(exc))
-            self.server.fill(self.restart, {"ok": False, "error": f"loop did not restart: {exc}"})
+            self.server.fill(restart, {"ok": False, "error": f"loop did not restart: {exc}"})
             self.restart = None
             for answer in self.estops_after_restart:
                 self.server.fill(answer, {"ok": False, "error": "no loop process: use the hardware "
@@ -868,12 +892,12 @@ class Daemon:
         if st is not None:
             self._last_st = st
             self.journal.record("loop.restarted", loop_pid=st.pid)
-            self.server.fill(self.restart, {"ok": True, "message": self._reset_message,
+            self.server.fill(restart, {"ok": True, "message": self._reset_message,
                                       "state": self.state()})  # fmt: skip
             self.restart = None
             for answer in self.estops_after_restart:
                 self.fault, self.fault_state = "command.estop: e-stop by operator", State.ESTOP
-                n = self.host.estop()
+                n = host.estop()
                 self.estops.append(EstopWait(answer, n, time.monotonic() + ESTOP_CONFIRM_S))
             self.estops_after_restart.clear()
 
@@ -975,26 +999,34 @@ class Daemon:
         A logger that names its cause (a full disk) is believed, and no recovery log is
         tried on that disk; otherwise a recovery logger drains the rest beside the first."""
         h = self.handle
+        if h is None:  # called with a test running
+            return
         self.logger_lost = True
         h.logger.join(0.1)
         h.poll()
         code = h.logger.exitcode
         if h.fault_code is not None:
-            self.fault, cause = h.error, h.error.split(": ", 1)[-1]
+            error = h.error or h.fault_code  # the logger reports the two together
+            self.fault, cause = error, error.split(": ", 1)[-1]
         else:
             self.fault = f"fault.logger: logger process died (exit code {code})"
             cause = f"logger process died (exit code {code})"
-            out = h.out.with_name(h.out.stem + "-recovered.mcap")
-            meta = config_metadata(self.current_test, self.rig, "daemon-recovery")
-            self.recovery = self.host.launch_logger(out, meta, h.layout, resume_id=h.test_id)
+            test, host = self.current_test, self.host
+            if test is not None and host is not None:  # both set while a test runs
+                out = h.out.with_name(h.out.stem + "-recovered.mcap")
+                meta = config_metadata(test, self.rig, "daemon-recovery")
+                self.recovery = host.launch_logger(out, meta, h.layout, resume_id=h.test_id)
         log(f"{self.fault}: aborting the test")
         self.note("error", "daemon.logger", f"{self.fault}: aborting the test")
         self.journal.record("fault", source="daemon", text=self.fault)
         self.fault_state = State.FAULT_STOP
         self._to_loop(Command.ABORT, cause, Answer())
 
-    def _test_ended(self, st) -> None:
-        logger = (self.recovery or self.handle).logger
+    def _test_ended(self, st: Status) -> None:
+        h = self.recovery or self.handle
+        if h is None:  # called with a test running
+            return
+        logger = h.logger
         if self._end_wait is None:
             self._end_wait = time.monotonic() + 30.0
         if logger.is_alive() and time.monotonic() < self._end_wait:
@@ -1024,11 +1056,11 @@ class Daemon:
 
     # --- status -------------------------------------------------------------------------
 
-    def _st(self):
+    def _st(self) -> Status:
         """The loop's status without waiting on it: a loop stopped mid-write (SIGSTOP, a hung
         CPU) leaves the seqlock odd; then the last snapshot stands and its heartbeat ages."""
         try:
-            self._last_st = self.host.status_block.read(timeout=0.005)
+            self._last_st = self._loop().status_block.read(timeout=0.005)
         except TimeoutError:
             if self._last_st is None:
                 raise HostError("loop status unreadable") from None
@@ -1044,13 +1076,13 @@ class Daemon:
             return "loading"
         return "logger" if p.seq is None else "loop"
 
-    def _heartbeat_age(self, st=None) -> float:
-        if self.host is None or (st is None and self._last_st is None):
-            return math.inf
+    def _heartbeat_age(self, st: Status | None = None) -> float:
         st = st or self._last_st
+        if self.host is None or st is None:
+            return math.inf
         return self.host.heartbeat_age(st)
 
-    def state(self, st=None) -> str:
+    def state(self, st: Status | None = None) -> str:
         if self.host is None or self.restart is not None:
             return State.IDLE.label
         if self.loop_lost_at is not None:
@@ -1066,7 +1098,7 @@ class Daemon:
             return State.HOLD.label  # HAL configured and inactive: holding (docs/daemon.md)
         return State.IDLE.label
 
-    def state_text(self, st=None) -> str:
+    def state_text(self, st: Status | None = None) -> str:
         state = self.state(st)
         if state in (State.RAMP_IN.label, State.RUNNING.label, State.RAMP_OUT.label,
                      State.PAUSED.label):  # fmt: skip
@@ -1100,7 +1132,10 @@ class Daemon:
             fault = st.fault  # tripped, ramping to hold now
         age = self._heartbeat_age(st) if st is not None else None
         rate = self.rig.loop.rate_hz
-        timed = st is not None and st.test_cycles > 0
+        test_time: float | None = None  # s into the test, of its duration (None: no test)
+        test_duration: float | None = None
+        if st is not None and st.test_cycles > 0:
+            test_time, test_duration = st.running_cycles / rate, st.test_cycles / rate
         return {
             "state": self.state(st),
             "rig": {"name": self.rig.name, "limits": self.rig.limits.model_dump()},  # tests run on
@@ -1113,8 +1148,8 @@ class Daemon:
             "testing": self.handle is not None or self.pending is not None,
             "starting": self._start_phase(),
             "logger_pid": self.handle.logger.pid if self.handle is not None else None,
-            "test_time": st.running_cycles / rate if timed else None,
-            "duration": st.test_cycles / rate if timed else None,
+            "test_time": test_time,
+            "duration": test_duration,
             "live": self.live(st),
             "events": sorted(self.recent, key=lambda e: e["t"]),
             "rt": spell_rt(st.rt, st.rt_cpu, st.rt_priority) if st is not None else None,
@@ -1130,7 +1165,7 @@ class Daemon:
             "jog": {**self.jog, "max_rate": jog_rate(self.rig)} if self.jog else None,
         }
 
-    def live(self, st) -> dict[str, Any] | None:
+    def live(self, st: Status | None) -> dict[str, Any] | None:
         """The last second's metrics of the running test, from its records in the cycle
         ring (docs/daemon.md, "Progress, live metrics and rtht watch"); recomputed at most
         every LIVE_EVERY_S however many clients ask. After the test they stay as computed."""
@@ -1138,9 +1173,12 @@ class Daemon:
         if h is None or st is None or st.test_id != h.test_id or now - self._live_at < LIVE_EVERY_S:
             return self._live
         self._live_at = now
+        test = self.current_test
+        if test is None:  # set with the handle
+            return self._live
         try:
-            fields = law_class(self.current_test.controller.kind).fields
-            live = self.host.last_second(h.layout, h.test_id, fields)
+            fields = law_class(test.controller.kind).fields
+            live = self._loop().last_second(h.layout, h.test_id, fields)
         except Exception:  # noqa: BLE001 - the status must stay reachable without them
             self._watch_errors += 1
             if self._watch_errors <= 10:

@@ -13,9 +13,11 @@ import json
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +29,7 @@ from rtht.safety import Flag, State
 
 from .logger import LoggerSpec, logger_main
 from .loop import RIG_LOCK_WAIT_S, LoopSpec, loop_main
-from .mailbox import MAILBOX_DATA, Command, Mailbox, Phase, Result, Status, StatusBlock
+from .mailbox import Command, Mailbox, Phase, Result, Status, StatusBlock
 from .ring import (
     CANCEL,
     CYCLE_SLOT,
@@ -41,7 +43,7 @@ from .ring import (
     event_ring,
 )
 from .sched import choose_cpus
-from .shm import SHM_DIR, Layout, SharedBlock, remove_stale
+from .shm import MAILBOX_DATA, SHM_DIR, Layout, SharedBlock, remove_stale
 
 RING_CAPACITY = 1 << 15  # 1 KiB cycle slots (32 MiB): 32 s at 1 kHz, 8 s at 4096 Hz of stall
 EVENT_CAPACITY = 256
@@ -178,11 +180,14 @@ class LoopHost:
         st = self.status()
         if st.phase == Phase.READY:
             return st
+        proc = self.process
+        if proc is None:  # started before its status can be read: a bug
+            raise HostError("loop process not started")
         if st.phase == Phase.FAILED:
-            self.process.join(5)
+            proc.join(5)
             raise HostError(st.reply or "loop process failed to start")
-        if not self.process.is_alive():
-            raise HostError(f"loop process exited with code {self.process.exitcode}")
+        if not proc.is_alive():
+            raise HostError(f"loop process exited with code {proc.exitcode}")
         return None
 
     def status(self) -> Status:
@@ -456,7 +461,12 @@ class LoopHost:
             handle.logger.join(10)
             raise
 
-    def wait_test(self, handle: TestHandle, poll: float = 0.05, on_status=None) -> Status:
+    def wait_test(
+        self,
+        handle: TestHandle,
+        poll: float = 0.05,
+        on_status: Callable[[Status], None] | None = None,
+    ) -> Status:
         """Wait until the test ends and its log is closed. If the logger dies, the test is
         aborted (a test that cannot be recorded must not go on)."""
         aborted = False
@@ -515,7 +525,7 @@ def window_metrics(rows: np.ndarray, dt: float, fields: tuple[str, ...] = ()) ->
         rms = float(np.sqrt(np.mean(e * e))) if e.size else None
         peak = float(np.max(np.abs(e))) if e.size else None
         late = np.array(rows["lateness"])  # contiguous
-        out = {
+        out: dict[str, Any] = {
             "cycles": int(rows.size),
             "window": rows.size * dt,
             "t": _finite(rows["t"][-1]),
@@ -526,6 +536,6 @@ def window_metrics(rows: np.ndarray, dt: float, fields: tuple[str, ...] = ()) ->
             "lateness_max": _finite(np.max(late)),
             "misses": int(np.count_nonzero(rows["flags"] & int(Flag.LATE))),
         }
-    names = rows.dtype.names
+    names = rows.dtype.names or ()  # a structured array: always named
     out["controller"] = {f: _finite(rows[f][-1]) for f in fields if f in names}
     return out

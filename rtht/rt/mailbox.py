@@ -332,9 +332,11 @@ class StatusBlock:
         except ValueError:
             phase = Phase.FAILED
         code = words[REASON]
-        return Status(
+        # the words STATE..REPLY_LEN are Status's int fields after phase, in order: mypy cannot
+        # count a slice, so it takes them for every positional field
+        return Status(  # type: ignore[misc]
             phase,
-            *words[STATE:REPLY_LEN],
+            *words[STATE:REPLY_LEN],  # type: ignore[arg-type]
             reply=reply.decode("utf-8", "replace"),
             reason=REASONS[code] if code < len(REASONS) else "",
             fault=fault.decode("utf-8", "replace"),
