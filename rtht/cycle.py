@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from time import perf_counter_ns
 from typing import Any, Protocol
 
@@ -131,7 +132,9 @@ _MODEL_HEAD = struct.Struct("<4sQ")
 _RECORD_ARGS = ("r1", "r2", "xg", "sv", "cv")
 
 
-def _record_function(layout: LogLayout, channels: Channels, ctrl: Any, buf: bytearray):
+def _record_function(
+    layout: LogLayout, channels: Channels, ctrl: Any, buf: bytearray
+) -> Callable[..., None]:
     """``record(*, seq, t, ..., u, r1, r2, xg, sv, cv)``: pack this cycle's /rtht/cycle
     payload into ``buf``, every declared field from its source (excitation inputs by name,
     monitors from the sensor values ``sv``, the excitation command from ``cv``, controller
@@ -268,7 +271,9 @@ class Cycle:
         self._model_head(rec, self.layout.model_offset, CDR_HEADER, seq)
         self._record_model()
         if self.with_truth:
-            self._sim_pack(rec, self.layout.sim_offset, CDR_HEADER, seq, *self.hal.truth())
+            # with_truth: _sim_pack is set and truth() gives its values (both checked at build);
+            # no narrowing here, in the hot path
+            self._sim_pack(rec, self.layout.sim_offset, CDR_HEADER, seq, *self.hal.truth())  # type: ignore[misc]
 
     def step_hold(
         self, seq: int, u: float, u_r2: float, state: int, lateness: float, t_wake_ns: int

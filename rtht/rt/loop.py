@@ -28,8 +28,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import hal
 from hal import Lifecycle
@@ -87,6 +88,8 @@ from .ring import TEST_DONE, TEST_OPEN, EventWriter, RingRecorder, cycle_ring, e
 from .sched import DeadlineSleeper, RtReport, apply_rt, resolve_spin, rt_budget
 from .shm import SharedBlock
 
+_Built = TypeVar("_Built")  # what a START's build returns
+
 START_LEAD_NS = 2_000_000  # first deadline this far after setup, so cycle 0 is not late
 IDLE_POLL_S = 0.001
 BUILD_BEAT_S = 0.005  # heartbeat period while a START is built
@@ -124,7 +127,7 @@ def _lock_holder(fd: int) -> str:
     return "another loop process"
 
 
-def hold_rig(path: str, wait_s: float, say=None) -> int:
+def hold_rig(path: str, wait_s: float, say: Callable[[str], None] | None = None) -> int:
     """Take the rig lock (an exclusive ``flock`` on ``path``, released by the kernel however
     the process ends) and write this pid into it; returns the descriptor, kept open for the
     process's life. While another process holds it, wait up to ``wait_s`` (saying so once
@@ -247,7 +250,9 @@ class RealtimeLoop:
         w[HEARTBEAT] = time.perf_counter_ns()
         self.status.end()
 
-    def event(self, level: int, name: str, text: str, details: dict[str, Any] | None = None):
+    def event(
+        self, level: int, name: str, text: str, details: dict[str, Any] | None = None
+    ) -> None:
         if not self.events.emit(time.time_ns(), level, name, text, details):
             self._publish(event_overflows=self.events.dropped)
 
@@ -643,7 +648,9 @@ class RealtimeLoop:
                 ack(seq, Result.REJECTED, why_not)
                 return "rejected"
 
-        def build():
+        def build() -> tuple[
+            tuple[TestConfig, float | None, int, Sequence | None, int | None], Cycle
+        ]:
             parsed = self._parse_start(arg)
             test, duration = parsed[0], parsed[1]
             return parsed, Cycle(test, self.rig, self.backend, self.recorder, duration)
@@ -665,7 +672,9 @@ class RealtimeLoop:
         profile = os.environ.get(PROFILE_ENV)  # bench/loop_profile.py: time every phase
         if profile:
             profiler = PhaseProfiler(cycle, cycle.n_cycles)
-            self.sleeper.sleep_until = profiler.timed_sleep(self.sleeper.sleep_until)
+            # the profile run's timed sleep: an instance attribute over the method (del below)
+            sleep = profiler.timed_sleep(self.sleeper.sleep_until)
+            self.sleeper.sleep_until = sleep  # type: ignore[method-assign, assignment]
         self.backend.activate()
         if sequence is None:  # rtht sim --realtime: the test's own commands, no ramps
             plan = RampPlan.immediate(cycle)
@@ -789,7 +798,8 @@ class RealtimeLoop:
         write = type(self.backend).write
         seq = k = misses = consec = max_late = seen_dropped = 0
         in_gap = False
-        reason, info = "complete", {}
+        reason = "complete"
+        info: dict[str, Any] = {}  # the end's details, by name
         cycle.set_hold(plan.hold[0], plan.hold[1], plan.n_in)
         plan.begin(0, plan.hold, plan.target, plan.n_in, State.RAMP_IN, State.RAMP_IN)
         running = plan.n_in == 0
@@ -936,7 +946,7 @@ class RealtimeLoop:
         info.update(misses=misses, max_lateness=max_late * 1e-9, running_cycles=k)
         return reason, seq, info
 
-    def _sliced_sleep(self, sw, mwords):
+    def _sliced_sleep(self, sw: memoryview, mwords: memoryview) -> Callable[[int], bool]:
         """The wait at a rate below 1/SLICE_NS: to the deadline in slices of at most
         SLICE_NS, publishing the heartbeat after each, and back early (True) as soon as mail
         (an e-stop, a command) is waiting, so none waits for the next cycle."""
@@ -1379,7 +1389,8 @@ class PretestChecks:
         frame = hold.frame
         if hold.unmeasured or frame is None:
             return [], "pre-test checks refused: the backend gives no readings while holding"
-        values, out = frame.values, []
+        values = frame.values
+        out: list[dict[str, Any]] = []
         if self.health:
             h = int(frame.health)
             text = self.backend.health_text()
@@ -1407,14 +1418,14 @@ class PretestChecks:
         ) + " (checks)"
 
 
-def _build_beating(loop: RealtimeLoop, build):
+def _build_beating(loop: RealtimeLoop, build: Callable[[], _Built]) -> _Built:
     """Run ``build()`` (parse a START, build its Cycle: a recorded motion parsed, a model
     discretized, up to seconds) in a thread at normal priority, while this thread keeps the
     heartbeat fresh and acts on an e-stop at once; returns build's result or raises its error.
 
     The builder runs as SCHED_OTHER: a same-priority SCHED_FIFO thread would never let this
     one run, and a long build must not hog an RT CPU. The status block keeps one writer."""
-    out: list = []
+    out: list[tuple[bool, Any]] = []  # (True, build's result) or (False, its exception)
 
     def run() -> None:
         with contextlib.suppress(OSError, AttributeError):
@@ -1504,7 +1515,15 @@ class RampPlan:
     resuming = False  # the ramp under way is a resume's, back to the frozen command
     resumed_at = 0  # the record the last resume was asked at
 
-    def begin(self, seq0, a, b, n, state, final) -> int:
+    def begin(
+        self,
+        seq0: int,
+        a: tuple[float, float],
+        b: tuple[float, float],
+        n: int,
+        state: State,
+        final: State,
+    ) -> int:
         self.seq0, self.a, self.b, self.n = seq0, a, b, n
         self.state, self.final = state, final
         self.resuming = False
