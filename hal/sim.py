@@ -29,7 +29,7 @@ import dataclasses
 import math
 import time
 from operator import attrgetter
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import Discriminator, Field, Tag, create_model, model_validator
 
@@ -49,6 +49,9 @@ from sims import ASSEMBLED, TWO_MASS, build_rig, rig_family
 from sims.actuators import FirstOrder, ServoHydraulic
 from sims.specimens import MRDamper
 from sims.two_mass import SUBSTEPS, EmulatedPart, Noise, TwoMassSpecimen
+
+if TYPE_CHECKING:
+    from sims.sensors import SensorSpec
 
 # --- settings: the rig file's ``sim`` section --------------------------------------------------
 # Physical defaults come from sims (the reference rig, the paper's actuators): one source.
@@ -124,9 +127,19 @@ def _physical(name: str, part: type, doc: str) -> type[Settings]:
     return create_model(name, __base__=Settings, __doc__=doc, __module__=__name__, **fields)
 
 
-_TwoMassFields = _physical(
-    "_TwoMassFields", TwoMassSpecimen, "The paper's specimen (c, mass A, a)."
-)
+if TYPE_CHECKING:  # create_model's classes are no types to mypy; their fields are read as dicts
+
+    class _TwoMassFields(Settings): ...
+
+    class EmulatedConfig(Settings): ...
+
+else:
+    _TwoMassFields = _physical(
+        "_TwoMassFields", TwoMassSpecimen, "The paper's specimen (c, mass A, a)."
+    )
+    EmulatedConfig = _physical(
+        "EmulatedConfig", EmulatedPart, "The emulated system's mass B (B, b)."
+    )
 
 
 class SpecimenConfig(_TwoMassFields):
@@ -135,8 +148,6 @@ class SpecimenConfig(_TwoMassFields):
 
     kind: Literal["two_mass"] = "two_mass"
 
-
-EmulatedConfig = _physical("EmulatedConfig", EmulatedPart, "The emulated system's mass B (B, b).")
 
 Matrix = list[list[Finite]]
 
@@ -221,7 +232,7 @@ class SensorConfig(Settings):
         self.spec()  # ValueError from sims: bits without range, bits and quantum, ...
         return self
 
-    def spec(self):
+    def spec(self) -> SensorSpec:
         from sims.sensors import SensorSpec
 
         return SensorSpec(**self.model_dump())
@@ -593,7 +604,7 @@ class SimBackend(HardwareInterface):
         self._k = 0  # cycles since activate: the fault clock
         self._next_fault = 0
         self._forces: list[tuple[int, float]] = []  # active force overrides, latest last
-        self._frozen: dict[str, tuple[float, int]] = {}  # channel -> (value, last fresh cycle)
+        self._frozen: dict[int, tuple[float, int]] = {}  # channel -> (value, last fresh cycle)
         self.rig.stick_interface(False)
         self.sensors.health = 0
         self._detail = ""

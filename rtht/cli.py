@@ -9,8 +9,14 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from rtht.errors import RthtError
+
+if TYPE_CHECKING:  # the client path imports no config (rtht --help, rtht status)
+    from collections.abc import Sequence
+
+    from rtht.config import Scenario
 
 EXIT_OK, EXIT_FAULT, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -26,7 +32,7 @@ def _progress(k: int, n: int) -> None:
         sys.stderr.flush()
 
 
-def check_layout(path: str | Path, scenario) -> None:
+def check_layout(path: str | Path, scenario: Scenario) -> None:
     """The test on its rig: all that ``rtht sim`` and START refuse, checked by the one
     validation path (rtht.config.check_run: a ConfigError naming the file, nothing run)."""
     from rtht.config import check_run
@@ -68,7 +74,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _sim_fast(scenario, out: Path, duration: float | None) -> tuple[str | None, int | None]:
+def _sim_fast(
+    scenario: Scenario, out: Path, duration: float | None
+) -> tuple[str | None, int | None]:
     """As fast as possible, in this process; returns (the fault that stopped it, None)."""
     from rtht.runner import run_fast
 
@@ -81,7 +89,9 @@ def _sim_fast(scenario, out: Path, duration: float | None) -> tuple[str | None, 
     return (f"{result.fault}: {result.fault_text}" if result.fault else None), None
 
 
-def _sim_realtime(scenario, out: Path, duration: float | None) -> tuple[str | None, int]:
+def _sim_realtime(
+    scenario: Scenario, out: Path, duration: float | None
+) -> tuple[str | None, int]:
     """Paced at rig.loop.rate_hz in the loop and logger processes: (fault, log overflows)."""
     from rtht.rt.run import run_realtime
 
@@ -91,7 +101,7 @@ def _sim_realtime(scenario, out: Path, duration: float | None) -> tuple[str | No
     return (str(result.fault or result.state) if failed else None), result.log_overflows
 
 
-def with_rig(scenario, rig_path: str):
+def with_rig(scenario: Scenario, rig_path: str) -> Scenario:
     """The scenario on another rig: the rig file replaces the scenario's rig, except that the
     scenario's ``sim`` section stays (it is what a CAN emulator plays)."""
     from rtht.config import load_rig
@@ -102,12 +112,12 @@ def with_rig(scenario, rig_path: str):
 
 def cmd_check(args: argparse.Namespace) -> int:
     import hal
-    from rtht.config import backend_settings, load_any
+    from rtht.config import RigConfig, Scenario, backend_settings, load_any
 
     for path in args.files:
         kind, cfg = load_any(path)
-        rig = cfg if kind == "rig" else getattr(cfg, "rig", None)
-        if kind == "scenario":
+        rig = cfg if isinstance(cfg, RigConfig) else getattr(cfg, "rig", None)  # kind "rig"
+        if isinstance(cfg, Scenario):  # kind "scenario"
             check_layout(path, cfg)
         report = []
         if rig is not None:
@@ -368,7 +378,9 @@ def cmd_jog(args: argparse.Namespace) -> int:
         print(f"rtht jog: interrupted: {stop.get('message') or stop.get('error')}",
               file=sys.stderr)  # fmt: skip
         return EXIT_FAULT
-    jog = st.get("jog") if isinstance(st.get("jog"), dict) else {}
+    jog = st.get("jog")
+    if not isinstance(jog, dict):
+        jog = {}
     result, pos = jog.get("result"), jog.get("position")
     if args.json:
         print(json.dumps(st.get("jog")))
@@ -427,10 +439,16 @@ class _Version(argparse.Action):
     """``--version``: the installed package's version, looked up only when asked (the client
     path stays light: importlib.metadata, never the package's heavy modules)."""
 
-    def __init__(self, option_strings: list[str], dest: str, **kwargs) -> None:
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
         super().__init__(option_strings, dest, nargs=0, help="print rtht's version and exit")
 
-    def __call__(self, parser, namespace, values, option_string=None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
         from importlib.metadata import PackageNotFoundError, version
 
         try:

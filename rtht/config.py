@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 from pydantic import (
     BaseModel,
@@ -21,7 +21,7 @@ from pydantic import (
     ValidationError,
     model_validator,
 )
-from pydantic_core import PydanticCustomError
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 import hal
 from hal.base import ESTOP_CHAIN
@@ -145,7 +145,7 @@ Substructure = Annotated[ChainSubstructure | MCKSubstructure, Field(discriminato
 ControllerConfig = Annotated[SerializeAsAny[LawSettings], PlainValidator(validate_settings)]
 
 
-def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
+def migrate_rig_v1(data: Any) -> Any:
     """A rig as a version-1 log's metadata holds it in today's shape: the CAN section's
     ``data_bitrate: null`` (now its default) and ``emulator.in_process`` (now the backend
     ``can-emulated``) go. Anything but a mapping is left for validation to refuse."""
@@ -166,7 +166,7 @@ def migrate_rig_v1(data: dict[str, Any]) -> dict[str, Any]:
     return {**data, "can": can}
 
 
-def migrate_test_v1(data: dict[str, Any]) -> dict[str, Any]:
+def migrate_test_v1(data: Any) -> Any:
     """A test as a version-1 log's metadata holds it (one flat controller model: every kind
     carried every MCS field) in today's shape: only the fields its kind has."""
     if not isinstance(data, dict):
@@ -176,7 +176,7 @@ def migrate_test_v1(data: dict[str, Any]) -> dict[str, Any]:
         keep = {
             "direct": ("kind",),
             "mcs": ("kind", "alpha", "beta", "c_e", "k0", "kr0"),
-        }.get(ctrl.get("kind"))
+        }.get(str(ctrl.get("kind")))  # a kind that is not a name keeps nothing
         if keep is not None:
             data = {**data, "controller": {k: v for k, v in ctrl.items() if k in keep}}
     return data
@@ -402,19 +402,23 @@ class RigConfig(Model):
         try:
             rig = handler(data)
         except ValidationError as exc:
-            errors = exc.errors() + errors
+            errors = [dict(e) for e in exc.errors()] + errors
         else:
             period, beat = 1.0 / rig.loop.rate_hz, rig.daemon.heartbeat_timeout
             if 2.0 * period > beat:  # one late cycle must not look like a hung loop
                 why = f"the loop period ({period:g} s) must be at most half daemon.heartbeat"
                 errors.append(_error(("loop", "rate_hz"), f"{why}_timeout ({beat:g} s)"))
         if errors:
-            raise ValidationError.from_exception_data(cls.__name__, errors)
+            # pydantic's own error dicts (with msg and url) and ours (_error): it reads the type,
+            # loc, input and ctx of each, which InitErrorDetails alone declares
+            details = cast("list[InitErrorDetails]", errors)
+            raise ValidationError.from_exception_data(cls.__name__, details)
         return rig
 
     def __getattr__(self, name: str) -> Any:
         try:
-            return super().__getattr__(name)
+            # pydantic defines BaseModel.__getattr__ only outside type checking
+            return super().__getattr__(name)  # type: ignore[misc]
         except AttributeError:
             if not name.startswith("_") and name in hal.names():
                 return None  # a backend section this rig file does not have

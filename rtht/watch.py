@@ -18,7 +18,11 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeGuard
+
+if TYPE_CHECKING:  # rich is imported when the dashboard runs
+    from rich.console import Console
+    from rich.panel import Panel
 
 DEFAULT_INTERVAL = 0.5
 MIN_INTERVAL, MAX_INTERVAL = 0.05, 60.0
@@ -61,7 +65,7 @@ _STATUS_FIELDS: dict[str, tuple[str, ...]] = {
     "unclean_end": (_DICT, _NULL),
     "jog": (_DICT, _NULL),
 }
-_LIVE_FIELDS = {
+_LIVE_FIELDS: dict[str, tuple[str, ...]] = {
     **dict.fromkeys(("cycles", "window", "t", "tracking_rms", "tracking_peak"), _NUM_OR_NULL),
     **dict.fromkeys(("force_peak", "lateness_p99", "lateness_max", "misses"), _NUM_OR_NULL),
     "controller": (_DICT, _NULL),
@@ -129,7 +133,7 @@ def status_problem(reply: dict[str, Any]) -> str:
 # --- numbers as an operator reads them -------------------------------------------------------
 
 
-def _finite(v: Any) -> bool:
+def _finite(v: Any) -> TypeGuard[float]:  # a finite int or float
     return _kind(v) == _NUM and math.isfinite(v)
 
 
@@ -267,7 +271,7 @@ def status_lines(reply: dict[str, Any], events: int = 3) -> list[str]:
 # --- the dashboard ---------------------------------------------------------------------------
 
 
-def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
+def render(reply: dict[str, Any] | None, socket: str, error: str | None = None) -> Panel:
     """One frame of the dashboard (a rich renderable) for a status reply; ``error`` says why
     the last request got no reply (the previous reply, if any, is shown below it)."""
     from rich.console import Group
@@ -293,10 +297,10 @@ def render(reply: dict[str, Any] | None, socket: str, error: str | None = None):
     bar.add_column(width=9)
     bar.add_column(ratio=1)
     bar.add_column(no_wrap=True)
-    timed = _finite(t) and _finite(d) and d > 0
+    total, completed = (d, min(t, d)) if _finite(t) and _finite(d) and d > 0 else (1.0, 0.0)
     bar.add_row(
         Text("progress", style="dim"),
-        ProgressBar(total=d if timed else 1.0, completed=min(t, d) if timed else 0.0),
+        ProgressBar(total=total, completed=completed),
         Text(progress_text(reply)),
     )
     parts.append(bar)
@@ -342,7 +346,7 @@ def watch(
     interval: float = DEFAULT_INTERVAL,
     *,
     ask: Callable[[], dict[str, Any]] | None = None,
-    console=None,
+    console: Console | None = None,
     frames: int | None = None,
 ) -> int:
     """Refresh the dashboard until Ctrl-C (exit code 0; ``frames``: stop after that many, for
