@@ -31,7 +31,7 @@ DATA_FOLDERS = ("scenarios", "motions", "sweeps", "examples")  # what sims ships
 DURATION = "0.5"  # seconds of each run: enough to build everything and read the motion
 # Not part of a source tree; a helper's run output in the tree must not reach the wheel either.
 IGNORED = (".git", ".venv", "__pycache__", "*.egg-info", "build", "dist", "*.mcap", "logs", "out")
-IGNORED += (".pytest_cache", ".ruff_cache")
+IGNORED += (".pytest_cache", ".ruff_cache", ".mypy_cache")
 
 
 def shipped_files() -> list[str]:
