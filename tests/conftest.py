@@ -42,18 +42,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_make_scheduler(config: pytest.Config, log):
-    """``--dist loadfile`` in the order above, and a worker is sent its next file only once
-    it waits for it (one test left, which a worker holds until more comes): never while a
-    test runs, whose tracemalloc checks would count the message the worker's I/O thread
-    receives (xdist's own scheduler sends at two tests left)."""
+    """``--dist loadfile`` in the order above, and a worker is sent its next file, or its
+    shutdown, only once it waits (one test left, which a worker holds until more comes):
+    never while a test runs, whose tracemalloc checks would count what the worker's execnet
+    I/O thread allocates for a message (xdist's own scheduler sends work at two tests left
+    and the shutdown at any test's end: the allocation tests of test_compensator_blocks,
+    test_model and test_control_contract then failed about one run in two)."""
     if config.option.dist != "loadfile":
         return None
     from xdist.scheduler import LoadFileScheduling
 
     class WhenIdle(LoadFileScheduling):
         def _reschedule(self, node) -> None:
-            if self.workqueue and self._pending_of(self.assigned_work[node]) > 1:
-                return
+            if self._pending_of(self.assigned_work[node]) > 1:
+                return  # the worker is running a test: nothing is sent now
             super()._reschedule(node)
 
     config.option.loadscopereorder = False
