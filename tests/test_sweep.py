@@ -421,6 +421,24 @@ def sem_entries() -> set[str]:
     return {p.name for p in Path("/dev/shm").glob("sem.*")}
 
 
+def leaked_sems(before: set[str]) -> set[str]:
+    """The semaphores that appeared since ``before`` and that no live process maps: leaked.
+    One in use is mapped by its owner, so another test's (another xdist worker's daemon's,
+    say) is not counted against this sweep. By inode: sem_open maps a temporary file that it
+    then links under the name, so a mapping shows the temporary name."""
+    inodes: dict[int, str] = {}
+    for name in sem_entries() - before:
+        with contextlib.suppress(OSError):
+            inodes[os.stat(Path("/dev/shm", name)).st_ino] = name
+    for pid in os.listdir("/proc") if inodes else ():
+        if pid.isdigit():
+            with contextlib.suppress(OSError), open(f"/proc/{pid}/maps") as maps:
+                for line in maps:
+                    if "/dev/shm/" in line:
+                        inodes.pop(int(line.split()[4]), None)
+    return set(inodes.values())
+
+
 def long_sweep(tmp_path: Path, runs: int, duration: float, name: str = "long") -> Path:
     """A Monte Carlo of ``runs`` runs of case 1, ``duration`` s simulated each."""
     path = tmp_path / f"{name}.yaml"
@@ -560,7 +578,7 @@ def test_a_signal_stops_the_sweep_its_workers_and_temp_logs_and_writes_the_rows_
     assert any(r["stable"] == "True" for r in rows)
     assert pq.read_table(out.with_suffix(".parquet")).num_rows == written
     assert sw.survivors() == []
-    assert sem_entries() - sems == set()
+    assert leaked_sems(sems) == set()
     assert sw.temp_logs() == [] and not list(sw.tmp.glob("rtht-sweep-*"))
 
 
@@ -580,7 +598,7 @@ def test_a_sigkilled_sweep_leaves_no_worker_and_no_temporary_log(tmp_path, sweep
     sw.finish()
     assert sw.survivors(timeout=15.0) == []
     assert sw.temp_logs() == []
-    assert sem_entries() - sems == set()
+    assert leaked_sems(sems) == set()
 
 
 @pytest.mark.slow
@@ -618,7 +636,7 @@ def test_a_worker_killed_mid_run_is_that_runs_error_row_and_its_log_is_removed(t
     assert all(r["stable"] == "True" and r["error"] == "" for i, r in enumerate(rows) if i != run)
     assert f"errors: 1 (first, run {run}: WorkerDied" in stdout
     assert sw.survivors() == [] and sw.temp_logs() == []
-    assert sem_entries() - sems == set()
+    assert leaked_sems(sems) == set()
 
 
 @pytest.mark.slow
@@ -656,7 +674,7 @@ def test_a_disk_that_fills_mid_sweep_loses_no_finished_row(tmp_path, sweeper):
         assert not out.with_suffix(".parquet").exists()
         assert sorted(p.name for p in disk.iterdir()) == ["filler", "out.csv"]  # no temp file
         assert sw.survivors() == [] and sw.temp_logs() == []
-    assert sem_entries() - sems == set()
+    assert leaked_sems(sems) == set()
 
 
 @pytest.mark.slow
