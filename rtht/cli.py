@@ -349,6 +349,16 @@ def _ignored_rig_note(path: str, mine: dict, status: dict) -> str:
     return f"{head}; the daemon's rig '{rig.get('name')}' limits apply: " + ", ".join(parts)
 
 
+def _jogging(st: dict) -> bool:
+    """The jog this client started is under way: the daemon marks it active from the loop's
+    acceptance until it sees the loop's end of it (the state may still read hold for a cycle
+    or two after the acceptance), and the loop is still there to end it."""
+    jog = st.get("jog")
+    return isinstance(jog, dict) and jog.get("active") is True and st.get("state") in (
+        "jog", "hold"
+    )
+
+
 def cmd_jog(args: argparse.Namespace) -> int:
     """``rtht jog``: one request, then (unless --no-wait) the daemon's status until the move
     ends; Ctrl-C sends a stop, as letting go of a jog pendant does."""
@@ -371,7 +381,7 @@ def cmd_jog(args: argparse.Namespace) -> int:
             print(f"rtht {reply.get('message', 'jog')}", flush=True)
         if args.no_wait:
             return EXIT_OK
-        while (st := request(path, {"cmd": "status"})).get("state") == "jog":
+        while _jogging(st := request(path, {"cmd": "status"})):
             time.sleep(0.1)
     except KeyboardInterrupt:  # the jog may have begun meanwhile: stop it
         stop = request(path, {"cmd": "stop"})
