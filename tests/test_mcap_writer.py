@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import shutil
 import struct
+import sys
 import zlib
 from pathlib import Path
 
@@ -433,3 +434,28 @@ def test_misuse_is_refused_and_leaves_the_chunk_whole(tmp_path) -> None:
     assert got == [(ch, 1, 1, 0, b"one"), (ch, 3, 3, 1, b"three")]
     with pytest.raises(ValueError, match="compression"):
         ChunkedWriter(io.BytesIO(), compression="zstd")  # type: ignore[arg-type]
+
+
+def test_a_chunks_time_range_leaves_no_view_of_its_index_behind():
+    """A sampling profiler (a Dask worker's) may hold the frame of _time_range after it
+    returned; the message index must still clear (a sweep run on Dask failed with
+    "BufferError: cannot resize an array that is exporting buffers" in a CI run)."""
+    from array import array
+
+    from rtht.log import mcap_writer
+
+    entries = array("Q", [5, 0, 9, 64, 7, 128])  # (log_time, offset) pairs
+    frames = []
+
+    def keep(frame, event, _arg):
+        if event == "return" and frame.f_code is mcap_writer._time_range.__code__:
+            frames.append(frame)  # as a profiler's sample would, for a while
+
+    sys.setprofile(keep)
+    try:
+        assert mcap_writer._time_range([entries]) == (5, 9)
+    finally:
+        sys.setprofile(None)
+    assert frames
+    del entries[:]  # as _close_chunk does, with the frame still held
+    assert len(entries) == 0

@@ -116,8 +116,10 @@ def _le_bytes(entries: array[int]) -> bytes:
 def _time_range(indexes: list[array[int]]) -> tuple[int, int]:
     """Earliest and latest log time in message index entries. numpy, because ``min``/``max``
     over the times of a 1 MiB chunk took 0.8 ms in Python (0.13 µs a message), 0.03 ms here.
-    The views die on return, so the arrays can be cleared afterwards."""
-    times = [np.frombuffer(entries, dtype=np.uint64)[0::2] for entries in indexes]
+    Copies, not views of the arrays: a view lives as long as anything holds this frame (a
+    sampling profiler's thread does, as a Dask worker's), and clearing an array with a live
+    view is a BufferError ("cannot resize an array that is exporting buffers")."""
+    times = [np.array(entries, dtype=np.uint64)[0::2] for entries in indexes]
     return min(int(t.min()) for t in times), max(int(t.max()) for t in times)
 
 
