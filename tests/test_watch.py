@@ -347,7 +347,9 @@ def test_rtht_watch_in_a_pty_shows_state_and_progress_and_leaves_the_test_alone(
         assert "━" in screen and "fig12-mcsmd-case1-initial-gains-noise" in screen
         assert "tracking rms" in screen and "k -1.2" in screen and "Traceback" not in screen
         proc.send_signal(signal.SIGINT)  # Ctrl-C
-        tail = read_pty(master, lambda s: False, limit=10.0)
+        # read on until the pty closes, as a terminal does: a watch blocked writing to a
+        # full pty would never get to its exit
+        tail = read_pty(master, lambda s: False)
         assert proc.wait(LIMIT_S) == 0, tail
         assert "Traceback" not in tail
         st = d.status()
