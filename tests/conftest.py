@@ -4,6 +4,7 @@ process (``rtht_main``), with the same result for both."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from collections import Counter
@@ -19,9 +20,18 @@ SCENARIOS = REPO / "sims" / "scenarios"
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """An xdist worker dies with the pytest that started it (SIGTERM at its death, as every
-    daemon a test starts dies with its test's thread): a killed run leaves no worker, so no
-    daemon, loop or logger either. execnet alone leaves the worker running its test."""
+    """Ctrl-C reaches the processes the tests start, and an xdist worker dies with the pytest
+    that started it (SIGTERM at its death, as every daemon a test starts dies with its test's
+    thread): a killed run leaves no worker, so no daemon, loop or logger either. execnet alone
+    leaves the worker running its test.
+
+    SIGINT: a shell starts a background job (``.ci/run &``) with SIGINT ignored, a child
+    inherits that, and a Python child then has no KeyboardInterrupt: the tests that press
+    Ctrl-C on ``rtht watch``, ``rtht jog`` or a sweep would see nothing happen. A handled
+    signal is reset to the default at exec, so with Python's own handler here every child
+    starts as from a terminal."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if os.environ.get("PYTEST_XDIST_WORKER"):
         die_with_parent()
         if os.getppid() == 1:  # the controller died before the line above
